@@ -1,0 +1,110 @@
+"""GeoTIFF reading and atomic writing (rasterio); the one raster writer of the project."""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.transform import Affine
+
+
+class RasterError(ValueError):
+    """A raster file that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class Raster:
+    """Band 1 of a GeoTIFF with its georeference."""
+
+    data: np.ndarray  # (H, W)
+    transform: Affine
+    crs: object  # rasterio CRS or None
+    path: str = ""
+
+
+def read_raster(path, dtype=np.float32) -> Raster:
+    """Read band 1; nodata values become NaN for float output."""
+    path = str(path)
+    if not os.path.exists(path):
+        raise RasterError(f"{path}: file not found")
+    try:
+        with rasterio.open(path) as ds:
+            data = ds.read(1)
+            nodata = ds.nodata
+            transform, crs = ds.transform, ds.crs
+    except rasterio.errors.RasterioError as exc:
+        raise RasterError(f"{path}: not a readable raster ({str(exc).splitlines()[0]})") from None
+    data = data.astype(dtype, copy=False)
+    if nodata is not None and np.issubdtype(data.dtype, np.floating) and not np.isnan(nodata):
+        data = np.where(data == nodata, np.nan, data).astype(dtype, copy=False)
+    return Raster(data=data, transform=transform, crs=crs, path=path)
+
+
+def _atomic_target(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    return tmp
+
+
+def write_raster(path, data: np.ndarray, transform, crs, nodata=None) -> Path:
+    """Write a single-band GeoTIFF atomically (temp file + rename).
+
+    Float data is written as float32 with NaN nodata unless ``nodata`` says otherwise.
+    """
+    path = Path(path)
+    data = np.asarray(data)
+    if np.issubdtype(data.dtype, np.floating):
+        data = data.astype(np.float32, copy=False)
+        nodata = np.nan if nodata is None else nodata
+    if not isinstance(transform, Affine):
+        transform = Affine(*transform[:6])
+    tmp = _atomic_target(path)
+    try:
+        with rasterio.open(tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1],
+                           count=1, dtype=data.dtype, crs=crs, transform=transform,
+                           nodata=nodata) as ds:
+            ds.write(data, 1)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_rgb(path, image: np.ndarray, tags: dict | None = None) -> Path:
+    """Write an (H, W, 3) uint8 image as an ungeoreferenced 3-band GeoTIFF, atomically."""
+    path = Path(path)
+    image = np.asarray(image)
+    tmp = _atomic_target(path)
+    try:
+        with rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0], width=image.shape[1],
+                           count=image.shape[2], dtype=image.dtype) as ds:
+            ds.write(np.moveaxis(image, -1, 0))
+            if tags:
+                ds.update_tags(**tags)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """Write a text file atomically."""
+    path = Path(path)
+    tmp = _atomic_target(path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
