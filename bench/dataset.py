@@ -1,0 +1,253 @@
+"""Reader for AOIs in the EOGS / EO-NeRF on-disk layout (eogs-spec.md section 1)::
+
+    <root>/images/<AOI>/<name>.tif
+    <root>/rpcs/<AOI>/<name>.json, train.txt, test.txt
+    <root>/truth/<AOI>/<AOI>_DSM.tif, <AOI>_DSM.txt (optional), <AOI>_CLS[_v2].tif (optional)
+    <masks>/tree_masks/<AOI>.png, <masks>/vis_masks/<AOI>.tif   (optional; <masks> = <root>/masks)
+
+Each problem is a one-line message naming the file; :func:`read_aoi` raises the first,
+:func:`verify_aoi` returns them all.
+"""
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.crs import CRS
+
+from bench import rpc as rpcmod
+from bench.scene import DSMGrid, Scene, View
+from metrics.truth import Truth, TruthError, read_truth
+
+REQUIRED_FIELDS = ("img", "width", "height", "sun_elevation", "sun_azimuth", "acquisition_date",
+                   "min_alt", "max_alt", "rpc")
+FIT_WARN_PX = 0.5
+
+
+class DatasetError(ValueError):
+    """A dataset problem; the message names the file and what is wrong."""
+
+
+@dataclass
+class Problems:
+    items: list[str] = field(default_factory=list)
+
+    def add(self, msg: str) -> None:
+        self.items.append(msg)
+
+
+def list_aois(data_root) -> list[str]:
+    """AOIs with at least one RPC JSON under ``<root>/rpcs/``."""
+    rdir = Path(data_root) / "rpcs"
+    if not rdir.is_dir():
+        return []
+    return sorted(p.name for p in rdir.iterdir() if p.is_dir() and any(p.glob("*.json")))
+
+
+def _read_split(path: Path, problems: Problems) -> list[str] | None:
+    if not path.exists():
+        problems.add(f"{path}: split file not found")
+        return None
+    names = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+    return [n[:-5] if n.endswith(".json") else n for n in names]
+
+
+def _read_json(path: Path, problems: Problems) -> dict | None:
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        problems.add(f"{path}: not valid JSON ({exc})")
+        return None
+    if not isinstance(meta, dict):
+        problems.add(f"{path}: top level is not an object")
+        return None
+    missing = [k for k in REQUIRED_FIELDS if k not in meta]
+    if missing:
+        problems.add(f"{path}: missing field(s) {', '.join(missing)}")
+        return None
+    try:
+        meta["width"], meta["height"] = int(meta["width"]), int(meta["height"])
+        for k in ("sun_elevation", "sun_azimuth", "min_alt", "max_alt"):
+            meta[k] = float(meta[k])
+    except (TypeError, ValueError) as exc:
+        problems.add(f"{path}: non-numeric width/height/sun/altitude field ({exc})")
+        return None
+    if meta["max_alt"] <= meta["min_alt"]:
+        problems.add(f"{path}: max_alt {meta['max_alt']} <= min_alt {meta['min_alt']}")
+        return None
+    try:
+        meta["_rpc"] = rpcmod.rpc_from_dict(meta["rpc"])
+    except rpcmod.RPCError as exc:
+        problems.add(f"{path}: {exc}")
+        return None
+    return meta
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An image GeoTIFF as float32 (H, W, 3) in [0, 1] (uint8 / 255 as EOGS; uint16 / 65535)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                arr = ds.read()
+    except rasterio.errors.RasterioError as exc:
+        raise DatasetError(f"{path}: not a readable image ({str(exc).splitlines()[0]})") from None
+    if arr.shape[0] == 1:
+        arr = np.repeat(arr, 3, axis=0)
+    elif arr.shape[0] < 3:
+        raise DatasetError(f"{path}: {arr.shape[0]} bands, expected 1 or 3")
+    arr = np.moveaxis(arr[:3], 0, -1)
+    if arr.dtype == np.uint8:
+        img = arr.astype(np.float32) / 255.0
+    elif arr.dtype == np.uint16:
+        img = arr.astype(np.float32) / 65535.0
+    else:
+        img = np.clip(arr.astype(np.float32), 0.0, 1.0)
+    if not np.all(np.isfinite(img)):
+        raise DatasetError(f"{path}: image has non-finite values")
+    return img
+
+
+def _grid_from_truth(truth: Truth) -> DSMGrid:
+    xoff, yoff, size, res = truth.grid4
+    h, w = truth.dsm.shape
+    return DSMGrid(crs=truth.crs.to_wkt(), transform=(res, 0.0, xoff, 0.0, -res, yoff + h * res),
+                   height=h, width=w)
+
+
+def _grid_from_views(views: list[View], frame, crs: CRS) -> DSMGrid:
+    """Without truth: the bounding box of the ground footprints at the median image GSD."""
+    corners, gsds = [], []
+    for v in views:
+        cam = v.camera
+        M = cam.A[:2, :2]
+        # ground (h = 0) footprint of the image: solve (u, v) = M x + b[:2] at the 4 corners
+        uv = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype=np.float64)
+        xw = np.linalg.solve(M, (uv - cam.b[:2]).T).T
+        corners.append(frame.to_utm(np.concatenate([xw, np.zeros((4, 1))], axis=1))[:, :2])
+        px = np.linalg.inv(M) @ np.array([2.0 / cam.width, 0.0])
+        gsds.append(np.linalg.norm(px) * frame.scale)
+    pts = np.concatenate(corners)
+    res = float(np.round(np.median(gsds), 2))
+    left, bottom = np.floor(pts.min(axis=0) / res) * res
+    right, top = np.ceil(pts.max(axis=0) / res) * res
+    w, h = int(round((right - left) / res)), int(round((top - bottom) / res))
+    return DSMGrid(crs=crs.to_wkt(), transform=(res, 0.0, left, 0.0, -res, top), height=h, width=w)
+
+
+def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems) -> Scene | None:
+    root = Path(data_root)
+    rdir, idir, tdir = root / "rpcs" / aoi, root / "images" / aoi, root / "truth" / aoi
+    if not rdir.is_dir():
+        problems.add(f"{rdir}: AOI {aoi!r} not found (no RPC folder)")
+        return None
+    jsons = sorted(rdir.glob("*.json"))
+    if not jsons:
+        problems.add(f"{rdir}: no RPC JSON files")
+        return None
+    train = _read_split(rdir / "train.txt", problems)
+    test = _read_split(rdir / "test.txt", problems)
+    metas = {}
+    for p in jsons:
+        meta = _read_json(p, problems)
+        if meta is not None:
+            metas[p.stem] = (p, meta)
+    for split_name, names in (("train.txt", train), ("test.txt", test)):
+        for n in names or []:
+            if n not in metas and not (rdir / f"{n}.json").exists():
+                problems.add(f"{rdir / split_name}: names {n}.json, which does not exist")
+    if train is not None and not train:
+        problems.add(f"{rdir / 'train.txt'}: no training images")
+
+    truth = None
+    if with_truth and (tdir / f"{aoi}_DSM.tif").exists():
+        if masks_dir is None and (root / "masks").is_dir():
+            masks_dir = root / "masks"
+        try:
+            truth = read_truth(tdir, aoi, masks_dir)
+        except TruthError as exc:
+            problems.add(str(exc))
+
+    cams, images, names = [], [], []
+    for stem, (p, meta) in metas.items():
+        img_path = idir / meta["img"]
+        if Path(meta["img"]).stem != stem:
+            problems.add(f"{p}: field img {meta['img']!r} does not match the JSON's name")
+        if not img_path.exists():
+            problems.add(f"{img_path}: image named by {p.name} not found")
+            continue
+        try:
+            img = read_image(img_path)
+        except DatasetError as exc:
+            problems.add(str(exc))
+            continue
+        if img.shape[:2] != (meta["height"], meta["width"]):
+            problems.add(f"{img_path}: size {img.shape[1]}x{img.shape[0]} differs from "
+                         f"{p.name}'s width x height {meta['width']}x{meta['height']}")
+            continue
+        split = "train" if train and stem in train else "test" if test and stem in test else None
+        if split is None and train is not None and test is not None:
+            problems.add(f"{p}: image {stem} is in neither train.txt nor test.txt")
+            continue
+        cams.append(rpcmod.CameraGeometry(meta["_rpc"], meta["width"], meta["height"],
+                                          meta["min_alt"], meta["max_alt"]))
+        images.append((stem, img, meta, split))
+    if problems.items or not cams:
+        if not cams and not problems.items:
+            problems.add(f"{rdir}: no usable views")
+        return None
+
+    min_alt = min(c.min_alt for c in cams)
+    max_alt = max(c.max_alt for c in cams)
+    lon0, lat0 = rpcmod.localize(cams[0].rpc, cams[0].width / 2, cams[0].height / 2, 0.0)
+    crs = CRS.from_user_input(truth.crs) if truth is not None else rpcmod.utm_crs_for(float(lon0), float(lat0))
+    frame = rpcmod.scene_frame(cams, crs)
+    views = []
+    for cam, (stem, img, meta, split) in zip(cams, images):
+        fit = rpcmod.fit_affine(cam, crs, frame)
+        if fit.max_px > FIT_WARN_PX:
+            warnings.warn(f"{rdir / (stem + '.json')}: RPC-to-affine fit residual {fit.max_px:.3f} px "
+                          f"(RMS {fit.rms_px:.3f}) exceeds {FIT_WARN_PX} px", stacklevel=3)
+        views.append(View(name=stem, image=img, camera=fit.camera,
+                          sun_elevation=meta["sun_elevation"], sun_azimuth=meta["sun_azimuth"],
+                          sun_dir=rpcmod.sun_direction(meta["sun_elevation"], meta["sun_azimuth"]),
+                          acquisition_date=str(meta["acquisition_date"]), split=split,
+                          fit_residual_px=fit.rms_px))
+    grid = _grid_from_truth(truth) if truth is not None else _grid_from_views(views, frame, crs)
+    return Scene(name=aoi, views=tuple(views), frame=frame, min_alt=min_alt, max_alt=max_alt,
+                 grid=grid, truth=truth, source=str(root),
+                 info={"crs": crs.to_string(), "fit_max_px": max(v.fit_residual_px for v in views)})
+
+
+def read_aoi(data_root, aoi: str, masks_dir=None, with_truth: bool = True) -> Scene:
+    """Read one AOI as a :class:`Scene`; raises :class:`DatasetError` on the first problem."""
+    problems = Problems()
+    scene = _load(data_root, aoi, masks_dir, with_truth, problems)
+    if problems.items:
+        more = f" (+{len(problems.items) - 1} more problems; run 'bench data verify')" \
+            if len(problems.items) > 1 else ""
+        raise DatasetError(problems.items[0] + more)
+    return scene
+
+
+@dataclass
+class Verification:
+    aoi: str
+    problems: list[str]
+    residuals_px: dict[str, float]
+
+
+def verify_aoi(data_root, aoi: str, masks_dir=None) -> Verification:
+    """Every problem of one AOI, and each view's RPC-to-affine fit residual (RMS, pixels)."""
+    problems = Problems()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = _load(data_root, aoi, masks_dir, True, problems)
+    for w in caught:
+        problems.add(str(w.message))
+    residuals = {v.name: v.fit_residual_px for v in scene.views} if scene else {}
+    return Verification(aoi=aoi, problems=problems.items, residuals_px=residuals)

@@ -1,0 +1,160 @@
+"""Built-in synthetic AOIs with exact ground truth, written in the EOGS / EO-NeRF layout.
+
+Deterministic per (AOI, preset, seed). Generated on demand into a git-ignored cache
+(``<repo>/.cache/synthetic`` or ``$HLCBENCH_CACHE/synthetic``) and read back through the same
+reader as real data (:func:`bench.dataset.read_aoi`).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rasterio.crs import CRS
+
+from bench.synthetic.camera import camera_to_rpc, make_camera
+from bench.synthetic.layout import STYLES, build_world
+from bench.synthetic.render import Radiometry, Surface, render_view, tree_tint
+from metrics.raster_io import atomic_write_text, write_raster, write_rgb
+
+BUILTIN_AOIS = tuple(STYLES)
+CRS_UTM17N = CRS.from_epsg(32617)
+AOI_CENTERS = {"SYN_SUBURB": (431000.0, 3358000.0), "SYN_DOWNTOWN": (436000.0, 3357000.0),
+               "SYN_HILLSIDE": (434000.0, 3352000.0)}
+
+
+@dataclass(frozen=True)
+class Preset:
+    tile: float  # DSM side, metres
+    cell: float  # DSM GSD, metres
+    world_margin: float  # modelled surroundings beyond the tile, metres
+    image_margin: float  # image footprint beyond the tile at mid altitude, metres
+    image_gsd: float  # metres per image pixel
+    n_views: int
+
+
+PRESETS = {
+    "tiny": Preset(tile=32.0, cell=0.5, world_margin=14.0, image_margin=4.0, image_gsd=0.5, n_views=8),
+    "small": Preset(tile=72.0, cell=0.5, world_margin=22.0, image_margin=10.0, image_gsd=0.5, n_views=12),
+    "full": Preset(tile=256.0, cell=0.5, world_margin=30.0, image_margin=20.0, image_gsd=0.35, n_views=15),
+}
+
+
+def cache_root() -> Path:
+    env = os.environ.get("HLCBENCH_CACHE")
+    base = Path(env) if env else Path(__file__).resolve().parents[2] / ".cache"
+    return base / "synthetic"
+
+
+def _view_params(rng, i):
+    return dict(off_nadir=rng.uniform(5.0, 30.0), view_az=rng.uniform(0.0, 360.0),
+                rotation=rng.uniform(-20.0, 20.0), sun_el=rng.uniform(35.0, 70.0),
+                sun_az=rng.uniform(100.0, 230.0), month=int(rng.integers(1, 13)),
+                day=int(rng.integers(1, 29)), year=int(2014 + rng.integers(0, 3)),
+                gain=rng.uniform(0.85, 1.15, 3), offset=rng.uniform(-0.03, 0.03, 3),
+                haze=rng.uniform(0.0, 0.12), anis=rng.uniform(-0.03, 0.03))
+
+
+def generate_aoi(root, name: str, preset: str = "small", seed: int = 0) -> dict:
+    """Write one synthetic AOI under ``root`` (images/, rpcs/, truth/); returns a summary."""
+    if name not in STYLES:
+        raise KeyError(f"unknown synthetic AOI {name!r}; built-in: {', '.join(BUILTIN_AOIS)}")
+    if preset not in PRESETS:
+        raise KeyError(f"unknown synthetic preset {preset!r}; choose from {', '.join(PRESETS)}")
+    pr = PRESETS[preset]
+    style = STYLES[name]
+    rng = np.random.default_rng([seed, BUILTIN_AOIS.index(name)])
+    center = AOI_CENTERS[name]
+    world = build_world(style, pr.tile + 2 * pr.world_margin, pr.cell, center, rng)
+    m = int(round(pr.world_margin / pr.cell))
+    n = int(round(pr.tile / pr.cell))
+    dsm = world.height[m:m + n, m:m + n].astype(np.float32)
+    cls = world.cls[m:m + n, m:m + n]
+    # camera metadata of the generator: the altitude span of everything it modelled
+    min_alt = float(np.floor(world.height.min() - 2.0))
+    max_alt = float(np.ceil(world.height.max() + 2.0))
+    h_mid = 0.5 * (float(np.median(world.terrain)) + float(np.median(world.height)))
+
+    root = Path(root)
+    idir, rdir, tdir = (root / sub / name for sub in ("images", "rpcs", "truth"))
+    for d in (idir, rdir, tdir):
+        d.mkdir(parents=True, exist_ok=True)
+    left, top = center[0] - pr.tile / 2, center[1] + pr.tile / 2
+    transform = (pr.cell, 0.0, left, 0.0, -pr.cell, top)
+    write_raster(tdir / f"{name}_DSM.tif", dsm, transform, CRS_UTM17N)
+    write_raster(tdir / f"{name}_CLS.tif", cls, transform, CRS_UTM17N, nodata=0)
+    atomic_write_text(tdir / f"{name}_DSM.txt", f"{left} {center[1] - pr.tile / 2} {n} {pr.cell}\n")
+
+    surf = Surface(world)
+    side = pr.tile + 2 * pr.image_margin
+    names, fit_err = [], 0.0
+    for i in range(pr.n_views):
+        p = _view_params(rng, i)
+        w = h = int(np.ceil(side / pr.image_gsd))
+        cam = make_camera(center, h_mid, p["off_nadir"], p["view_az"], p["rotation"],
+                          pr.image_gsd, w, h, anisotropy=p["anis"])
+        el, az = np.radians([p["sun_el"], p["sun_az"]])
+        sun = np.array([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])
+        radio = Radiometry(gain=p["gain"], offset=p["offset"], haze=p["haze"], noise=0.01,
+                           tree_tint=tree_tint(p["month"]))
+        img = render_view(world, cam, sun, radio, rng, (min_alt, max_alt), surf)
+        stem = f"{name}_{i + 1:03d}_RGB"
+        write_rgb(idir / f"{stem}.tif", img)
+        rpc, err = camera_to_rpc(cam, CRS_UTM17N, (min_alt, max_alt))
+        fit_err = max(fit_err, err)
+        meta = {"img": f"{stem}.tif", "width": w, "height": h,
+                "sun_elevation": f"{p['sun_el']:+.4f}", "sun_azimuth": f"{p['sun_az']:.4f}",
+                "acquisition_date": f"{p['year']}{p['month']:02d}{p['day']:02d}160000",
+                "min_alt": min_alt, "max_alt": max_alt, "rpc": rpc,
+                "synthetic": {"off_nadir_deg": p["off_nadir"], "view_azimuth_deg": p["view_az"],
+                              "P": cam.P.tolist(), "t": cam.t.tolist(), "crs": "EPSG:32617"}}
+        atomic_write_text(rdir / f"{stem}.json", json.dumps(meta, indent=1))
+        names.append(stem)
+    n_test = max(2, int(round(0.15 * len(names))))
+    test = sorted(rng.choice(names, n_test, replace=False).tolist())
+    train = [s for s in names if s not in test]
+    atomic_write_text(rdir / "train.txt", "".join(f"{s}.json\n" for s in train))
+    atomic_write_text(rdir / "test.txt", "".join(f"{s}.json\n" for s in test))
+    return {"aoi": name, "views": len(names), "image_px": w, "dsm_px": n, "rpc_fit_px": fit_err}
+
+
+def generate(out, names=BUILTIN_AOIS, preset: str = "small", seed: int = 0) -> list[dict]:
+    """Generate AOIs into ``out``. Each AOI is written into a temporary folder and moved into
+    place whole, so an interrupted run leaves no half-written AOI."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = []
+    for name in names:
+        tmp = Path(tempfile.mkdtemp(prefix=f".synth-{name}-", dir=out))
+        try:
+            summaries.append(generate_aoi(tmp, name, preset, seed))
+            for sub in ("images", "rpcs", "truth"):
+                dst = out / sub / name
+                if dst.exists():
+                    shutil.rmtree(dst)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(tmp / sub / name, dst)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return summaries
+
+
+def ensure_cached(preset: str = "small", seed: int = 0, names=BUILTIN_AOIS) -> Path:
+    """The cache folder holding the built-in AOIs for (preset, seed), generated if missing."""
+    root = cache_root() / f"{preset}-seed{seed}"
+    missing = [n for n in names if not (root / "rpcs" / n / "test.txt").exists()
+               or not (root / "truth" / n / f"{n}_DSM.txt").exists()]
+    if missing:
+        generate(root, missing, preset, seed)
+    return root
+
+
+def synthetic_scene(name: str, preset: str = "small", seed: int = 0):
+    """A built-in synthetic AOI as a :class:`bench.scene.Scene` (with truth)."""
+    from bench.dataset import read_aoi
+
+    return read_aoi(ensure_cached(preset, seed, [name]), name)
