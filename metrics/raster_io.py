@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,8 +83,11 @@ def write_rgb(path, image: np.ndarray, tags: dict | None = None) -> Path:
     image = np.asarray(image)
     tmp = _atomic_target(path)
     try:
-        with rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0], width=image.shape[1],
-                           count=image.shape[2], dtype=image.dtype) as ds:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            ds = rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0], width=image.shape[1],
+                               count=image.shape[2], dtype=image.dtype)
+        with ds:
             ds.write(np.moveaxis(image, -1, 0))
             if tags:
                 ds.update_tags(**tags)

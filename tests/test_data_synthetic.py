@@ -1,0 +1,90 @@
+"""Synthetic AOIs: layout, determinism, exact camera round trip, splits and masks."""
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from bench.dataset import list_aois, read_aoi
+from bench.synthetic import BUILTIN_AOIS, generate
+from bench.synthetic.layout import CLS_BUILDING, CLS_TREE, CLS_WATER
+
+
+def test_layout_and_listing(tiny_root):
+    assert list_aois(tiny_root) == sorted(BUILTIN_AOIS)
+    for aoi in BUILTIN_AOIS:
+        for p in (f"truth/{aoi}/{aoi}_DSM.tif", f"truth/{aoi}/{aoi}_CLS.tif",
+                  f"truth/{aoi}/{aoi}_DSM.txt", f"rpcs/{aoi}/train.txt", f"rpcs/{aoi}/test.txt"):
+            assert (tiny_root / p).exists(), p
+        meta = json.loads(next((tiny_root / "rpcs" / aoi).glob("*.json")).read_text())
+        assert isinstance(meta["sun_elevation"], str) and isinstance(meta["sun_azimuth"], str)
+        assert 35 <= float(meta["sun_elevation"]) <= 70
+        assert len(meta["rpc"]["col_num"]) == 20
+
+
+@pytest.mark.parametrize("aoi", BUILTIN_AOIS)
+def test_truth_surface_reprojects_through_fitted_cameras(tiny_root, aoi):
+    scene = read_aoi(tiny_root, aoi)
+    E, N = scene.grid.cell_centers()
+    EE, NN = np.meshgrid(E, N)
+    pts = np.stack([EE.ravel(), NN.ravel(), scene.truth.dsm.ravel().astype(np.float64)], axis=1)
+    for view in scene.views:
+        meta = json.loads((tiny_root / "rpcs" / aoi / f"{view.name}.json").read_text())
+        P, t = np.array(meta["synthetic"]["P"]), np.array(meta["synthetic"]["t"])
+        seen = pts @ P.T + t  # where the generator's camera saw each surface point
+        fitted = view.camera.to_pixels(view.camera.project(scene.frame.to_world(pts)))
+        assert np.abs(fitted - seen).max() <= 0.05
+        assert view.fit_residual_px < 0.01
+
+
+def test_scene_contents(tiny_root):
+    scene = read_aoi(tiny_root, "SYN_HILLSIDE")
+    train, test = scene.train_views, scene.test_views
+    assert len(test) >= 2 and len(train) + len(test) == len(scene.views) == 8
+    assert not {v.name for v in train} & {v.name for v in test}
+    img = scene.views[0].image
+    assert img.dtype == np.float32 and img.shape[2] == 3 and 0 <= img.min() and img.max() <= 1
+    assert img.std() > 0.05  # textured, not blank
+    truth = scene.truth
+    assert np.isfinite(truth.dsm).all()
+    np.testing.assert_array_equal(truth.water, truth.cls == CLS_WATER)
+    np.testing.assert_array_equal(truth.forest, truth.cls == CLS_TREE)
+    assert truth.water.any() and truth.forest.any() and (truth.cls == CLS_BUILDING).any()
+    # bounds come from the generator's camera metadata and contain the surface
+    assert scene.min_alt < truth.dsm.min() and scene.max_alt > truth.dsm.max()
+    assert scene.grid.shape == truth.dsm.shape == (64, 64) and scene.grid.gsd == 0.5
+    for v in scene.views:
+        np.testing.assert_allclose(np.linalg.norm(v.sun_dir), 1.0)
+        assert 5 <= np.degrees(np.arccos(v.sun_dir[2])) <= 55
+
+
+def test_for_training_drops_truth(tiny_root):
+    scene = read_aoi(tiny_root, "SYN_SUBURB")
+    assert scene.truth is not None
+    assert scene.for_training().truth is None
+
+
+def _digest(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_deterministic_per_seed(tmp_path):
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    generate(a, ["SYN_SUBURB"], "tiny", seed=5)
+    generate(b, ["SYN_SUBURB"], "tiny", seed=5)
+    generate(c, ["SYN_SUBURB"], "tiny", seed=6)
+    assert _digest(a) == _digest(b)
+    assert _digest(a) != _digest(c)
+    assert not [p for p in a.iterdir() if p.name.startswith(".synth-")]  # no temp left
+
+
+def test_unknown_names(tmp_path):
+    with pytest.raises(KeyError, match="SYN_SUBURB"):
+        generate(tmp_path, ["SYN_NOPE"], "tiny")
+    with pytest.raises(KeyError, match="small"):
+        generate(tmp_path, ["SYN_SUBURB"], "huge")
