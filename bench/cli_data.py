@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--preset", default="small", help="tiny | small | full (default small)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--aois", default="all", help="comma-separated names, or all")
+    p.add_argument("--bend", type=float, default=0.0,
+                   help="mild non-linear camera term (columns bend by BEND*H/4 px at the edges)")
     p.set_defaults(func=cmd_synth)
 
     p = dsub.add_parser("list", help="AOIs found under a data root, with sizes")
@@ -53,7 +55,7 @@ def cmd_synth(args) -> int:
     names = _select(args.aois, list(BUILTIN_AOIS), "AOI")
     out = args.out or cache_root() / f"{args.preset}-seed{args.seed}"
     t0 = time.perf_counter()
-    for s in generate(out, names, args.preset, args.seed):
+    for s in generate(out, names, args.preset, args.seed, args.bend):
         print(f"{s['aoi']}: {s['views']} views of {s['image_px']} px, DSM {s['dsm_px']} px")
     print(f"wrote {len(names)} AOI(s) to {out} in {time.perf_counter() - t0:.1f} s")
     return 0

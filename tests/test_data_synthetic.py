@@ -88,3 +88,28 @@ def test_unknown_names(tmp_path):
         generate(tmp_path, ["SYN_NOPE"], "tiny")
     with pytest.raises(KeyError, match="small"):
         generate(tmp_path, ["SYN_SUBURB"], "huge")
+
+
+def test_nonlinear_cameras_exact_rpc_inexact_affine(tmp_path):
+    """With a mild bend the RPC still reproduces the generator's camera exactly, while the affine
+    fit shows the expected residual (the bend moves edge columns by bend * H / 4 px)."""
+    from bench import rpc as rpcmod
+    from bench.synthetic.camera import SynthCamera
+
+    generate(tmp_path, ["SYN_SUBURB"], "tiny", seed=1, bend=0.05)
+    with pytest.warns(UserWarning, match="fit residual"):
+        scene = read_aoi(tmp_path, "SYN_SUBURB")
+    for view in scene.views:
+        meta = json.loads((tmp_path / "rpcs" / "SYN_SUBURB" / f"{view.name}.json").read_text())
+        syn = meta["synthetic"]
+        cam = SynthCamera(np.array(syn["P"]), np.array(syn["t"]), meta["width"], meta["height"],
+                          syn["bend"])
+        rpc = rpcmod.rpc_from_dict(meta["rpc"])
+        E = np.array([431000.0, 431010.0, 430990.0])
+        N = np.array([3358000.0, 3357995.0, 3358012.0])
+        h = np.array([12.0, 20.0, 15.0])
+        lon, lat = rpcmod.utm_to_lonlat(rpcmod.utm_crs_for(-81.7, 30.3), E, N)
+        x, y = rpcmod.project(rpc, lon, lat, h)
+        xg, yg = cam.project(E, N, h)
+        assert np.abs(x - xg).max() < 1e-3 and np.abs(y - yg).max() < 1e-3
+        assert 0.1 < view.fit_residual_px < 0.05 * meta["height"] / 4

@@ -59,8 +59,11 @@ def _view_params(rng, i):
                 haze=rng.uniform(0.0, 0.12), anis=rng.uniform(-0.03, 0.03))
 
 
-def generate_aoi(root, name: str, preset: str = "small", seed: int = 0) -> dict:
-    """Write one synthetic AOI under ``root`` (images/, rpcs/, truth/); returns a summary."""
+def generate_aoi(root, name: str, preset: str = "small", seed: int = 0, bend: float = 0.0) -> dict:
+    """Write one synthetic AOI under ``root`` (images/, rpcs/, truth/); returns a summary.
+
+    ``bend`` > 0 adds a mild non-linear term to every camera (see :class:`SynthCamera`), which the
+    RPCs represent exactly and the affine fit cannot."""
     if name not in STYLES:
         raise KeyError(f"unknown synthetic AOI {name!r}; built-in: {', '.join(BUILTIN_AOIS)}")
     if preset not in PRESETS:
@@ -96,7 +99,7 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0) -> dict:
         p = _view_params(rng, i)
         w = h = int(np.ceil(side / pr.image_gsd))
         cam = make_camera(center, h_mid, p["off_nadir"], p["view_az"], p["rotation"],
-                          pr.image_gsd, w, h, anisotropy=p["anis"])
+                          pr.image_gsd, w, h, anisotropy=p["anis"], bend=bend)
         el, az = np.radians([p["sun_el"], p["sun_az"]])
         sun = np.array([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])
         radio = Radiometry(gain=p["gain"], offset=p["offset"], haze=p["haze"], noise=0.01,
@@ -111,7 +114,8 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0) -> dict:
                 "acquisition_date": f"{p['year']}{p['month']:02d}{p['day']:02d}160000",
                 "min_alt": min_alt, "max_alt": max_alt, "rpc": rpc,
                 "synthetic": {"off_nadir_deg": p["off_nadir"], "view_azimuth_deg": p["view_az"],
-                              "P": cam.P.tolist(), "t": cam.t.tolist(), "crs": "EPSG:32617"}}
+                              "P": cam.P.tolist(), "t": cam.t.tolist(), "bend": bend,
+                              "crs": "EPSG:32617"}}
         atomic_write_text(rdir / f"{stem}.json", json.dumps(meta, indent=1))
         names.append(stem)
     n_test = max(2, int(round(0.15 * len(names))))
@@ -122,7 +126,8 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0) -> dict:
     return {"aoi": name, "views": len(names), "image_px": w, "dsm_px": n, "rpc_fit_px": fit_err}
 
 
-def generate(out, names=BUILTIN_AOIS, preset: str = "small", seed: int = 0) -> list[dict]:
+def generate(out, names=BUILTIN_AOIS, preset: str = "small", seed: int = 0,
+             bend: float = 0.0) -> list[dict]:
     """Generate AOIs into ``out``. Each AOI is written into a temporary folder and moved into
     place whole, so an interrupted run leaves no half-written AOI."""
     out = Path(out)
@@ -131,7 +136,7 @@ def generate(out, names=BUILTIN_AOIS, preset: str = "small", seed: int = 0) -> l
     for name in names:
         tmp = Path(tempfile.mkdtemp(prefix=f".synth-{name}-", dir=out))
         try:
-            summaries.append(generate_aoi(tmp, name, preset, seed))
+            summaries.append(generate_aoi(tmp, name, preset, seed, bend))
             for sub in ("images", "rpcs", "truth"):
                 dst = out / sub / name
                 if dst.exists():

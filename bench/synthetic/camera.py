@@ -11,30 +11,37 @@ from bench import rpc as rpcmod
 
 @dataclass(frozen=True)
 class SynthCamera:
-    """Parallel projection along the line of sight: continuous pixel ``(x, y) = P (E, N, h) + t``."""
+    """Parallel projection along the line of sight, ``(x0, y0) = P (E, N, h) + t``, optionally
+    followed by a mild non-linear bend of the image columns, ``x = x0 + bend * H * ((y0 - H/2) / H)^2``
+    (exactly invertible, so rendering stays exact while no affine camera fits it exactly)."""
 
     P: np.ndarray  # (2, 3)
     t: np.ndarray  # (2,)
     width: int
     height: int
+    bend: float = 0.0  # pixels of column shift at the top / bottom edge = bend * H / 4
+
+    def _bend(self, y):
+        return self.bend * self.height * ((y - self.height / 2.0) / self.height) ** 2
 
     def project(self, E, N, h):
         pts = np.stack(np.broadcast_arrays(E, N, h), axis=-1).astype(np.float64)
         xy = pts @ self.P.T + self.t
-        return xy[..., 0], xy[..., 1]
+        return xy[..., 0] + self._bend(xy[..., 1]), xy[..., 1]
 
     def ray(self, x, y):
         """Ground point (E, N) at h = 0 and its change per metre of altitude, for pixel (x, y)."""
         M = self.P[:, :2]
         Minv = np.linalg.inv(M)
-        xy = np.stack([np.asarray(x, np.float64), np.asarray(y, np.float64)], axis=-1)
+        y = np.asarray(y, np.float64)
+        xy = np.stack([np.asarray(x, np.float64) - self._bend(y), y], axis=-1)
         base = (xy - self.t) @ Minv.T
         slope = -(Minv @ self.P[:, 2])
         return base, slope
 
 
 def make_camera(center_en, h_mid, off_nadir_deg, view_azimuth_deg, rotation_deg, gsd,
-                width, height, anisotropy=0.0) -> SynthCamera:
+                width, height, anisotropy=0.0, bend=0.0) -> SynthCamera:
     """A view whose line of sight points to a satellite at ``view_azimuth`` (clockwise from north)
     and ``off_nadir`` degrees from the vertical; points at ``h_mid`` over ``center_en`` land at the
     image centre. Image axes are east / south rotated by ``rotation``."""
@@ -45,11 +52,11 @@ def make_camera(center_en, h_mid, off_nadir_deg, view_azimuth_deg, rotation_deg,
     c = np.asarray(center_en, np.float64) - h_mid * lean
     P = np.concatenate([D, (-D @ lean)[:, None]], axis=1)
     t = np.array([width / 2.0, height / 2.0]) - D @ c
-    return SynthCamera(P=P, t=t, width=width, height=height)
+    return SynthCamera(P=P, t=t, width=width, height=height, bend=bend)
 
 
 # RPC00B term order: 1 L P H LP LH PH L2 P2 H2 PLH L3 LP2 LH2 L2P P3 PH2 L2H P2H H3
-_TERMS_FITTED = (0, 1, 2, 3, 4, 5, 6, 7, 8)  # constant, linear, and the quadratic horizontal terms
+_TERMS_FITTED = tuple(range(10))  # constant, linear and quadratic terms
 
 
 def _rpc00b_terms(L, P, H) -> np.ndarray:
@@ -59,9 +66,9 @@ def _rpc00b_terms(L, P, H) -> np.ndarray:
 
 
 def camera_to_rpc(cam: SynthCamera, crs: CRS, h_range: tuple[float, float], n: int = 15):
-    """Fit an RPC (denominators 1, terms up to the horizontal quadratics) to the camera over its
-    footprint; with the UTM-to-geographic curvature absorbed by the quadratic terms the RPC is exact
-    to far below 1e-3 px. Returns (rpc dict, max fit error in px)."""
+    """Fit an RPC (denominators 1, terms up to the quadratics) to the camera over its footprint;
+    the quadratic terms absorb the UTM-to-geographic curvature and the optional bend, so the RPC is
+    exact to far below 1e-3 px. Returns (rpc dict, max fit error in px)."""
     xs = np.linspace(0, cam.width, n)
     ys = np.linspace(0, cam.height, n)
     hs = np.linspace(*h_range, 7)
