@@ -7,6 +7,8 @@ Files, for an AOI ``NAME`` in ``truth_dir``:
   pixels, metres per pixel); absent for IARPA, where the GeoTIFF bounds give the same 4-vector;
 * ``NAME_CLS_v2.tif`` (wins) or ``NAME_CLS.tif`` -- class raster, ASPRS codes: 9 water, 5 high
   vegetation; optional (no water / forest mask without it);
+* ``NAME_WATER.png`` -- optional, only used with ``NAME_CLS.tif`` (not ``_v2``), as EOGS: its
+  first channel ``== 0`` is the water mask instead of ``CLS == 9``;
 * in an optional masks folder: ``tree_masks/NAME.png`` (1 = keep, 0 = tree) and
   ``vis_masks/NAME.tif`` (1 = exclude).
 """
@@ -119,6 +121,14 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
             files["cls"] = str(p_cls)
             break
     water = (cls == WATER_CLASS) if cls is not None else np.zeros(dsm.shape, bool)
+    p_water = truth_dir / f"{aoi}_WATER.png"
+    if files.get("cls", "").endswith(f"{aoi}_CLS.tif") and p_water.exists():
+        # EOGS eval_dsm.py: a WATER.png next to CLS.tif (not CLS_v2) replaces its water mask
+        wpng = _read_png(p_water)
+        if wpng.shape != dsm.shape:
+            raise TruthError(f"{p_water}: shape {wpng.shape} differs from the DSM's {dsm.shape}")
+        water = wpng == 0
+        files["water_png"] = str(p_water)
     forest = (cls == FOREST_CLASS) if cls is not None else np.zeros(dsm.shape, bool)
     forest_source = "cls" if cls is not None else "none"
 
@@ -148,6 +158,31 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
                  forest_source=forest_source)
 
 
+def truth_from_arrays(dsm, transform, crs, cls=None, tree_keep=None, visibility=None,
+                      aoi: str = "synthetic") -> Truth:
+    """A :class:`Truth` built in memory (tests, synthetic AOIs), with the masks as in
+    :func:`read_truth`: water = ``cls == 9``; forest = ``tree_keep <= 0.5`` when given, else
+    ``cls == 5``; ``visibility`` True = exclude. No file is read; nothing is checked here
+    (:func:`metrics.evaluate.evaluate` checks shapes and NaN)."""
+    from rasterio.transform import Affine
+
+    dsm = np.asarray(dsm, dtype=np.float32)
+    t = transform if isinstance(transform, Affine) else Affine(*transform[:6])
+    cls_a = None if cls is None else np.asarray(cls, dtype=np.float64)
+    water = (cls_a == WATER_CLASS) if cls_a is not None else np.zeros(dsm.shape, bool)
+    if tree_keep is not None:
+        forest, source = np.asarray(tree_keep) <= 0.5, "tree_mask"
+    elif cls_a is not None:
+        forest, source = cls_a == FOREST_CLASS, "cls"
+    else:
+        forest, source = np.zeros(dsm.shape, bool), "none"
+    vis = None if visibility is None else np.asarray(visibility, dtype=bool)
+    h, w = dsm.shape
+    grid4 = (float(t.c), float(t.f + t.e * h), min(h, w), float(t.a))
+    return Truth(aoi=aoi, dsm=dsm, transform=t, crs=crs, water=water, forest=forest,
+                 visibility=vis, cls=cls_a, grid4=grid4, files={}, forest_source=source)
+
+
 def file_digest(path, chunk: int = 1 << 20) -> str:
     """sha256 of a file (for run records)."""
     import hashlib
@@ -162,5 +197,5 @@ def file_digest(path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-__all__ = ["Truth", "TruthError", "read_truth", "dsm_path", "file_digest", "WATER_CLASS",
-           "FOREST_CLASS"]
+__all__ = ["Truth", "TruthError", "read_truth", "truth_from_arrays", "dsm_path", "file_digest",
+           "WATER_CLASS", "FOREST_CLASS"]

@@ -1,0 +1,241 @@
+"""Scoring a predicted DSM against an AOI's ground truth (eogs-spec.md 6.2, paper 4.2).
+
+:func:`evaluate` puts the prediction on the truth grid, masks, registers and clips it following
+a :mod:`metrics.protocols` recipe, and computes the metrics over the evaluated cells.
+:func:`evaluate_common` scores several DSMs of one AOI over the intersection of their evaluated
+cells (the paper's "strict common mask").
+
+Cells: *evaluable* = truth cells not excluded by the water mask (always), the forest mask
+(``use_forest_mask``), the visibility mask (``use_vis_mask``) and ``extra_mask`` (True =
+exclude). ``completeness`` = share of evaluable cells where the cropped prediction is finite
+(before registration); ``n_holes`` = evaluable cells where it is not. The metrics use the cells
+where the registered prediction is finite (and, for ``mask_stage="truth_grid"``, evaluable).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from os import PathLike
+
+import numpy as np
+
+from metrics.errors import EvaluationError
+from metrics.grid import to_truth_grid
+from metrics.protocols import Protocol, get_protocol
+from metrics.raster_io import Raster, read_raster
+from metrics.registration import register
+from metrics.scores import DEFAULT_PAG, check_thresholds, error_metrics
+from metrics.truth import Truth
+
+LOW_COMPLETENESS = 0.5
+
+
+@dataclass
+class Evaluation:
+    """One DSM's evaluation on the truth grid. Arrays have the truth's shape."""
+
+    metrics: dict[str, float]
+    registered: np.ndarray  # float32, registered + clipped prediction, NaN = hole / masked
+    error: np.ndarray  # float32, registered - truth, NaN outside the evaluated cells
+    valid: np.ndarray  # bool, the cells that entered the metrics
+    shift: dict  # dx, dy (px), dz (m), ncc
+    protocol: dict  # {"id", "version"}
+    warnings: list[str] = field(default_factory=list)
+    aoi: str = ""
+    masks: dict = field(default_factory=dict)  # which masks were applied, and cell counts
+
+    def to_dict(self) -> dict:
+        """JSON-able summary (no arrays)."""
+        return {"aoi": self.aoi, "protocol": dict(self.protocol),
+                "metrics": {k: _plain(v) for k, v in self.metrics.items()},
+                "shift": {k: _plain(v) for k, v in self.shift.items()},
+                "masks": {k: _plain(v) for k, v in self.masks.items()},
+                "warnings": list(self.warnings), "shape": list(self.valid.shape)}
+
+
+def _plain(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _check_truth(truth: Truth) -> np.ndarray:
+    dsm = np.asarray(truth.dsm)
+    name = f"truth {truth.aoi!r}"
+    if dsm.ndim != 2 or dsm.size == 0:
+        raise EvaluationError(f"{name}: expected a non-empty 2-D DSM, got shape {dsm.shape}")
+    n_bad = int(np.count_nonzero(~np.isfinite(dsm)))
+    if n_bad:
+        raise EvaluationError(f"{name}: ground truth has {n_bad} NaN/inf cells of {dsm.size}")
+    for mname in ("water", "forest", "visibility"):
+        m = getattr(truth, mname)
+        if m is not None and np.shape(m) != dsm.shape:
+            raise EvaluationError(f"{name}: {mname} mask shape {np.shape(m)} differs from the "
+                                  f"DSM's {dsm.shape}")
+    return dsm.astype(np.float32, copy=False)
+
+
+def _excluded(truth: Truth, use_forest_mask: bool, use_vis_mask: bool, extra_mask,
+              warnings: list[str]) -> tuple[np.ndarray, dict]:
+    shape = truth.dsm.shape
+    excl = np.asarray(truth.water, dtype=bool).copy()
+    info = {"water": int(excl.sum()), "forest": None, "visibility": None, "extra": None,
+            "forest_source": truth.forest_source}
+    if use_forest_mask:
+        if truth.forest_source == "none":
+            warnings.append(f"truth {truth.aoi!r}: no class raster or tree mask, so no forest "
+                            "mask was applied")
+        forest = np.asarray(truth.forest, dtype=bool)
+        info["forest"] = int(forest.sum())
+        excl |= forest
+    if use_vis_mask:
+        if truth.visibility is None:
+            warnings.append(f"truth {truth.aoi!r}: visibility mask requested but not available")
+        else:
+            vis = np.asarray(truth.visibility, dtype=bool)
+            info["visibility"] = int(vis.sum())
+            excl |= vis
+    if extra_mask is not None:
+        extra = np.asarray(extra_mask)
+        if extra.shape != shape:
+            raise EvaluationError(f"extra_mask shape {extra.shape} differs from the truth's "
+                                  f"{shape}")
+        if extra.dtype != bool:
+            raise EvaluationError(f"extra_mask must be boolean (True = exclude), got "
+                                  f"{extra.dtype}")
+        info["extra"] = int(extra.sum())
+        excl |= extra
+    return excl, info
+
+
+def _as_raster(pred) -> Raster:
+    if isinstance(pred, Raster):
+        return pred
+    if isinstance(pred, (str, PathLike)):
+        return read_raster(pred)
+    raise EvaluationError(f"prediction must be a metrics.raster_io.Raster or a GeoTIFF path, "
+                          f"got {type(pred).__name__}")
+
+
+def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
+             use_forest_mask: bool = True, use_vis_mask: bool = False,
+             pag_thresholds=DEFAULT_PAG, extra_mask: np.ndarray | None = None) -> Evaluation:
+    """Evaluate ``pred`` (Raster or GeoTIFF path) against ``truth`` under ``protocol``.
+
+    Raises :class:`~metrics.errors.EvaluationError` (a ValueError) on unusable input: no or a
+    different CRS, no overlap with the truth grid, truth with NaN, masks of another shape, no
+    finite prediction over the evaluable cells, no evaluated cell.
+    """
+    proto = get_protocol(protocol)
+    taus = check_thresholds(pag_thresholds)
+    gt = _check_truth(truth)
+    raster = _as_raster(pred)
+    name = raster.path or "prediction"
+    warnings: list[str] = []
+    crop, w = to_truth_grid(raster, truth.transform, gt.shape, truth.crs, name)
+    warnings += w
+    if gt.shape[0] != gt.shape[1]:
+        warnings.append(f"truth grid {gt.shape[0]}x{gt.shape[1]} is not square: the full "
+                        "georeferenced grid is used (EOGS's eval_dsm.py assumes a square tile)")
+
+    excl, mask_info = _excluded(truth, use_forest_mask, use_vis_mask, extra_mask, warnings)
+    evaluable = ~excl
+    n_evaluable = int(evaluable.sum())
+    if n_evaluable == 0:
+        raise EvaluationError(f"truth {truth.aoi!r}: every cell is masked out")
+    covered = evaluable & np.isfinite(crop)
+    n_covered = int(covered.sum())
+    if n_covered == 0:
+        raise EvaluationError(f"{name}: no finite prediction on the {n_evaluable} evaluable "
+                              "truth cells (all-NaN or fully masked prediction)")
+    completeness = n_covered / n_evaluable
+    if completeness < LOW_COMPLETENESS:
+        warnings.append(f"{name}: prediction covers only {n_covered} of {n_evaluable} "
+                        f"evaluable cells ({100 * completeness:.1f} %)")
+
+    if proto.mask_stage == "prediction":  # EOGS: masks set the prediction to NaN
+        ref, mov = gt, np.where(excl, np.nan, crop)
+    elif proto.mask_stage == "truth_grid":
+        ref, mov = np.where(excl, np.nan, gt.astype(np.float64)), crop
+    else:
+        raise EvaluationError(f"protocol {proto.id!r}: unknown mask_stage {proto.mask_stage!r}")
+    reg = register(ref, mov, radius=proto.search_radius, min_side=proto.min_side,
+                   downsample=proto.downsample, subpixel=proto.subpixel,
+                   vertical=proto.vertical)
+    warnings += reg.warnings
+
+    # EOGS stores the registered DSM in the prediction's float32 and clips it in float32
+    registered = reg.apply(mov).astype(np.float32)
+    lo = np.float32(gt.min()) - np.float32(proto.clip_margin)
+    hi = np.float32(gt.max()) + np.float32(proto.clip_margin)
+    n_clipped = int(np.count_nonzero((registered < lo) | (registered > hi)))
+    registered = np.clip(registered, lo, hi)
+    error = registered - gt
+    valid = np.isfinite(error)
+    if proto.mask_stage == "truth_grid":
+        valid &= evaluable
+    n_eval = int(valid.sum())
+    if n_eval == 0:
+        raise EvaluationError(f"{name}: no cell is valid in both the registered prediction and "
+                              "the truth")
+    error = np.where(valid, error, np.float32(np.nan)).astype(np.float32)
+
+    metrics = error_metrics(error[valid], taus, what=name)
+    metrics.update(completeness=float(completeness), n_holes=int(n_evaluable - n_covered),
+                   n_evaluable=n_evaluable, n_cells=int(gt.size), n_clipped=n_clipped)
+    shift = {"dx": reg.dx, "dy": reg.dy, "dz": reg.dz, "ncc": reg.ncc}
+    mask_info.update(use_forest_mask=bool(use_forest_mask), use_vis_mask=bool(use_vis_mask),
+                     stage=proto.mask_stage, common=None)
+    return Evaluation(metrics=metrics, registered=registered, error=error, valid=valid,
+                      shift=shift, protocol=proto.as_dict(), warnings=warnings, aoi=truth.aoi,
+                      masks=mask_info)
+
+
+def restrict(ev: Evaluation, cells: np.ndarray, pag_thresholds=DEFAULT_PAG,
+             label: str = "restricted") -> Evaluation:
+    """``ev`` re-scored over ``ev.valid & cells``; coverage counts (completeness, holes) kept."""
+    cells = np.asarray(cells, dtype=bool)
+    if cells.shape != ev.valid.shape:
+        raise EvaluationError(f"{label}: mask shape {cells.shape} differs from {ev.valid.shape}")
+    valid = ev.valid & cells
+    if not valid.any():
+        raise EvaluationError(f"{label}: no evaluated cell left")
+    error = np.where(valid, ev.error, np.float32(np.nan)).astype(np.float32)
+    metrics = dict(ev.metrics)
+    metrics.update(error_metrics(error[valid], pag_thresholds, what=label))
+    return dataclasses.replace(ev, metrics=metrics, error=error, valid=valid,
+                               warnings=list(ev.warnings), masks=dict(ev.masks))
+
+
+def evaluate_common(preds: dict, truth: Truth, protocol: str | Protocol = "eogs",
+                    **kw) -> dict[str, Evaluation]:
+    """Evaluate every DSM in ``preds`` (name -> Raster or path) over the strict common mask.
+
+    Each DSM is evaluated alone (same keywords as :func:`evaluate`); then all are re-scored over
+    the intersection of their evaluated cells (paper section 5, "strict common-mask protocol").
+    """
+    if not preds:
+        raise EvaluationError("evaluate_common: no prediction given")
+    evals = {k: evaluate(p, truth, protocol, **kw) for k, p in preds.items()}
+    common = np.logical_and.reduce([e.valid for e in evals.values()])
+    n_common = int(common.sum())
+    if n_common == 0:
+        raise EvaluationError(f"evaluate_common: the {len(evals)} DSMs share no evaluated cell")
+    taus = kw.get("pag_thresholds", DEFAULT_PAG)
+    names = sorted(evals)
+    out = {}
+    for k, ev in evals.items():
+        r = restrict(ev, common, taus, label=f"common mask ({k})")
+        r.masks["common"] = names
+        r.metrics["n_own"] = int(ev.valid.sum())
+        r.warnings.append(f"strict common mask: {n_common} cells shared by {len(evals)} DSMs "
+                          f"({int(ev.valid.sum())} evaluated alone)")
+        out[k] = r
+    return out
+
+
+__all__ = ["Evaluation", "evaluate", "evaluate_common", "restrict", "EvaluationError"]

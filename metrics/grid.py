@@ -1,0 +1,96 @@
+"""Putting a prediction raster onto the truth grid (eogs-spec.md 6.2.2).
+
+EOGS maps the truth's upper-left and lower-right corners through the inverse of the
+prediction's transform and reads that pixel window. When the offsets are integers and the
+resolutions equal (JAX, and any DSM exported on a grid aligned with the truth) the window is
+read directly; otherwise each truth cell takes the prediction pixel containing its centre
+(nearest neighbour, what GDAL does for a fractional window) and a warning says so. Truth cells
+outside the prediction become NaN (holes) and a warning gives their count.
+"""
+from __future__ import annotations
+
+import numpy as np
+from rasterio.crs import CRS
+from rasterio.transform import Affine
+
+from metrics.errors import EvaluationError
+from metrics.raster_io import Raster
+
+_OFFSET_TOL = 1e-4  # px
+_SCALE_TOL = 1e-9
+
+
+def _as_crs(crs, what: str):
+    try:
+        return CRS.from_user_input(crs)
+    except Exception as exc:  # rasterio raises CRSError, pyproj other types
+        raise EvaluationError(f"{what}: unreadable CRS {crs!r} ({exc})") from None
+
+
+def check_crs(pred_crs, truth_crs, name: str) -> None:
+    """Raise unless the prediction has a CRS equal to the truth's."""
+    if pred_crs is None or (isinstance(pred_crs, str) and not pred_crs.strip()):
+        raise EvaluationError(f"{name}: prediction has no CRS (truth is {truth_crs})")
+    if truth_crs is None:
+        raise EvaluationError(f"{name}: the truth has no CRS")
+    p, t = _as_crs(pred_crs, name), _as_crs(truth_crs, "truth")
+    if p != t:
+        raise EvaluationError(f"{name}: prediction CRS {p.to_string()} differs from the truth's "
+                              f"{t.to_string()} (reproject it first)")
+
+
+def to_truth_grid(pred: Raster, transform: Affine, shape: tuple[int, int], crs,
+                  name: str = "prediction") -> tuple[np.ndarray, list[str]]:
+    """``pred`` sampled on the truth grid ``(transform, shape)``: (float64 array, warnings)."""
+    check_crs(pred.crs, crs, name)
+    data = np.asarray(pred.data)
+    if data.ndim != 2:
+        raise EvaluationError(f"{name}: expected a 2-D DSM, got shape {data.shape}")
+    data = data.astype(np.float64)
+    warnings: list[str] = []
+    n_inf = int(np.count_nonzero(np.isinf(data)))
+    if n_inf:
+        warnings.append(f"{name}: {n_inf} infinite cells treated as holes")
+        data[np.isinf(data)] = np.nan
+    ph, pw = data.shape
+    h, w = shape
+    t_pred = pred.transform if isinstance(pred.transform, Affine) else Affine(*pred.transform[:6])
+    # truth pixel coordinates -> prediction pixel coordinates
+    m = ~t_pred @ transform
+    unit = (abs(m.a - 1) < _SCALE_TOL and abs(m.e - 1) < _SCALE_TOL and abs(m.b) < _SCALE_TOL
+            and abs(m.d) < _SCALE_TOL)
+    integer = (unit and abs(m.c - round(m.c)) < _OFFSET_TOL
+               and abs(m.f - round(m.f)) < _OFFSET_TOL)
+    if integer:
+        col_off, row_off = int(round(m.c)), int(round(m.f))
+        rows = np.arange(h) + row_off
+        cols = np.arange(w) + col_off
+        inside_r = (rows >= 0) & (rows < ph)
+        inside_c = (cols >= 0) & (cols < pw)
+        out = np.full((h, w), np.nan)
+        if inside_r.any() and inside_c.any():
+            out[np.ix_(inside_r, inside_c)] = data[np.ix_(rows[inside_r], cols[inside_c])]
+        inside = inside_r[:, None] & inside_c[None, :]
+    else:
+        jj, ii = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+        x = m.a * ii + m.b * jj + m.c
+        y = m.d * ii + m.e * jj + m.f
+        cols, rows = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+        inside = (rows >= 0) & (rows < ph) & (cols >= 0) & (cols < pw)
+        out = np.full((h, w), np.nan)
+        out[inside] = data[rows[inside], cols[inside]]
+        res_p = (abs(t_pred.a), abs(t_pred.e))
+        res_t = (abs(transform.a), abs(transform.e))
+        warnings.append(f"{name}: grid not aligned with the truth grid by an integer offset "
+                        f"(offset {m.c:.4f}, {m.f:.4f} px; resolution {res_p} vs truth {res_t}): "
+                        "resampled by nearest neighbour")
+    n_out = int(inside.size - np.count_nonzero(inside))
+    if n_out == inside.size:
+        raise EvaluationError(f"{name}: prediction does not overlap the truth grid")
+    if n_out:
+        warnings.append(f"{name}: {n_out} of {inside.size} truth cells lie outside the "
+                        "prediction (counted as holes)")
+    return out, warnings
+
+
+__all__ = ["to_truth_grid", "check_crs"]

@@ -1,0 +1,114 @@
+"""Confidence bins, error quartiles, risk localisation and ROI metrics on hand-made arrays."""
+import numpy as np
+import pytest
+from rasterio.transform import Affine
+from rasterio.windows import Window
+
+from metrics import EvaluationError
+from metrics.analyses import confidence_bins, error_quartiles, risk_localisation, roi_metrics
+
+
+def test_confidence_bins_edges_and_values():
+    c = np.array([0.0, 0.19, 0.2, 0.39, 0.4, 0.79, 0.8, 1.0, np.nan, 0.5])
+    em = np.array([1.0, -3.0, 2.0, 2.0, -5.0, 0.5, 1.0, -2.0, 9.0, 9.0])
+    ed = np.array([2.0, 2.0, -1.0, 3.0, 4.0, 1.5, 0.0, 1.0, 9.0, 9.0])
+    valid = np.ones(10, bool)
+    valid[9] = False  # excluded by valid; index 8 excluded by NaN confidence
+    df = confidence_bins(c, em, ed, valid)
+    assert df["confidence"].tolist() == ["0.0-0.2", "0.2-0.4", "0.4-0.6", "0.6-0.8", "0.8-1.0"]
+    # [0, .2): 0.0, 0.19 | [.2, .4): 0.2, 0.39 | [.4, .6): 0.4 | [.6, .8): 0.79 | [.8, 1]: 0.8, 1.0
+    assert df["n"].tolist() == [2, 2, 1, 1, 2]
+    assert df["coverage_pct"].tolist() == [25.0, 25.0, 12.5, 12.5, 25.0]
+    assert df["method_mae"].tolist() == [2.0, 2.0, 5.0, 0.5, 1.5]
+    assert df["dominant_mae"].tolist() == [2.0, 2.0, 4.0, 1.5, 0.5]
+
+
+def test_confidence_bins_empty_bin_and_range_check():
+    c = np.array([[0.1, 0.9]])
+    e = np.array([[1.0, 2.0]])
+    df = confidence_bins(c, e, e, np.ones((1, 2), bool))
+    assert df["n"].tolist() == [1, 0, 0, 0, 1] and np.isnan(df["method_mae"][1])
+    with pytest.raises(EvaluationError, match="outside"):
+        confidence_bins(np.array([1.2, 0.5]), np.ones(2), np.ones(2), np.ones(2, bool))
+    with pytest.raises(EvaluationError, match="shape"):
+        confidence_bins(np.ones(3), np.ones(2), np.ones(2), np.ones(2, bool))
+
+
+def test_error_quartiles_ranked_by_baseline_abs_error():
+    rng = np.random.default_rng(0)
+    base = np.array([1.0, -2.0, 3.0, -4.0, 5.0, -6.0, 7.0, -8.0])
+    cand = base / 2
+    perm = rng.permutation(8)
+    df = error_quartiles(base[perm], cand[perm], np.ones(8, bool))
+    assert df["quartile"].tolist() == ["Q1", "Q2", "Q3", "Q4"]
+    assert df["n"].tolist() == [2, 2, 2, 2]
+    assert df["baseline_mae"].tolist() == [1.5, 3.5, 5.5, 7.5]
+    assert df["candidate_mae"].tolist() == [0.75, 1.75, 2.75, 3.75]
+    assert df["delta_mae"].tolist() == [0.75, 1.75, 2.75, 3.75]
+    assert df["abs_error_lo"].tolist() == [1.0, 3.0, 5.0, 7.0]
+    assert df["abs_error_hi"].tolist() == [2.0, 4.0, 6.0, 8.0]
+
+
+def test_error_quartiles_uneven_count_ties_and_masks():
+    base = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0, 4.0, 5.0, 6.0, np.nan])
+    cand = np.arange(11.0)
+    valid = np.ones(11, bool)
+    df = error_quartiles(base, cand, valid)
+    assert df["n"].tolist() == [3, 3, 2, 2]  # 10 finite cells; first groups get the extra
+    # ties keep raster order: Q1 = cells 0, 1, 2; Q2 = 3, 4, 5
+    assert df["candidate_mae"].tolist() == [1.0, 4.0, 6.5, 8.5]
+    with pytest.raises(EvaluationError, match="at least 4"):
+        error_quartiles(base[:3], cand[:3], valid[:3])
+
+
+def test_risk_localisation_top_fractions_and_ratio():
+    n = 10
+    risk = np.arange(n, dtype=float)[::-1].copy()  # cell 0 is the riskiest
+    base = np.full(n, 2.0)
+    cand = np.full(n, 1.5)
+    cand[0] = 0.0  # top-10 % cell improves by 2.0, the rest by 0.5
+    cand[1] = 3.0  # cell 1 gets worse by 1.0
+    df = risk_localisation(risk, base, cand, np.ones(n, bool))
+    assert df["region"].tolist() == ["top 10%", "rest 90%", "top 20%", "rest 80%"]
+    assert df["n"].tolist() == [1, 9, 2, 8]
+    top10, rest90, top20, rest80 = (df.iloc[i] for i in range(4))
+    assert top10["mae_reduction"] == 2.0
+    assert rest90["mae_reduction"] == pytest.approx((-1.0 + 8 * 0.5) / 9)
+    assert top10["reduction_ratio"] == pytest.approx(2.0 / ((-1.0 + 8 * 0.5) / 9))
+    assert np.isnan(rest90["reduction_ratio"])
+    assert top20["mae_reduction"] == pytest.approx(0.5) and rest80["mae_reduction"] == 0.5
+    # PAG_2.5: baseline |e| = 2 everywhere -> 100 %; candidate cell 1 at 3.0 fails
+    assert top20["baseline_pag"] == 100.0 and top20["candidate_pag"] == 50.0
+    assert top20["pag_gain"] == -50.0 and rest80["pag_gain"] == 0.0
+    with pytest.raises(EvaluationError, match="fraction"):
+        risk_localisation(risk, base, cand, np.ones(n, bool), fractions=(1.5,))
+
+
+def test_roi_window_and_utm_box_select_the_same_cells():
+    err = np.arange(36, dtype=float).reshape(6, 6) - 10
+    valid = np.ones((6, 6), bool)
+    valid[2, 2] = False
+    t = Affine(0.5, 0, 1000.0, 0, -0.5, 2000.0)
+    a = roi_metrics(err, valid, window=(1, 2, 3, 2))  # cols 1-3, rows 2-3
+    cells = np.array([err[3, 1], err[2, 1], err[2, 3], err[3, 2], err[3, 3]])
+    assert a["n_eval"] == 5 and a["n_roi"] == 6 and a["roi"] == [2, 4, 1, 4]
+    assert a["mae"] == pytest.approx(np.mean(np.abs(cells)))
+    # the same cells by their centres: x in [1000.5, 1002], y in [1998, 1999]
+    b = roi_metrics(err, valid, utm_box=(1000.6, 1998.1, 1001.9, 1998.9), transform=t)
+    assert b["mae"] == a["mae"] and b["n_eval"] == 5
+    c = roi_metrics(err, valid, window=Window(1, 2, 3, 2))
+    assert c["mae"] == a["mae"]
+
+
+def test_roi_bad_input():
+    err, valid = np.zeros((4, 4)), np.ones((4, 4), bool)
+    with pytest.raises(EvaluationError, match="exactly one"):
+        roi_metrics(err, valid)
+    with pytest.raises(EvaluationError, match="not inside"):
+        roi_metrics(err, valid, window=(2, 2, 5, 1))
+    with pytest.raises(EvaluationError, match="transform"):
+        roi_metrics(err, valid, utm_box=(0, 0, 1, 1))
+    with pytest.raises(EvaluationError, match="no cell centre"):
+        roi_metrics(err, valid, utm_box=(0, 0, 1, 1), transform=Affine(1, 0, 100, 0, -1, 100))
+    with pytest.raises(EvaluationError, match="no valid cell"):
+        roi_metrics(err, np.zeros((4, 4), bool), window=(0, 0, 2, 2))
