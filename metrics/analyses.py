@@ -62,11 +62,14 @@ def confidence_bins(c_dom, method_error, dominant_error, valid,
                               f"{edges[-1]:g}]")
     k = np.searchsorted(edges, c, side="right") - 1
     k = np.minimum(k, edges.size - 2)  # c == last edge joins the last bin
+    tenths = np.allclose(edges * 10, np.round(edges * 10), rtol=0, atol=1e-9)
+    fmt = "{:.1f}" if tenths else "{:g}"
     rows = []
     for b in range(edges.size - 1):
         sel = k == b
         n = int(sel.sum())
-        rows.append({"confidence": f"{edges[b]:.1f}-{edges[b + 1]:.1f}", "lo": edges[b],
+        label = f"{fmt.format(edges[b])}-{fmt.format(edges[b + 1])}"
+        rows.append({"confidence": label, "lo": edges[b],
                      "hi": edges[b + 1], "n": n, "coverage_pct": 100.0 * n / c.size,
                      "method_mae": _mae(em[sel]), "dominant_mae": _mae(ed[sel])})
     return pd.DataFrame(rows)

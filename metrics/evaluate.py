@@ -35,10 +35,12 @@ class Evaluation:
     """One DSM's evaluation on the truth grid. Arrays have the truth's shape."""
 
     metrics: dict[str, float]
-    registered: np.ndarray  # float32, registered + clipped prediction, NaN = hole / masked
+    registered: np.ndarray  # float32, registered + clipped prediction, NaN = hole (and, with
+    #                         mask_stage "prediction", the masked cells, moved by the shift)
     error: np.ndarray  # float32, registered - truth, NaN outside the evaluated cells
     valid: np.ndarray  # bool, the cells that entered the metrics
-    shift: dict  # dx, dy (px), dz (m), ncc
+    shift: dict  # dx, dy (px; int for integer protocols), dz (m), ncc (None = undefined);
+    #              registered(j, i) = pred(j + dy, i + dx) + dz
     protocol: dict  # {"id", "version"}
     warnings: list[str] = field(default_factory=list)
     aoi: str = ""
@@ -172,7 +174,7 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
     registered = reg.apply(mov).astype(np.float32)
     lo = np.float32(gt.min()) - np.float32(proto.clip_margin)
     hi = np.float32(gt.max()) + np.float32(proto.clip_margin)
-    n_clipped = int(np.count_nonzero((registered < lo) | (registered > hi)))
+    clipped = (registered < lo) | (registered > hi)
     registered = np.clip(registered, lo, hi)
     error = registered - gt
     valid = np.isfinite(error)
@@ -186,8 +188,13 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
 
     metrics = error_metrics(error[valid], taus, what=name)
     metrics.update(completeness=float(completeness), n_holes=int(n_evaluable - n_covered),
-                   n_evaluable=n_evaluable, n_cells=int(gt.size), n_clipped=n_clipped)
-    shift = {"dx": reg.dx, "dy": reg.dy, "dz": reg.dz, "ncc": reg.ncc}
+                   n_evaluable=n_evaluable, n_cells=int(gt.size),
+                   n_clipped=int(np.count_nonzero(clipped & valid)))
+    if proto.subpixel:
+        shift = {"dx": float(reg.dx), "dy": float(reg.dy)}
+    else:
+        shift = {"dx": int(reg.dx), "dy": int(reg.dy)}
+    shift.update(dz=float(reg.dz), ncc=reg.ncc)
     mask_info.update(use_forest_mask=bool(use_forest_mask), use_vis_mask=bool(use_vis_mask),
                      stage=proto.mask_stage, common=None)
     return Evaluation(metrics=metrics, registered=registered, error=error, valid=valid,

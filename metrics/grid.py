@@ -27,36 +27,68 @@ def _as_crs(crs, what: str):
         raise EvaluationError(f"{what}: unreadable CRS {crs!r} ({exc})") from None
 
 
-def check_crs(pred_crs, truth_crs, name: str) -> None:
-    """Raise unless the prediction has a CRS equal to the truth's."""
+def _apply(t: Affine, col: float, row: float) -> tuple[float, float]:
+    return t.a * col + t.b * row + t.c, t.d * col + t.e * row + t.f
+
+
+def _compose(outer: Affine, inner: Affine) -> Affine:
+    """``outer(inner(.))`` (written out: affine's ``*``/``@`` spelling changed across versions)."""
+    return Affine(outer.a * inner.a + outer.b * inner.d, outer.a * inner.b + outer.b * inner.e,
+                  outer.a * inner.c + outer.b * inner.f + outer.c,
+                  outer.d * inner.a + outer.e * inner.d, outer.d * inner.b + outer.e * inner.e,
+                  outer.d * inner.c + outer.e * inner.f + outer.f)
+
+
+def check_crs(pred_crs, truth_crs, name: str, points=None) -> list[str]:
+    """Raise unless the prediction's CRS is the truth's; returns warnings.
+
+    Two CRS definitions that differ in text but map ``points`` (truth-grid coordinates,
+    ``(xs, ys)``) onto themselves within 1 mm (e.g. a UTM zone given with ``+ellps=WGS84``
+    only, as some writers do) are accepted with a warning.
+    """
     if pred_crs is None or (isinstance(pred_crs, str) and not pred_crs.strip()):
         raise EvaluationError(f"{name}: prediction has no CRS (truth is {truth_crs})")
     if truth_crs is None:
         raise EvaluationError(f"{name}: the truth has no CRS")
     p, t = _as_crs(pred_crs, name), _as_crs(truth_crs, "truth")
-    if p != t:
-        raise EvaluationError(f"{name}: prediction CRS {p.to_string()} differs from the truth's "
-                              f"{t.to_string()} (reproject it first)")
+    if p == t:
+        return []
+    msg = (f"{name}: prediction CRS {p.to_string()} differs from the truth's {t.to_string()} "
+           "(reproject it first)")
+    if points is None:
+        raise EvaluationError(msg)
+    from rasterio.warp import transform as warp
+
+    xs, ys = (np.asarray(c, dtype=np.float64) for c in points)
+    try:
+        tx, ty = warp(t, p, xs.tolist(), ys.tolist())
+    except Exception:  # CRSs with no transformation between them
+        raise EvaluationError(msg) from None
+    dev = float(np.max(np.hypot(np.asarray(tx) - xs, np.asarray(ty) - ys)))
+    if not np.isfinite(dev) or dev > 1e-3:
+        raise EvaluationError(msg)
+    return [f"{name}: CRS {p.to_string()} is written differently from the truth's "
+            f"{t.to_string()} but maps the truth grid onto itself (max {dev:.1e} m)"]
 
 
 def to_truth_grid(pred: Raster, transform: Affine, shape: tuple[int, int], crs,
                   name: str = "prediction") -> tuple[np.ndarray, list[str]]:
     """``pred`` sampled on the truth grid ``(transform, shape)``: (float64 array, warnings)."""
-    check_crs(pred.crs, crs, name)
+    h, w = shape
+    corners = [_apply(transform, c, r) for c, r in ((0, 0), (w, 0), (0, h), (w, h))]
+    warnings = check_crs(pred.crs, crs, name, points=tuple(zip(*corners)))
     data = np.asarray(pred.data)
     if data.ndim != 2:
         raise EvaluationError(f"{name}: expected a 2-D DSM, got shape {data.shape}")
     data = data.astype(np.float64)
-    warnings: list[str] = []
     n_inf = int(np.count_nonzero(np.isinf(data)))
     if n_inf:
         warnings.append(f"{name}: {n_inf} infinite cells treated as holes")
         data[np.isinf(data)] = np.nan
     ph, pw = data.shape
-    h, w = shape
     t_pred = pred.transform if isinstance(pred.transform, Affine) else Affine(*pred.transform[:6])
     # truth pixel coordinates -> prediction pixel coordinates
-    m = ~t_pred @ transform
+    m = _compose(~t_pred, transform)
     unit = (abs(m.a - 1) < _SCALE_TOL and abs(m.e - 1) < _SCALE_TOL and abs(m.b) < _SCALE_TOL
             and abs(m.d) < _SCALE_TOL)
     integer = (unit and abs(m.c - round(m.c)) < _OFFSET_TOL

@@ -213,18 +213,22 @@ def refine_subpixel(gt: np.ndarray, pred: np.ndarray, dx: int, dy: int,
     from scipy.optimize import minimize
 
     fin_gt = np.isfinite(gt)
+    g0 = np.where(fin_gt, gt - gt[fin_gt].mean(), 0.0).ravel()
+    p_mean = pred[np.isfinite(pred)].mean()
 
     def cost(p) -> float:
-        s = shift_bilinear(pred, p[0], p[1])
-        m = fin_gt & np.isfinite(s)
-        if not m.any():
+        sh = shift_bilinear(pred, p[0], p[1]) - p_mean
+        m = (fin_gt & np.isfinite(sh)).ravel()
+        n = np.count_nonzero(m)
+        if n == 0:
             return 2.0
-        a, b = gt[m], s[m]
-        a, b = a - a.mean(), b - b.mean()
-        va, vb = float(np.dot(a, a)), float(np.dot(b, b))
-        if va <= _REL_VAR_TOL * float(np.dot(gt[m], gt[m])) or vb <= 0.0:
+        a, b = np.where(m, g0, 0.0), np.where(m, sh.ravel(), 0.0)
+        ma, mb = a.sum() / n, b.sum() / n
+        msa, msb = np.dot(a, a) / n, np.dot(b, b) / n
+        va, vb = msa - ma * ma, msb - mb * mb
+        if not (va > _REL_VAR_TOL * msa and vb > _REL_VAR_TOL * msb):
             return 2.0
-        return -float(np.dot(a, b)) / np.sqrt(va * vb)
+        return -float((np.dot(a, b) / n - ma * mb) / np.sqrt(va * vb))
 
     c = ncc_at(gt, pred, [(dx - 1, dy), (dx, dy), (dx + 1, dy), (dx, dy - 1), (dx, dy + 1)])
     start = np.array([dx + parabolic_offset(c[0], c[1], c[2]),

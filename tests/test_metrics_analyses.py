@@ -28,6 +28,8 @@ def test_confidence_bins_empty_bin_and_range_check():
     e = np.array([[1.0, 2.0]])
     df = confidence_bins(c, e, e, np.ones((1, 2), bool))
     assert df["n"].tolist() == [1, 0, 0, 0, 1] and np.isnan(df["method_mae"][1])
+    df3 = confidence_bins(c, e, e, np.ones((1, 2), bool), edges=(0, 0.25, 1))
+    assert df3["confidence"].tolist() == ["0-0.25", "0.25-1"] and df3["n"].tolist() == [1, 1]
     with pytest.raises(EvaluationError, match="outside"):
         confidence_bins(np.array([1.2, 0.5]), np.ones(2), np.ones(2), np.ones(2, bool))
     with pytest.raises(EvaluationError, match="shape"):

@@ -112,3 +112,12 @@ def test_truth_water_png_replaces_cls_water_only_next_to_cls_tif(tmp_path):
     write_raster(d / "TINY_001_CLS_v2.tif", cls, T, CRS)  # v2 wins and ignores WATER.png
     t2 = read_truth(d, "TINY_001")
     np.testing.assert_array_equal(t2.water, cls == 9)
+
+
+def test_metrics_imports_neither_methods_nor_bench_nor_torch():
+    code = ("import sys, metrics, metrics.cli, metrics.timing; "
+            "bad = sorted({m.split('.')[0] for m in sys.modules} & {'methods', 'bench', 'torch'}); "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr

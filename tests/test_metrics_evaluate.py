@@ -228,6 +228,14 @@ def test_partial_coverage_warns_with_count():
     assert ev.metrics["completeness"] == 0.5 and ev.metrics["n_holes"] == H * 30
 
 
+def test_equivalent_crs_written_differently_is_accepted_with_a_warning():
+    gt = quarter_gt()
+    ev = evaluate(raster(gt, crs="+proj=utm +zone=17 +ellps=WGS84 +units=m"),
+                  truth_from_arrays(gt, T, CRS))
+    assert ev.metrics["mae"] == 0.0
+    assert any("written differently" in w for w in ev.warnings)
+
+
 def test_prediction_path(tmp_path):
     gt = quarter_gt()
     p = write_raster(tmp_path / "pred.tif", gt + 2.0, T, CRS)
