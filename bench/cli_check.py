@@ -1,0 +1,270 @@
+"""`bench check --thresholds FILE`: compare run records with metric thresholds (CI regression
+checks); exit 1 with a readable list of what falls short.
+
+Thresholds file (TOML; a ``.json`` file with the same structure also works)::
+
+    [select]                       # optional: which records count
+    preset = "tiny"                # method preset
+    data_preset = "tiny"           # synthetic data preset (records of a --data-root: omit)
+    aois = ["SYN_SUBURB"]          # what aois = "all" means below (default: every AOI run)
+
+    [[limit]]                      # per method and AOI: mean over seeds within bounds
+    methods = ["eogs", "hlcgs"]    # or method = "eogs"
+    aois = "all"                   # or a list
+    mae_max = 4.0                  # <metric>_max / <metric>_min; "pag_2.5_min" or pag_2_5_min
+    pag_2_5_min = 30.0
+
+    [[improvement]]                # relative improvement of method over another, per AOI
+    method = "hlcgs"
+    over = "eogs"
+    metric = "mae"                 # lower is better for mae/rmse/median_ae, higher for pag_*
+    min_relative = 0.05            # (over - method) / over >= 0.05 (pag: (method - over) / over)
+    aois = "all"
+
+The records used are those a report would use (:mod:`bench.report.runs`): successful runs, the
+reference variant of each method. A threshold for which no run exists falls short.
+"""
+from __future__ import annotations
+
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+BUILTIN_DIR = Path(__file__).resolve().parent / "thresholds"
+LOWER_BETTER = {"mae", "rmse", "median_ae"}
+KNOWN = {"mae", "rmse", "median_ae", "bias", "completeness", "n_holes"}
+_PAG = re.compile(r"^pag_(\d+(?:[._]\d+)?)$")
+
+
+class ThresholdError(ValueError):
+    """A malformed thresholds file; one line naming the file and the entry."""
+
+
+def metric_name(text: str) -> str | None:
+    """The record's metric key for a name in a thresholds file (``pag_2_5`` -> ``pag_2.5``)."""
+    if text in KNOWN:
+        return text
+    m = _PAG.match(text)
+    if m:
+        return f"pag_{float(m.group(1).replace('_', '.')):g}"
+    return None
+
+
+@dataclass
+class Check:
+    kind: str  # "limit" | "improvement"
+    method: str
+    aoi: str
+    metric: str
+    bound: float
+    op: str  # ">=" or "<="
+    over: str | None = None
+
+    def describe(self) -> str:
+        if self.kind == "limit":
+            return f"{self.method} on {self.aoi}: {self.metric} {self.op} {self.bound:g}"
+        return (f"{self.method} over {self.over} on {self.aoi}: relative {self.metric} "
+                f"improvement >= {self.bound:+.1%}")
+
+
+def load_thresholds(path) -> dict:
+    path = Path(path)
+    if not path.exists() and not path.suffix and (BUILTIN_DIR / f"{path.name}.toml").exists():
+        path = BUILTIN_DIR / f"{path.name}.toml"
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ThresholdError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        if path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            import tomllib
+
+            data = tomllib.loads(text)
+    except (ValueError, json.JSONDecodeError) as exc:
+        raise ThresholdError(f"{path}: not valid {'JSON' if path.suffix == '.json' else 'TOML'} "
+                             f"({str(exc).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ThresholdError(f"{path}: top level must be a table")
+    unknown = set(data) - {"select", "limit", "improvement", "description"}
+    if unknown:
+        raise ThresholdError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} "
+                             "(expected select, limit, improvement)")
+    if not data.get("limit") and not data.get("improvement"):
+        raise ThresholdError(f"{path}: no [[limit]] or [[improvement]] entry")
+    data["_path"] = str(path)
+    return data
+
+
+def _names(entry: dict, where: str, single: str, plural: str) -> list[str]:
+    if single in entry and plural in entry:
+        raise ThresholdError(f"{where}: give {single} or {plural}, not both")
+    val = entry.get(plural, entry.get(single))
+    if isinstance(val, str):
+        val = [val]
+    if not isinstance(val, list) or not val or not all(isinstance(v, str) for v in val):
+        raise ThresholdError(f"{where}: {single} / {plural} must be a name or a list of names")
+    return val
+
+
+def _aois(entry, where, all_aois) -> list[str]:
+    val = entry.get("aois", "all")
+    if val == "all":
+        return list(all_aois)
+    if isinstance(val, str):
+        val = [val]
+    if not isinstance(val, list) or not all(isinstance(v, str) for v in val) or not val:
+        raise ThresholdError(f"{where}: aois must be \"all\" or a list of AOI names")
+    return val
+
+
+def _number(v, where: str, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ThresholdError(f"{where}: {key} must be a number, got {v!r}")
+    return float(v)
+
+
+def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> list[Check]:
+    path = data["_path"]
+    checks = []
+    for i, entry in enumerate(data.get("limit") or []):
+        where = f"{path}: limit #{i + 1}"
+        if not isinstance(entry, dict):
+            raise ThresholdError(f"{where}: not a table")
+        methods = _names(entry, where, "method", "methods")
+        aois = _aois(entry, where, all_aois)
+        bounds = []
+        for key, v in entry.items():
+            if key in ("method", "methods", "aois"):
+                continue
+            base, _, side = key.rpartition("_")
+            name = metric_name(base) if side in ("max", "min") else None
+            if name is None:
+                raise ThresholdError(f"{where}: unknown key {key!r} (expected <metric>_max or "
+                                     "<metric>_min, e.g. mae_max, pag_2_5_min)")
+            bounds.append((name, "<=" if side == "max" else ">=", _number(v, where, key)))
+        if not bounds:
+            raise ThresholdError(f"{where}: no <metric>_max / <metric>_min bound")
+        for m in methods:
+            _known(m, known_methods, where)
+            for a in aois:
+                for name, op, b in bounds:
+                    checks.append(Check("limit", m, a, name, b, op))
+    for i, entry in enumerate(data.get("improvement") or []):
+        where = f"{path}: improvement #{i + 1}"
+        if not isinstance(entry, dict):
+            raise ThresholdError(f"{where}: not a table")
+        extra = set(entry) - {"method", "over", "metric", "min_relative", "aois"}
+        if extra:
+            raise ThresholdError(f"{where}: unknown key(s) {', '.join(sorted(extra))}")
+        for key in ("method", "over", "metric", "min_relative"):
+            if key not in entry:
+                raise ThresholdError(f"{where}: missing {key}")
+        name = metric_name(str(entry["metric"]))
+        if name is None:
+            raise ThresholdError(f"{where}: unknown metric {entry['metric']!r}")
+        for key in ("method", "over"):
+            if not isinstance(entry[key], str):
+                raise ThresholdError(f"{where}: {key} must be a method name")
+            _known(entry[key], known_methods, where)
+        bound = _number(entry["min_relative"], where, "min_relative")
+        for a in _aois(entry, where, all_aois):
+            checks.append(Check("improvement", entry["method"], a, name, bound, ">=",
+                                over=entry["over"]))
+    return checks
+
+
+def _known(method: str, known: set[str], where: str) -> None:
+    if method not in known:
+        raise ThresholdError(f"{where}: unknown method {method!r}; known: "
+                             f"{', '.join(sorted(known))}")
+
+
+def _value(sel, method: str, aoi: str, metric: str) -> tuple[float | None, int]:
+    from bench.report.runs import metric_stats
+
+    mean, _, n = metric_stats(sel.by_aoi(method).get(aoi, []), metric)
+    return mean, n
+
+
+def run_checks(checks: list[Check], sel) -> list[tuple[Check, bool, str]]:
+    results = []
+    for c in checks:
+        v, n = _value(sel, c.method, c.aoi, c.metric)
+        if v is None:
+            results.append((c, False, f"no finished run of {c.method} on {c.aoi} with {c.metric}"))
+            continue
+        if c.kind == "limit":
+            ok = v <= c.bound if c.op == "<=" else v >= c.bound
+            results.append((c, ok, f"{c.metric} = {v:.4g} (mean of {n} seed(s))"))
+            continue
+        b, nb = _value(sel, c.over, c.aoi, c.metric)
+        if b is None:
+            results.append((c, False, f"no finished run of {c.over} on {c.aoi} with {c.metric}"))
+            continue
+        if b == 0:
+            results.append((c, False, f"{c.over}'s {c.metric} is 0: relative change undefined"))
+            continue
+        rel = (b - v) / abs(b) if c.metric in LOWER_BETTER else (v - b) / abs(b)
+        results.append((c, rel >= c.bound, f"{c.method} {v:.4g} vs {c.over} {b:.4g}: "
+                                            f"{rel:+.1%}"))
+    return results
+
+
+def register(sub) -> None:
+    p = sub.add_parser("check", help="compare run records with metric thresholds (CI)")
+    p.add_argument("--thresholds", required=True,
+                   help="thresholds file (TOML or JSON), or the name of a shipped one "
+                        "(e.g. synthetic)")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="run folder (default ./runs)")
+    p.set_defaults(func=cmd_check)
+
+
+def cmd_check(args) -> int:
+    from bench.cli import UsageError
+    from bench.records import STATUS_OK, RecordError, load_records
+    from bench.report.runs import Run, Selection
+    from methods.base import available
+
+    try:
+        data = load_thresholds(args.thresholds)
+    except ThresholdError as exc:
+        raise UsageError(str(exc)) from None
+    select = data.get("select") or {}
+    if not isinstance(select, dict) or set(select) - {"preset", "data_preset", "aois"}:
+        raise UsageError(f"{data['_path']}: [select] takes preset, data_preset, aois")
+    if not args.runs.is_dir():
+        raise UsageError(f"--runs {args.runs}: not a folder")
+    try:
+        recs = load_records(args.runs, status=STATUS_OK)
+    except RecordError as exc:
+        raise UsageError(str(exc)) from None
+    runs = [Run(r.record, r.folder) for r in recs]
+    if "data_preset" in select:
+        runs = [r for r in runs
+                if (r.rec.get("data") or {}).get("synthetic_preset") == select["data_preset"]]
+    preset = select.get("preset")
+    sel = Selection(runs, preset)
+    all_aois = select.get("aois") or sel.aois()
+    try:
+        checks = build_checks(data, all_aois, set(available()) | set(sel.methods))
+    except ThresholdError as exc:
+        raise UsageError(str(exc)) from None
+    if not checks:
+        raise UsageError(f"{data['_path']}: no check left (no AOI matched aois = \"all\"; "
+                         f"no runs under {args.runs}?)")
+    results = run_checks(checks, sel)
+    short = [(c, msg) for c, ok, msg in results if not ok]
+    for c, ok, msg in results:
+        print(f"{'ok  ' if ok else 'FAIL'} {c.describe()}: {msg}")
+    print(f"{len(results) - len(short)} of {len(results)} check(s) passed "
+          f"({len(sel.runs)} record(s) of preset {sel.preset} under {args.runs})")
+    if short:
+        print(f"{len(short)} check(s) fall short:", file=sys.stderr)
+        for c, msg in short:
+            print(f"  - {c.describe()}: {msg}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,147 @@
+"""`bench run`: expand (method, AOI, seed, config) jobs, skip finished ones, run the rest locally
+or on Dask, and print the results table built from the records."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_METHODS = "eogs,hlcgs"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="train and evaluate methods on AOIs (resumable)")
+    p.add_argument("--methods", default=DEFAULT_METHODS,
+                   help=f"comma-separated method names, or all (default {DEFAULT_METHODS})")
+    p.add_argument("--aois", default="all",
+                   help="comma-separated AOI names, or all (default: every AOI of the data root)")
+    p.add_argument("--data-root", type=Path, default=None,
+                   help="dataset root in the EOGS layout (default: the built-in synthetic AOIs)")
+    p.add_argument("--data-preset", default=None,
+                   help="size of the built-in synthetic AOIs: tiny | small | full (default small)")
+    p.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
+    p.add_argument("--preset", default="cpu", help="method preset: cpu | paper | tiny (default cpu)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V[,V...]",
+                   help="config override, e.g. hlcgs.tau_c=0.35,0.40 (a list sweeps); repeatable")
+    p.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default ./runs)")
+    p.add_argument("--executor", default="local", choices=("local", "dask"))
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
+    p.add_argument("--device", default="cpu", help="auto | cpu | cuda (default cpu)")
+    p.add_argument("--force", action="store_true", help="redo finished jobs")
+    p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
+    p.set_defaults(func=cmd_run)
+
+
+def _data_source(args):
+    """(data root or None for the built-in AOIs, selected AOI names, data preset)."""
+    from bench.cli import UsageError
+    from bench.cli_data import _select
+    from bench.dataset import list_aois
+
+    if args.data_root is not None:
+        if args.data_preset is not None:
+            raise UsageError("--data-preset applies to the built-in synthetic AOIs, not to "
+                             "--data-root")
+        root = args.data_root
+        if not root.is_dir():
+            raise UsageError(f"--data-root {root}: not a folder")
+        available = list_aois(root)
+        if not available:
+            raise UsageError(f"{root}: no AOIs found (expected rpcs/<AOI>/*.json)")
+        return root, _select(args.aois, available, "AOI"), None
+    from bench.synthetic import BUILTIN_AOIS, PRESETS
+
+    preset = args.data_preset or "small"
+    if preset not in PRESETS:
+        raise UsageError(f"--data-preset {preset!r}: choose from {', '.join(PRESETS)}")
+    return None, _select(args.aois, list(BUILTIN_AOIS), "AOI"), preset
+
+
+def plan(args):
+    """Validate everything and expand the jobs; raises UsageError before any work."""
+    from bench.cli import UsageError
+    from bench.cli_data import _select
+    from bench.harness import resolve_device
+    from bench.jobs import JobError, expand_jobs, method_configs, parse_seeds
+    from methods.base import available
+
+    methods = _select(args.methods, available(), "method")
+    try:
+        seeds = parse_seeds(args.seeds)
+        device = resolve_device(args.device)
+        root, aois, data_preset = _data_source(args)
+        method_configs(methods, args.preset, args.sets, device)  # bad keys / values / preset
+    except (JobError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.scheduler and args.executor != "dask":
+        raise UsageError("--scheduler needs --executor dask")
+    if root is None:
+        from bench.synthetic import ensure_cached
+
+        root = ensure_cached(data_preset, 0, aois)
+    try:
+        return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
+                           device)
+    except JobError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_run(args) -> int:
+    from bench import records
+    from bench.cli import UsageError
+    from bench.executors import make_executor
+    from bench.report.runs import Run
+    from bench.report.sections import summary_table
+    from bench.report.tables import to_markdown
+
+    jobs = plan(args)
+    out = args.out
+    finished = {id(j) for j in jobs
+                if records.is_finished(records.run_dir(out, j.aoi, j.method, j.dirname))}
+    todo = jobs if args.force else [j for j in jobs if id(j) not in finished]
+    print(f"{len(jobs)} job(s): {len(todo)} to run, {len(jobs) - len(todo)} already finished "
+          f"(skipped); output in {out}", file=sys.stderr)
+    if args.dry_run:
+        for j in jobs:
+            state = "run" if args.force or id(j) not in finished else "done"
+            print(f"{state}\t{j.method}\t{j.aoi}\t{j.seed}\t{j.dirname}\t"
+                  + " ".join(f"{k}={v}" for k, v in j.diff.items()))
+        return 0
+    failed = []
+    if todo:
+        try:
+            executor = make_executor(args.executor, args.scheduler)
+        except (ValueError, ConnectionError) as exc:
+            raise UsageError(str(exc)) from None
+        t0 = time.perf_counter()
+        try:
+            for k, (job, rec) in enumerate(executor.run(todo, out, args.force), start=1):
+                if rec.get("status") == records.STATUS_OK:
+                    m = rec.get("metrics") or {}
+                    score = (f"MAE {m['mae']:.3f} m, PAG_2.5 {m['pag_2.5']:.1f} %"
+                             if "mae" in m else (rec.get("metrics_note") or ""))
+                    state = "skipped (finished elsewhere)" if rec.get("skipped") else \
+                        f"done in {rec['times_s']['total']:.1f} s; {score}"
+                else:
+                    failed.append((job, rec))
+                    state = f"FAILED: {rec['error']['type']}: {rec['error']['message']}"
+                print(f"[{k}/{len(todo)}] {job.label}: {state}", file=sys.stderr)
+        finally:
+            executor.close()
+        print(f"ran {len(todo)} job(s) in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    runs = []
+    for j in jobs:
+        folder = records.run_dir(out, j.aoi, j.method, j.dirname)
+        rec = records.read_record(folder)
+        if rec is not None and rec.get("status") == records.STATUS_OK:
+            runs.append(Run(rec, folder))
+    if runs:
+        print(to_markdown(summary_table(runs)))
+    if failed:
+        print(f"{len(failed)} job(s) failed:", file=sys.stderr)
+        for job, rec in failed:
+            where = records.run_dir(out, job.aoi, job.method, job.dirname)
+            print(f"  {job.label}: {rec['error']['type']}: {rec['error']['message']} "
+                  f"({where / records.RECORD_NAME})", file=sys.stderr)
+        return 1
+    return 0

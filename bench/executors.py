@@ -1,0 +1,116 @@
+"""Where jobs run: one after another in this process, or as tasks on a Dask cluster.
+
+Both executors call the same :func:`bench.harness.run_job` and yield ``(job, record)`` as each
+job ends, so they write the same records. With Dask, every worker must import this source tree
+and see the data root and the output folder at the same paths (a shared file system); a job on
+CUDA asks for the worker resource ``{"GPU": 1}``, so start GPU workers with
+``dask worker ADDRESS --resources GPU=1``.
+"""
+from __future__ import annotations
+
+import os
+import traceback
+from collections.abc import Iterator
+
+from bench.harness import run_job
+from bench.jobs import Job
+
+
+def _lost(job: Job, exc: BaseException) -> dict:
+    """A record-like dict for a job whose task died outside the harness (nothing committed)."""
+    return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "status": "failed",
+            "run_hash": job.run_hash, "committed": False,
+            "error": {"type": type(exc).__name__, "message": str(exc).splitlines()[0]
+                      if str(exc) else type(exc).__name__,
+                      "traceback": "".join(traceback.format_exception(exc, limit=6))}}
+
+
+class LocalExecutor:
+    """Jobs one after another in this process."""
+
+    name = "local"
+
+    def run(self, jobs: list[Job], out, force: bool = False, stream=None
+            ) -> Iterator[tuple[Job, dict]]:
+        for job in jobs:
+            yield job, run_job(job, out, force=force, stream=stream)
+
+    def close(self) -> None:
+        pass
+
+
+class DaskExecutor:
+    """Jobs as tasks on a ``dask.distributed`` cluster.
+
+    ``scheduler`` is a scheduler address; without one a ``LocalCluster`` in this process (one
+    worker, ``processes=False``, as many threads as cores, and the visible GPUs as its ``GPU``
+    resource) is started and closed with the executor.
+    """
+
+    name = "dask"
+
+    def __init__(self, scheduler: str | None = None, threads: int | None = None):
+        from dask.distributed import Client, LocalCluster
+
+        self.cluster = None
+        if scheduler:
+            try:
+                self.client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise ConnectionError(f"--scheduler {scheduler}: cannot connect "
+                                      f"({str(exc).splitlines()[0]})") from None
+        else:
+            resources = {}
+            n_gpu = _gpu_count()
+            if n_gpu:
+                resources["GPU"] = n_gpu
+            self.cluster = LocalCluster(n_workers=1, processes=False,
+                                        threads_per_worker=threads or os.cpu_count() or 1,
+                                        resources=resources or None, dashboard_address=None)
+            self.client = Client(self.cluster)
+
+    def run(self, jobs: list[Job], out, force: bool = False, stream=None
+            ) -> Iterator[tuple[Job, dict]]:
+        from dask.distributed import as_completed
+
+        # progress lines go to each worker's stderr (a stream does not travel to a worker)
+        futures = {}
+        for job in jobs:
+            resources = {"GPU": 1} if job.device == "cuda" else None
+            fut = self.client.submit(run_job, job, str(out), force, None, pure=False,
+                                     key=f"bench-{job.method}-{job.aoi}-{job.dirname}",
+                                     resources=resources)
+            futures[fut] = job
+        for fut in as_completed(futures):
+            job = futures[fut]
+            try:
+                yield job, fut.result()
+            except Exception as exc:  # noqa: BLE001 -- a lost worker; the other jobs go on
+                yield job, _lost(job, exc)
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _gpu_count() -> int:
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is None:
+        try:
+            import torch
+        except ImportError:
+            return 0
+    return int(torch.cuda.device_count()) if torch.cuda.is_available() else 0
+
+
+def make_executor(kind: str, scheduler: str | None = None):
+    if kind == "local":
+        if scheduler:
+            raise ValueError("--scheduler needs --executor dask")
+        return LocalExecutor()
+    if kind == "dask":
+        return DaskExecutor(scheduler)
+    raise ValueError(f"--executor {kind!r}: choose local or dask")

@@ -1,0 +1,520 @@
+"""The report's sections, each built only from run records (and the rasters they name).
+
+Every builder takes a :class:`~bench.report.runs.Selection` (and a raster cache) and returns a
+list of :class:`~bench.report.tables.Table` and note strings; a section whose runs are missing
+returns a single one-line note saying what it needs. Tables follow the HLC-GS paper (section 4-5):
+``tab:dsm_results_*``, ``tab:ablation``, ``tab:replacement``, ``tab:dispersion_regularization``,
+``tab:runtime``, ``tab:threshold_sensitivity`` / ``tab:weight_sensitivity``,
+``tab:confidence_accuracy``, ``tab:error_quartile``, the pre-HLC risk localisation and
+``tab:local_roi``.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from bench.report.maps import RasterCache, common_valid
+from bench.report.runs import GROUP_ORDER, Selection, aoi_group, metric_stats
+from bench.report.tables import Cell, Table, bold_best, fmt, fmt_ms
+
+MAIN_METRICS = (("mae", "MAE ↓", False), ("rmse", "RMSE ↓", False),
+                ("pag_2.5", "PAG_2.5 ↑", True), ("pag_7.5", "PAG_7.5 ↑", True))
+ROI_METRICS = (("mae", "MAE ↓", False), ("rmse", "RMSE ↓", False), ("pag_1", "PAG_1 ↑", True),
+               ("pag_2.5", "PAG_2.5 ↑", True), ("pag_7.5", "PAG_7.5 ↑", True))
+ABLATION = (("(a) EOGS", "eogs", (False, False, False)),
+            ("(b) w/o RM", "hlcgs-no-rm", (False, True, True)),
+            ("(c) w/o DRC", "hlcgs-no-drc", (True, False, True)),
+            ("(d) w/o SLS", "hlcgs-no-sls", (True, True, False)),
+            ("(e) HLC-GS", "hlcgs", (True, True, True)))
+BASELINE, CANDIDATE = "eogs", "hlcgs"
+RISK_PRE = "R_HLC_pre"
+
+
+def _mean_over_aois(sel: Selection, method: str, aois: list[str], key: str) -> float | None:
+    by = sel.by_aoi(method)
+    vals = [metric_stats(by[a], key)[0] for a in aois if a in by]
+    vals = [v for v in vals if v is not None]
+    return float(np.mean(vals)) if vals and len(vals) == len(aois) else None
+
+
+def _common_aois(sel: Selection, methods: list[str]) -> list[str]:
+    sets = [set(sel.by_aoi(m)) for m in methods]
+    return sorted(set.intersection(*sets)) if sets else []
+
+
+# ---------------------------------------------------------------------------- per-AOI tables
+def results_tables(sel: Selection) -> list:
+    """Per-AOI MAE / RMSE / PAG_2.5 / PAG_7.5, one table per AOI group (paper tables 1-2);
+    the Mean columns only for methods with every AOI of the group."""
+    aois = sel.aois()
+    if not aois:
+        return ["Per-AOI results: omitted — no run record with metrics"]
+    out = []
+    for group in GROUP_ORDER:
+        g_aois = [a for a in aois if aoi_group(a) == group]
+        if not g_aois:
+            continue
+        methods = [m for m in sel.methods if any(a in sel.by_aoi(m) for a in g_aois)]
+        show_mean = len(g_aois) > 1
+        blocks = g_aois + (["Mean"] if show_mean else [])
+        cols = ["Method"] + [label for _ in blocks for _, label, _ in MAIN_METRICS]
+        groups = [("Method", 1)] + [(b, len(MAIN_METRICS)) for b in blocks]
+        t = Table(f"Quantitative DSM results on the {group} scenes (preset {sel.preset})",
+                  f"dsm_results_{group.lower()}", cols, groups=groups, wide=len(blocks) > 2)
+        grid_vals: dict[tuple[int, int], list] = {}
+        rows = []
+        for m in methods:
+            by = sel.by_aoi(m)
+            cells, vals = [Cell(m)], [None]
+            for a in g_aois:
+                for key, _, _ in MAIN_METRICS:
+                    mean, std, n = metric_stats(by.get(a, []), key)
+                    cells.append(Cell(fmt_ms(mean, std, n)))
+                    vals.append(mean)
+            if show_mean:
+                for key, _, _ in MAIN_METRICS:
+                    v = _mean_over_aois(sel, m, g_aois, key)
+                    cells.append(Cell(fmt(v)))
+                    vals.append(v)
+            rows.append((cells, vals))
+        for j in range(1, len(cols)):
+            hb = MAIN_METRICS[(j - 1) % len(MAIN_METRICS)][2]
+            bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
+        for cells, _ in rows:
+            t.add(cells)
+        seeds = sorted({r.seed for m in methods for a in g_aois for r in sel.by_aoi(m).get(a, [])})
+        t.notes.append(f"Mean ± std over seeds {', '.join(map(str, seeds))} where several; best "
+                       "in bold; the Mean columns only for methods with every AOI of the group.")
+        incomplete = [m for m in methods if show_mean and not all(a in sel.by_aoi(m) for a in g_aois)]
+        if incomplete:
+            t.notes.append(f"No mean for {', '.join(incomplete)}: runs missing on some "
+                           f"{group} AOIs.")
+        out.append(t)
+    return out
+
+
+def variant_label(run) -> str:
+    """``method`` plus its changed config fields, e.g. ``hlcgs tau_c=0.35``."""
+    extra = " ".join(f"{k.rsplit('.', 1)[-1]}={_plain_text(v)}" for k, v in sorted(run.diff.items()))
+    return f"{run.method} {extra}".strip()
+
+
+def _plain_text(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def summary_table(runs: list) -> Table:
+    """Per (AOI, method variant) mean ± std over seeds: the table ``bench run`` prints."""
+    from bench.report.runs import method_sort_key
+
+    t = Table("Results", "results", ["AOI", "Method", "MAE ↓", "RMSE ↓", "PAG_2.5 ↑",
+                                     "PAG_7.5 ↑", "Seeds"])
+    groups: dict[tuple, list] = {}
+    for r in runs:
+        groups.setdefault((r.aoi, r.method, variant_label(r)), []).append(r)
+    for aoi in sorted({k[0] for k in groups}):
+        keys = sorted((k for k in groups if k[0] == aoi), key=lambda k: (method_sort_key(k[1]), k[2]))
+        rows = []
+        for k in keys:
+            rs = groups[k]
+            cells, vals = [Cell(aoi), Cell(k[2])], [None, None]
+            if all(r.metrics is None for r in rs):
+                cells += [Cell("no truth")] + [Cell("–")] * 3
+                vals += [None] * 4
+            else:
+                for key, _, _ in MAIN_METRICS:
+                    mean, std, n = metric_stats(rs, key)
+                    cells.append(Cell(fmt_ms(mean, std, n)))
+                    vals.append(mean)
+            cells.append(Cell(",".join(str(s) for s in sorted(r.seed for r in rs))))
+            rows.append((cells, vals + [None]))
+        for j, (_, _, hb) in enumerate(MAIN_METRICS, start=2):
+            bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
+        if t.rows:
+            t.rules.add(len(t.rows))
+        for cells, _ in rows:
+            t.add(cells)
+    return t
+
+
+# ---------------------------------------------------------------------------- ablation
+def ablation_table(sel: Selection) -> list:
+    present = [(lbl, m, comp) for lbl, m, comp in ABLATION if sel.by_aoi(m)]
+    if not any(m == CANDIDATE for _, m, _ in present) or len(present) < 2:
+        return ["Ablation: omitted — needs runs of hlcgs and of at least one of eogs, "
+                "hlcgs-no-rm, hlcgs-no-drc, hlcgs-no-sls"]
+    aois = _common_aois(sel, [m for _, m, _ in present])
+    if not aois:
+        return ["Ablation: omitted — the ablation variants share no AOI"]
+    cols = ["Variant", "RM", "DRC", "SLS"] + [label for _, label, _ in MAIN_METRICS]
+    t = Table("Ablation of the HLC-GS modules (deltas against the full HLC-GS)", "ablation",
+              cols)
+    full = {k: _mean_over_aois(sel, CANDIDATE, aois, k) for k, _, _ in MAIN_METRICS}
+    rows = []
+    for lbl, m, comp in present:
+        cells = [Cell(f"{lbl} [{m}]")] + [Cell("✓" if c else "×") for c in comp]
+        vals = [None] * 4
+        for key, _, hb in MAIN_METRICS:
+            v = _mean_over_aois(sel, m, aois, key)
+            cell = Cell(fmt(v))
+            if m != CANDIDATE and v is not None and full[key] is not None:
+                d = v - full[key]
+                if abs(d) >= 0.005:
+                    cell.delta = f"{'↑' if d > 0 else '↓'}{abs(d):.2f}"
+                    cell.delta_bad = (d < 0) if hb else (d > 0)
+            cells.append(cell)
+            vals.append(v)
+        rows.append((cells, vals))
+    for j, (_, _, hb) in enumerate(MAIN_METRICS, start=4):
+        bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
+    for cells, _ in rows:
+        t.add(cells)
+    t.notes.append(f"Means over the AOIs all variants ran on: {', '.join(aois)}; arrows: change "
+                   "against HLC-GS, red = worse.")
+    return [t]
+
+
+# ---------------------------------------------------------------------------- common-mask tables
+def _common_mask_metrics(sel: Selection, cache: RasterCache, methods: list[str]):
+    """Per method: metrics over the strict common mask, averaged over seeds then AOIs."""
+    from metrics.scores import error_metrics
+
+    per: dict[str, dict[str, list]] = {m: {} for m in methods}
+    used = []
+    for aoi in _common_aois(sel, methods):
+        pairs = sel.pairs(methods, aoi)
+        acc: dict[str, list] = {m: [] for m in methods}
+        for seed, runs in pairs:
+            errs = [cache.error(r) for r in runs]
+            if any(e is None for e in errs):
+                continue
+            valid = common_valid(*errs)
+            if not valid.any():
+                continue
+            for m, e in zip(methods, errs):
+                acc[m].append(error_metrics(e[valid]))
+        if acc[methods[0]]:
+            used.append(aoi)
+            for m in methods:
+                per[m][aoi] = acc[m]
+    out = {}
+    for m in methods:
+        out[m] = {}
+        for key in ("mae", "rmse", "pag_2.5", "pag_7.5"):
+            aoi_means = [np.mean([d[key] for d in per[m][a]]) for a in used]
+            out[m][key] = float(np.mean(aoi_means)) if aoi_means else None
+    return out, used
+
+
+def replacement_table(sel: Selection, cache: RasterCache) -> list:
+    need = [BASELINE, "eogs-replacement"]
+    if not all(sel.by_aoi(m) for m in need):
+        return ["Post-hoc replacement: omitted — needs runs of eogs and eogs-replacement"]
+    methods = need + ([CANDIDATE] if sel.by_aoi(CANDIDATE) else [])
+    vals, used = _common_mask_metrics(sel, cache, methods)
+    if not used and len(methods) == 3:
+        methods = need
+        vals, used = _common_mask_metrics(sel, cache, methods)
+    if not used:
+        return ["Post-hoc replacement: omitted — eogs and eogs-replacement share no AOI and seed "
+                "with error maps"]
+    labels = {BASELINE: "EOGS", "eogs-replacement": "EOGS + Replacement", CANDIDATE: "HLC-GS"}
+    return [_metric_rows_table("Post-hoc dominant-height replacement vs training-time HLC "
+                               "(strict common mask)", "replacement", methods, labels, vals,
+                               MAIN_METRICS,
+                               f"Strict common mask per AOI and seed; mean over seeds, then over "
+                               f"AOIs: {', '.join(used)}.")]
+
+
+def _metric_rows_table(title, label, methods, labels, vals, metrics, note) -> Table:
+    t = Table(title, label, ["Method"] + [lbl for _, lbl, _ in metrics])
+    rows = []
+    for m in methods:
+        cells = [Cell(labels.get(m, m))] + [Cell(fmt(vals[m][k])) for k, _, _ in metrics]
+        rows.append((cells, [None] + [vals[m][k] for k, _, _ in metrics]))
+    for j, (_, _, hb) in enumerate(metrics, start=1):
+        bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
+    for cells, _ in rows:
+        t.add(cells)
+    t.notes.append(note)
+    return t
+
+
+def dispersion_table(sel: Selection) -> list:
+    if not sel.by_aoi("dispersion-reg"):
+        return ["Height-dispersion comparison: omitted — no runs of dispersion-reg"]
+    methods = [m for m in (BASELINE, "dispersion-reg", CANDIDATE) if sel.by_aoi(m)]
+    aois = _common_aois(sel, methods)
+    if not aois:
+        return ["Height-dispersion comparison: omitted — dispersion-reg shares no AOI with "
+                "eogs / hlcgs"]
+    metrics = MAIN_METRICS[:3]
+    vals = {m: {k: _mean_over_aois(sel, m, aois, k) for k, _, _ in metrics} for m in methods}
+    labels = {BASELINE: "EOGS", "dispersion-reg": "Height-dispersion reg.", CANDIDATE: "HLC-GS"}
+    return [_metric_rows_table("Height-dispersion regularisation under the same backbone",
+                               "dispersion_regularization", methods, labels, vals, metrics,
+                               f"Means over AOIs: {', '.join(aois)}.")]
+
+
+# ---------------------------------------------------------------------------- runtime
+def runtime_table(sel: Selection) -> list:
+    methods = [m for m in sel.methods if sel.reference(m)]
+    if not methods:
+        return ["Runtime: omitted — no run records"]
+    t = Table("Runtime per scene", "runtime",
+              ["Method", "Runs", "Steps", "Train (min)", "s / step", "Export (s)", "Eval (s)",
+               "Total (min)", "Peak RSS (MiB)", "Peak GPU (MiB)", "Device"])
+    for m in methods:
+        runs = sel.reference(m)
+        ts = [r.rec.get("times_s") or {} for r in runs]
+
+        def mean(key, scale=1.0):
+            v = [float(x[key]) for x in ts if x.get(key) is not None]
+            return float(np.mean(v)) / scale if v else None
+        steps = [int(r.rec.get("steps") or 0) for r in runs]
+        train = mean("train")
+        per_step = (train / np.mean(steps)) if train is not None and np.mean(steps) > 0 else None
+        mem = [r.rec.get("memory") or {} for r in runs]
+        rss = [x["peak_rss_bytes"] for x in mem if x.get("peak_rss_bytes")]
+        gpu = [x["peak_cuda_bytes"] for x in mem if x.get("peak_cuda_bytes")]
+        devices = sorted({(r.rec.get("device") or {}).get("kind", "?") for r in runs})
+        t.add([m, str(len(runs)), str(int(np.mean(steps))) if steps else "–",
+               fmt(None if train is None else train / 60.0),
+               fmt(per_step, 3), fmt(mean("export")), fmt(mean("eval")),
+               fmt(None if mean("total") is None else mean("total") / 60.0),
+               fmt(max(rss) / 2**20, 0) if rss else "–",
+               fmt(max(gpu) / 2**20, 0) if gpu else "–", ", ".join(devices)])
+    t.notes.append("Means over the runs of each method; peak memory is the process's peak over "
+                   "the run.")
+    return [t]
+
+
+# ---------------------------------------------------------------------------- sensitivity
+def _value_text(v: str) -> str:
+    x = json.loads(v)
+    if isinstance(x, float):
+        return f"{x:g}"
+    return str(x)
+
+
+def _value_order(v: str):
+    x = json.loads(v)
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        return (0, float(x), "")
+    return (1, 0.0, v)
+
+
+def sensitivity_tables(sel: Selection) -> list:
+    """One detailed table per swept field (paper tab:weight_sensitivity) and a summary of MAE
+    ranges (tab:threshold_sensitivity)."""
+    summary = Table("Sensitivity: MAE range over the tested values", "threshold_sensitivity",
+                    ["Parameter", "Method", "Tested values", "MAE range (m)", "AOIs",
+                     "EOGS MAE (m)"])
+    details = []
+    for m in sel.methods:
+        for field, vals in sorted(sel.sweeps(m).items()):
+            by_val = {}
+            for v, runs in vals.items():
+                by = {}
+                for r in runs:
+                    if r.metrics is not None:
+                        by.setdefault(r.aoi, []).append(r)
+                by_val[v] = by
+            aois = sorted(set.intersection(*[set(b) for b in by_val.values()]))
+            if not aois:
+                continue
+            order = sorted(by_val, key=_value_order)
+            ref_val = json.dumps(sel.reference(m)[0].config_value(field)) if sel.reference(m) else None
+            t = Table(f"Sensitivity of {m} to {field} ({', '.join(aois)})",
+                      f"sensitivity_{m}_{field}".replace(".", "_").replace("-", "_"),
+                      [field] + [lbl for _, lbl, _ in MAIN_METRICS])
+            rows, maes = [], []
+            for v in order:
+                cells = [Cell(_value_text(v) + (" (default)" if v == ref_val else ""))]
+                vv = [None]
+                for key, _, _ in MAIN_METRICS:
+                    per_aoi = [metric_stats(by_val[v][a], key)[0] for a in aois]
+                    x = float(np.mean(per_aoi)) if None not in per_aoi else None
+                    cells.append(Cell(fmt(x)))
+                    vv.append(x)
+                    if key == "mae" and x is not None:
+                        maes.append(x)
+                rows.append((cells, vv))
+            for j, (_, _, hb) in enumerate(MAIN_METRICS, start=1):
+                bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
+            for cells, _ in rows:
+                t.add(cells)
+            t.notes.append("Other fields at the reference configuration; means over the AOIs "
+                           "every value ran on.")
+            details.append(t)
+            base = _mean_over_aois(sel, BASELINE, aois, "mae") if m != BASELINE else None
+            summary.add([field, m, ", ".join(_value_text(v) for v in order),
+                         f"{fmt(min(maes))}–{fmt(max(maes))}" if maes else "–", ", ".join(aois),
+                         fmt(base)])
+    if not details:
+        return ["Sensitivity: omitted — no sweep (--set key=v1,v2,...) with finished runs"]
+    return [summary] + details
+
+
+# ---------------------------------------------------------------------------- analyses
+def confidence_table(sel: Selection, cache: RasterCache) -> list:
+    from metrics.analyses import confidence_bins
+
+    candidates = [BASELINE] + [m for m in sel.methods if m != BASELINE]
+    for m in candidates:
+        cs, ems, eds, aois = [], [], [], set()
+        for aoi, runs in sel.by_aoi(m).items():
+            for r in runs:
+                c, em, ed = cache.aligned(r, "C_dom"), cache.error(r), cache.dominant_error(r)
+                if c is None or em is None or ed is None:
+                    continue
+                valid = common_valid(c, em, ed)
+                cs.append(np.clip(c[valid], 0.0, 1.0))
+                ems.append(em[valid])
+                eds.append(ed[valid])
+                aois.add(aoi)
+        if cs and sum(a.size for a in cs) > 0:
+            c, em, ed = (np.concatenate(x) for x in (cs, ems, eds))
+            df = confidence_bins(c, em, ed, np.ones(c.shape, bool))
+            t = Table(f"Accuracy of dominant-height hypotheses by C_dom ({m} model)",
+                      "confidence_accuracy", ["Confidence", "Coverage (%)", f"{m} MAE (m)",
+                                              "Dominant MAE (m)"])
+            for _, row in df.iterrows():
+                t.add([row["confidence"], fmt(row["coverage_pct"]), fmt(row["method_mae"]),
+                       fmt(row["dominant_mae"])])
+            t.notes.append(f"Cells pooled over {len(cs)} run(s) on {', '.join(sorted(aois))}; "
+                           "C_dom moved by each run's registration shift.")
+            return [t]
+    return ["Confidence bins: omitted — no run with C_dom and H_dom diagnostics and truth"]
+
+
+def _pair_errors(sel: Selection, cache: RasterCache, aoi: str):
+    for seed, (b, c) in sel.pairs([BASELINE, CANDIDATE], aoi):
+        eb, ec = cache.error(b), cache.error(c)
+        if eb is not None and ec is not None:
+            yield seed, b, c, eb, ec
+
+
+def quartile_tables(sel: Selection, cache: RasterCache) -> list:
+    from metrics.analyses import error_quartiles
+
+    per_aoi = {}
+    for aoi in _common_aois(sel, [BASELINE, CANDIDATE]):
+        dfs = []
+        for _, _, _, eb, ec in _pair_errors(sel, cache, aoi):
+            valid = common_valid(eb, ec)
+            if valid.sum() >= 4:
+                dfs.append(error_quartiles(eb, ec, valid))
+        if dfs:
+            per_aoi[aoi] = dfs
+    if not per_aoi:
+        return ["Error quartiles: omitted — needs eogs and hlcgs runs on the same AOI and seed"]
+    t = Table("Error-stratified comparison (EOGS error quartiles)", "error_quartile",
+              ["Quartile", "EOGS MAE (m)", "HLC-GS MAE (m)", "ΔMAE (m)"])
+    allq = [df for dfs in per_aoi.values() for df in dfs]
+    for q in range(4):
+        # mean over seeds per AOI, then over AOIs
+        b = np.mean([np.mean([df.iloc[q]["baseline_mae"] for df in dfs]) for dfs in per_aoi.values()])
+        c = np.mean([np.mean([df.iloc[q]["candidate_mae"] for df in dfs]) for dfs in per_aoi.values()])
+        t.add([allq[0].iloc[q]["quartile"], fmt(b), fmt(c), fmt(b - c)])
+    t.notes.append(f"Strict common mask; mean over seeds then AOIs ({', '.join(per_aoi)}); "
+                   "positive ΔMAE = HLC-GS better.")
+    t2 = Table("Per-AOI MAE change by EOGS error quartile (positive = HLC-GS better)",
+               "error_quartile_aoi", ["AOI", "ΔQ1 (m)", "ΔQ2 (m)", "ΔQ3 (m)", "ΔQ4 (m)"])
+    for aoi, dfs in per_aoi.items():
+        t2.add([aoi] + [fmt(np.mean([df.iloc[q]["delta_mae"] for df in dfs])) for q in range(4)])
+    return [t, t2]
+
+
+def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list:
+    from metrics.analyses import risk_localisation
+
+    rows, used = [], []
+    for aoi in _common_aois(sel, [BASELINE, CANDIDATE]):
+        dfs = []
+        for _, _, c, eb, ec in _pair_errors(sel, cache, aoi):
+            risk = cache.aligned(c, RISK_PRE)
+            if risk is None:
+                continue
+            valid = common_valid(risk, eb, ec)
+            if valid.sum() >= 2:
+                dfs.append(risk_localisation(risk, eb, ec, valid, fractions))
+        if dfs:
+            used.append(aoi)
+            rows.append((aoi, dfs))
+    if not rows:
+        return [f"Risk localisation: omitted — needs eogs and hlcgs runs on the same AOI and "
+                f"seed, the hlcgs run with a {RISK_PRE} diagnostic"]
+    t = Table("Pre-HLC risk localisation (cells ranked by the HLC-GS run's pre-activation risk)",
+              "risk_localization", ["AOI", "Region", "EOGS MAE (m)", "HLC-GS MAE (m)",
+                                    "MAE reduction (m)", "EOGS PAG_2.5", "HLC-GS PAG_2.5",
+                                    "PAG_2.5 gain", "Ratio top / rest"])
+    cols = ("baseline_mae", "candidate_mae", "mae_reduction", "baseline_pag", "candidate_pag",
+            "pag_gain")
+    pooled = {}
+    for aoi, dfs in rows:
+        t.rules.add(len(t.rows))
+        n_reg = len(dfs[0])
+        for k in range(n_reg):
+            vals = [float(np.mean([df.iloc[k][c] for df in dfs])) for c in cols]
+            region = dfs[0].iloc[k]["region"]
+            ratio = (vals[2] / _rest_reduction(dfs, k)) if k % 2 == 0 else None
+            pooled.setdefault(region, []).append(vals)
+            t.add([aoi, region] + [fmt(v) for v in vals] + [fmt(ratio)])
+    t.rules.add(len(t.rows))
+    for region, vs in pooled.items():
+        m = np.mean(vs, axis=0)
+        t.add(["Mean", region] + [fmt(v) for v in m] + ["–"])
+    t.notes.append("Strict common mask per AOI and seed, mean over seeds; ratio = MAE reduction "
+                   "in the top region / in its complement.")
+    return [t]
+
+
+def _rest_reduction(dfs, k) -> float:
+    v = float(np.mean([df.iloc[k + 1]["mae_reduction"] for df in dfs]))
+    return v if v != 0 else math.nan
+
+
+def roi_table(sel: Selection, cache: RasterCache, rois: dict) -> list:
+    """``rois``: AOI -> (col_off, row_off, width, height) on the truth grid."""
+    from metrics.analyses import roi_metrics
+
+    if not rois:
+        return ["ROI: omitted — no ROI given (bench report --roi AOI=col,row,width,height)"]
+    t = Table("Local ROI comparison (same cells for every method)", "local_roi",
+              ["Scene", "Method"] + [lbl for _, lbl, _ in ROI_METRICS])
+    missing = []
+    for aoi, window in rois.items():
+        methods = [m for m in sel.methods if aoi in sel.by_aoi(m)]
+        if not methods:
+            missing.append(aoi)
+            continue
+        acc = {m: [] for m in methods}
+        for seed, runs in sel.pairs(methods, aoi):
+            errs = [cache.error(r) for r in runs]
+            if any(e is None for e in errs):
+                continue
+            valid = common_valid(*errs)
+            for m, e in zip(methods, errs):
+                acc[m].append(roi_metrics(e, valid, window=window))
+        if not acc[methods[0]]:
+            missing.append(aoi)
+            continue
+        t.rules.add(len(t.rows))
+        rows = []
+        for m in methods:
+            vals = [float(np.mean([d[k] for d in acc[m]])) for k, _, _ in ROI_METRICS]
+            rows.append(([Cell(aoi), Cell(m)] + [Cell(fmt(v)) for v in vals], [None, None] + vals))
+        for j, (_, _, hb) in enumerate(ROI_METRICS, start=2):
+            bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
+        for cells, _ in rows:
+            t.add(cells)
+    if not t.rows:
+        return [f"ROI: omitted — no runs with error maps on {', '.join(missing)}"]
+    t.notes.append("Window (col, row, width, height) on the truth grid: " + "; ".join(
+        f"{a} {tuple(w)}" for a, w in rois.items()) + ". Mean over the seeds all methods ran.")
+    if missing:
+        t.notes.append(f"No runs on {', '.join(missing)}.")
+    return [t]

@@ -1,0 +1,202 @@
+"""Fake methods for the CLI / harness tests, and a fabricator of run records for report tests.
+
+Other test modules (and benchmarks/bench_report.py) import this module; pytest also collects
+its own few tests of the fakes.
+
+* ``test-plane``: a flat plane at the scene's mid altitude (from the camera metadata, never the
+  truth) plus seeded smooth noise of ``noise`` metres; exports ``opacity``, ``C_dom``, ``H_dom``,
+  ``R_HLC`` and ``R_HLC_pre`` diagnostics. Config: nested ``schedule.iterations`` and
+  ``hlc.tau_c`` / ``hlc.eta_max`` (so sweeps address nested fields), ``fail_at`` (raise at
+  that step), ``sleep`` (seconds per step), ``device``.
+* ``test-noisy``: the same with 3 m of noise (worse than ``test-plane``).
+* ``test-reuse``: ``checkpoint_source = "test-plane"``: trains from scratch, or starts from a
+  finished ``test-plane`` run's checkpoint whose config agrees with its own.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from methods.base import DSMResult, Method, available, register
+
+
+@dataclass
+class FakeSchedule:
+    iterations: int = 6
+
+
+@dataclass
+class FakeHLC:
+    tau_c: float = 0.45
+    eta_max: float = 0.015
+
+    def __post_init__(self):
+        if not 0.0 <= self.tau_c < 1.0:
+            raise ValueError(f"tau_c must be in [0, 1), got {self.tau_c}")
+
+
+@dataclass
+class FakeConfig:
+    schedule: FakeSchedule = field(default_factory=FakeSchedule)
+    hlc: FakeHLC = field(default_factory=FakeHLC)
+    noise: float = 0.3
+    fail_at: int = 0
+    sleep: float = 0.0
+    device: str = "cpu"
+
+
+def _smooth_noise(rng, shape, amp):
+    from scipy.ndimage import gaussian_filter
+
+    f = gaussian_filter(rng.standard_normal(shape), 2.0)
+    return (amp * f / (f.std() + 1e-12)).astype(np.float32)
+
+
+class _FakeBase(Method):
+    config_class = FakeConfig
+    seen_truth = []  # every scene.truth setup() received (must stay all None)
+
+    @classmethod
+    def default_config(cls, preset: str = "cpu"):
+        if preset not in ("cpu", "paper", "tiny"):
+            raise ValueError(f"unknown preset {preset!r}; choose one of cpu, paper, tiny")
+        iters = {"cpu": 6, "paper": 20, "tiny": 4}[preset]
+        return FakeConfig(schedule=FakeSchedule(iterations=iters), noise=cls.default_noise)
+
+    default_noise = 0.3
+
+    def setup(self, scene, config, seed):
+        type(self).seen_truth.append(scene.truth)
+        self.config, self.seed = config, int(seed)
+        self.level = 0.5 * (scene.min_alt + scene.max_alt)
+        self.loss = 1.0
+        self.trained = 0
+
+    @property
+    def num_steps(self):
+        return int(self.config.schedule.iterations)
+
+    def train_step(self, step):
+        if self.config.fail_at and step == self.config.fail_at:
+            raise RuntimeError(f"planned failure at step {step}")
+        if self.config.sleep:
+            time.sleep(self.config.sleep)
+        self.loss *= 0.5
+        self.trained += 1
+        return {"total": self.loss, "l1": 0.8 * self.loss}
+
+    def export_dsm(self, grid):
+        rng = np.random.default_rng([self.seed, 7])
+        shape = grid.shape
+        elev = np.full(shape, self.level, np.float32) + _smooth_noise(rng, shape, self.config.noise)
+        c = rng.uniform(0.0, 1.0, shape).astype(np.float32)
+        risk = rng.uniform(0.0, 1.0, shape).astype(np.float32)
+        return DSMResult(elevation=elev, diagnostics={
+            "opacity": np.ones(shape, np.float32), "C_dom": c,
+            "H_dom": elev + _smooth_noise(rng, shape, 0.2), "R_HLC": risk,
+            "R_HLC_pre": np.clip(risk + 0.1, 0, 1)})
+
+    def state_dict(self):
+        return {"level": self.level, "loss": self.loss, "trained": self.trained,
+                "tau_c": self.config.hlc.tau_c}
+
+    def load_state_dict(self, state):
+        self.level, self.loss, self.trained = state["level"], state["loss"], state["trained"]
+
+    def info(self):
+        return {"parameters": 1, "trained_steps": self.trained}
+
+
+def _register(cls):
+    if cls.name not in available():
+        register(cls)
+    return cls
+
+
+@_register
+class FakePlane(_FakeBase):
+    name = "test-plane"
+
+
+@_register
+class FakeNoisy(_FakeBase):
+    name = "test-noisy"
+    default_noise = 3.0
+
+
+@_register
+class FakeReuse(_FakeBase):
+    name = "test-reuse"
+    checkpoint_source = "test-plane"
+
+
+# ---------------------------------------------------------------------------- record fabricator
+def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu", times=None,
+              transform=(0.5, 0.0, 1000.0, 0.0, -0.5, 2000.0), crs="EPSG:32617",
+              fingerprint="fp", dominant_error=None, finished="2026-01-01T00:00:00Z"):
+    """Commit a run record with a given error map (and diagnostics) without training: what the
+    harness writes, with metrics computed from ``error`` by :func:`metrics.error_metrics`."""
+    from bench import records
+    from bench.jobs import canonical_json, sha256_text
+    from metrics.raster_io import write_raster
+    from metrics.scores import error_metrics
+
+    diff = dict(diff or {})
+    rhash = sha256_text(canonical_json({"m": method, "d": diff, "p": preset, "fp": fingerprint}))
+    final = records.run_dir(out, aoi, method, f"{seed}-{rhash[:8]}")
+    st = records.Staging(final)
+    error = np.asarray(error, np.float32)
+    write_raster(st.path / "error.tif", error, transform, crs)
+    write_raster(st.path / "dsm.tif", np.where(np.isfinite(error), 10 + error, np.nan),
+                 transform, crs)
+    outputs = {"error.tif": "x", "dsm.tif": "x"}
+    for name, arr in (diag or {}).items():
+        write_raster(st.path / f"diag_{name}.tif", np.asarray(arr, np.float32), transform, crs)
+        outputs[f"diag_{name}.tif"] = "x"
+    if dominant_error is not None:
+        write_raster(st.path / "error_H_dom.tif", np.asarray(dominant_error, np.float32),
+                     transform, crs)
+        outputs["error_H_dom.tif"] = "x"
+    valid = np.isfinite(error)
+    config = {"schedule": {"iterations": 10}, "hlc": {"tau_c": 0.45, "eta_max": 0.015}}
+    for k, v in diff.items():
+        node = config
+        *head, last = k.split(".")
+        for h in head:
+            node = node.setdefault(h, {})
+        node[last] = v
+    t = times or {"load": 0.1, "setup": 0.2, "train": 60.0, "export": 2.0, "eval": 1.0}
+    t = dict(t, total=sum(t.values()))
+    rec = {"status": "ok", "method": method, "aoi": aoi, "seed": seed, "preset": preset,
+           "config": config, "config_hash": rhash, "run_hash": rhash, "config_diff": diff,
+           "protocol": {"id": "eogs", "version": "1"}, "metrics": error_metrics(error[valid]),
+           "evaluation": {"shift": {"dx": 0.0, "dy": 0.0, "dz": 0.0}}, "steps": 10,
+           "times_s": t, "memory": {"peak_rss_bytes": 2**28, "peak_cuda_bytes": None},
+           "device": {"kind": "cpu"}, "inputs": {"fingerprint": fingerprint},
+           "data": {"synthetic_preset": "tiny"}, "outputs": outputs, "finished": finished}
+    st.commit(rec)
+    return final
+
+
+# ---------------------------------------------------------------------------- tests of the fakes
+def test_fakes_are_registered_and_configurable():
+    assert {"test-plane", "test-noisy", "test-reuse"} <= set(available())
+    cfg = FakePlane.default_config("tiny")
+    assert cfg.schedule.iterations == 4 and cfg.hlc.tau_c == 0.45
+    with pytest.raises(ValueError):
+        FakePlane.default_config("nope")
+    with pytest.raises(ValueError):
+        FakeHLC(tau_c=1.5)
+
+
+def test_fabricate_commits_a_record(tmp_path):
+    from bench.records import read_record
+
+    err = np.array([[1.0, -1.0], [np.nan, 3.0]], np.float32)
+    folder = fabricate(tmp_path, "eogs", "SYN_A", 0, err)
+    rec = read_record(folder)
+    assert rec["metrics"]["mae"] == pytest.approx(5.0 / 3.0)
+    assert (folder / "error.tif").is_file()
