@@ -99,6 +99,12 @@ def cmd_run(args) -> int:
     finished = {id(j) for j in jobs
                 if records.is_finished(records.run_dir(out, j.aoi, j.method, j.dirname))}
     todo = jobs if args.force else [j for j in jobs if id(j) not in finished]
+    executor = None
+    if todo and not args.dry_run:
+        try:
+            executor = make_executor(args.executor, args.scheduler)
+        except (ValueError, ConnectionError) as exc:
+            raise UsageError(str(exc)) from None
     print(f"{len(jobs)} job(s): {len(todo)} to run, {len(jobs) - len(todo)} already finished "
           f"(skipped); output in {out}", file=sys.stderr)
     if args.dry_run:
@@ -108,11 +114,7 @@ def cmd_run(args) -> int:
                   + " ".join(f"{k}={v}" for k, v in j.diff.items()))
         return 0
     failed = []
-    if todo:
-        try:
-            executor = make_executor(args.executor, args.scheduler)
-        except (ValueError, ConnectionError) as exc:
-            raise UsageError(str(exc)) from None
+    if executor is not None:
         t0 = time.perf_counter()
         try:
             for k, (job, rec) in enumerate(executor.run(todo, out, args.force), start=1):

@@ -54,6 +54,7 @@ class DaskExecutor:
 
         self.cluster = None
         if scheduler:
+            _reachable(scheduler)
             try:
                 self.client = Client(scheduler, timeout="20s")
             except (OSError, TimeoutError) as exc:
@@ -92,6 +93,21 @@ class DaskExecutor:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+def _reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast (one line) when a ``tcp://host:port`` scheduler does not accept connections."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme not in ("tcp", "tls") or not parts.hostname or not parts.port:
+        return  # other transports: left to dask
+    try:
+        socket.create_connection((parts.hostname, parts.port), timeout=timeout).close()
+    except OSError as exc:
+        raise ConnectionError(f"--scheduler {address}: cannot connect "
+                              f"({exc.strerror or exc})") from None
 
 
 def _gpu_count() -> int:

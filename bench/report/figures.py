@@ -2,8 +2,9 @@
 of each method side by side with one colour range per AOI and kind (paper figures 5-7).
 
 Ranges: DSM 2nd-98th percentile of every shown DSM's finite cells; |error| 0 to the 98th
-percentile of every shown |error|; risk 0 to 1. Cells without a value are pale blue. One run per method: its reference variant's
-lowest seed that every shown method ran (else each method's lowest seed).
+percentile of every shown |error|; risk 0 to 1. Cells without a value are pale blue. One run per
+method: its reference variant's lowest seed that every shown method ran (else each method's
+lowest seed).
 """
 from __future__ import annotations
 
@@ -25,8 +26,7 @@ def _panel(fig_path: Path, title: str, panels: list[tuple[str, np.ndarray]], vmi
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    cm = matplotlib.colormaps[cmap].copy()
-    cm.set_bad(NODATA_COLOUR)
+    cm = matplotlib.colormaps[cmap].with_extremes(bad=NODATA_COLOUR)
     n = len(panels)
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n + 0.8, 3.4), squeeze=False,
                              constrained_layout=True)
@@ -54,37 +54,47 @@ def _runs_for(sel: Selection, aoi: str):
     return {m: per[m][min(common)] if common else per[m][min(per[m])] for m in methods}
 
 
-def write_figures(sel: Selection, out_dir, cache: RasterCache | None = None) -> list[Path]:
+def figure_panels(sel: Selection, aoi: str, cache: RasterCache) -> dict:
+    """kind -> (panels [(name, array)], vmin, vmax) for ``dsm``, ``abs_error`` and ``risk``
+    (kinds without any raster left out), the range shared by the panels of a kind."""
+    runs = _runs_for(sel, aoi)
+    out = {}
+    dsms = [(m, cache.dsm(r)) for m, r in runs.items() if cache.dsm(r) is not None]
+    vals = _finite(dsms)
+    if vals.size:
+        lo, hi = np.percentile(vals, [2, 98])
+        out["dsm"] = (dsms, float(lo), float(hi))
+    errs = [(m, np.abs(cache.error(r))) for m, r in runs.items() if cache.error(r) is not None]
+    vals = _finite(errs)
+    if vals.size:
+        out["abs_error"] = (errs, 0.0, max(float(np.percentile(vals, 98)), 1e-3))
+    risks = [(f"{m} {name}", cache.diagnostic(r, name)) for m, r in runs.items()
+             for name in RISK_NAMES if cache.diagnostic(r, name) is not None]
+    if risks:
+        out["risk"] = (risks, 0.0, 1.0)
+    return out
+
+
+def _finite(panels) -> np.ndarray:
+    if not panels:
+        return np.zeros(0)
+    return np.concatenate([a[np.isfinite(a)] for _, a in panels])
+
+
+TITLES = {"dsm": ("DSM", "terrain", "elevation (m)"),
+          "abs_error": ("absolute error (white small, black large)", "gray_r", "|error| (m)"),
+          "risk": ("risk maps", "magma", "risk")}
+
+
+def write_figures(sel: Selection, out_dir, cache: RasterCache | None = None,
+                  aois: list[str] | None = None) -> list[Path]:
     """Write ``<AOI>_dsm.png``, ``<AOI>_abs_error.png`` and ``<AOI>_risk.png`` (when some
-    method has a risk raster) for every AOI; returns the files written."""
+    method has a risk raster) for every AOI (or those of ``aois``); returns the files written."""
     cache = cache or RasterCache()
-    out_dir = Path(out_dir)
     written = []
-    for aoi in sel.aois(with_metrics=False):
-        runs = _runs_for(sel, aoi)
-        dsms = [(m, cache.dsm(r)) for m, r in runs.items() if cache.dsm(r) is not None]
-        if dsms:
-            vals = np.concatenate([a[np.isfinite(a)] for _, a in dsms])
-            if vals.size:
-                lo, hi = np.percentile(vals, [2, 98])
-                written.append(_panel(out_dir / f"{aoi}_dsm.png", f"{aoi}: DSM", dsms, lo, hi,
-                                      "terrain", "elevation (m)"))
-        errs = [(m, np.abs(cache.error(r))) for m, r in runs.items()
-                if cache.error(r) is not None]
-        if errs:
-            vals = np.concatenate([a[np.isfinite(a)] for _, a in errs])
-            if vals.size:
-                hi = max(float(np.percentile(vals, 98)), 1e-3)
-                written.append(_panel(out_dir / f"{aoi}_abs_error.png",
-                                      f"{aoi}: absolute error (white small, black large)", errs,
-                                      0.0, hi, "gray_r", "|error| (m)"))
-        risks = []
-        for m, r in runs.items():
-            for name in RISK_NAMES:
-                arr = cache.diagnostic(r, name)
-                if arr is not None:
-                    risks.append((f"{m} {name}", arr))
-        if risks:
-            written.append(_panel(out_dir / f"{aoi}_risk.png", f"{aoi}: risk maps", risks, 0.0,
-                                  1.0, "magma", "risk"))
+    for aoi in aois or sel.aois(with_metrics=False):
+        for kind, (panels, lo, hi) in figure_panels(sel, aoi, cache).items():
+            title, cmap, label = TITLES[kind]
+            written.append(_panel(Path(out_dir) / f"{aoi}_{kind}.png", f"{aoi}: {title}",
+                                  panels, lo, hi, cmap, label))
     return written
