@@ -1,0 +1,192 @@
+// Shared per-pair math of the Gaussian rasterizer: one definition for the C++ (OpenMP) backend
+// and the CUDA backend. Everything here is a plain `HD inline` function of scalars (no torch, no
+// std:: containers) so that nvcc compiles it for the device and g++ auto-vectorises it inside
+// `#pragma omp simd` loops.
+//
+// Conventions (eogs-spec.md section 3.2, methods/eogs/rasterizer.py):
+//   * continuous pixel coordinates, pixel (x, y) has its centre at (x + 0.5, y + 0.5);
+//   * conic (a, b, c) = inverse 2-D covariance [[a, b], [b, c]];
+//     power = 0.5 (a dx^2 + c dy^2) + b dx dy with (dx, dy) = centre - mean;
+//   * alpha = min(0.99, o exp(-power)); a pair contributes iff power <= 4.5 (pixel centre inside
+//     the 3-sigma ellipse) and alpha >= 1/255; a pixel stops before the pair that would bring its
+//     transmittance below 1e-4.
+#pragma once
+
+#ifdef __CUDACC__
+#define HD __host__ __device__
+#else
+#define HD
+#endif
+
+#if !defined(__CUDA_ARCH__)
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#endif
+
+namespace gm {
+
+constexpr float ALPHA_MIN = 1.0f / 255.0f;
+constexpr float ALPHA_MAX = 0.99f;
+constexpr float T_EPS = 1e-4f;
+constexpr float POWER_MAX = 4.5f;  // 0.5 * 3^2: the 3-sigma ellipse
+constexpr int TILE = 16;           // tile side in pixels (both backends bin into 16 x 16 tiles)
+
+HD inline float bits_to_float(int32_t i) {
+#if defined(__CUDA_ARCH__)
+  return __int_as_float(i);
+#else
+  float f;
+  std::memcpy(&f, &i, sizeof f);
+  return f;
+#endif
+}
+
+HD inline float float_floor(float x) {
+#if defined(__CUDA_ARCH__)
+  return floorf(x);
+#else
+  return std::floor(x);
+#endif
+}
+
+// Branch-free min / max (the CPU loops must if-convert to vector selects).
+HD inline float fmin_(float x, float y) { return x < y ? x : y; }
+HD inline float fmax_(float x, float y) { return x > y ? x : y; }
+
+// exp(x) for float32 in pure arithmetic (Cephes-style range reduction + degree-6 polynomial), so
+// the same code vectorises on the CPU and runs on the GPU. Max relative error ~2e-7 on [-87, 88];
+// arguments are clamped to [-87.3, 88] (below: ~1e-38 instead of a denormal, irrelevant since
+// alpha < 1/255 there); NaN gives ~1e-38.
+HD inline float fast_exp(float x) {
+  x = fmin_(fmax_(x, -87.3f), 88.0f);
+  const float n = float_floor(x * 1.44269504088896341f + 0.5f);
+  const int32_t ni = static_cast<int32_t>(n);
+  float r = x - n * 0.693359375f;
+  r = r + n * 2.12194440e-4f;
+  float p = 1.9875691500e-4f;
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * r * r + r + 1.0f;
+  return p * bits_to_float((ni + 127) << 23);
+}
+
+// Gaussian exponent (positive form) at offset (dx, dy) from the mean.
+HD inline float power(float a, float b, float c, float dx, float dy) {
+  return 0.5f * (a * dx * dx + c * dy * dy) + b * dx * dy;
+}
+
+// Unclamped opacity times falloff, o exp(-power); alpha = min(ALPHA_MAX, it).
+HD inline float alpha_raw(float o, float G) { return o * G; }
+HD inline float alpha_clamp(float aG) { return fmin_(aG, ALPHA_MAX); }
+
+// The contribution test shared by forward, backward and contributor lists.
+// Written as one comparison (a - b >= 0 <=> a >= b in IEEE arithmetic) because g++ cannot
+// if-convert two combined float tests inside these loops. A NaN power gives alpha ~ 0: false.
+HD inline bool contributes(float pw, float alpha) {
+  return fmin_(POWER_MAX - pw, alpha - ALPHA_MIN) >= 0.0f;
+}
+
+// dL/dalpha_i for front-to-back compositing (3DGS backward): with T_i the transmittance in front
+// of i, fdot = f_i . dL/dF + dL/dO, and S = sum over j behind i of w_j fdot_j plus
+// T_final (background . dL/dF),   dL/dalpha_i = T_i fdot - S / (1 - alpha_i).
+// Takes inv = 1 / (1 - alpha_i), which the backward also needs to step T back (one division).
+HD inline float dl_dalpha(float Ti, float fdot, float S, float inv_one_minus_alpha) {
+  return Ti * fdot - S * inv_one_minus_alpha;
+}
+
+// Back-propagate dL/dalpha through alpha = min(0.99, o G), G = exp(-power). The clamp blocks the
+// gradient where o G > 0.99. Returns dL/dpower; writes dL/do.
+HD inline float alpha_vjp(float o, float G, float dLda, float* dLdo) {
+  const float aG = o * G;
+  const bool open = aG <= ALPHA_MAX;
+  *dLdo = open ? G * dLda : 0.0f;
+  return open ? -aG * dLda : 0.0f;
+}
+
+// Back-propagate dL/dpower to the mean (mx, my) and the conic (a, b, c); dx = px - mx.
+HD inline void power_vjp(float a, float b, float c, float dx, float dy, float dLdp, float* gmx,
+                         float* gmy, float* ga, float* gb, float* gc) {
+  *gmx = -(a * dx + b * dy) * dLdp;
+  *gmy = -(b * dx + c * dy) * dLdp;
+  *ga = 0.5f * dx * dx * dLdp;
+  *gb = dx * dy * dLdp;
+  *gc = 0.5f * dy * dy * dLdp;
+}
+
+// Inverse of the 2-D covariance [[sxx, sxy], [sxy, syy]] as a conic (a, b, c). Returns false (and
+// zeros) for a covariance that is not positive definite.
+HD inline bool conic_from_cov(float sxx, float sxy, float syy, float* a, float* b, float* c) {
+  const float det = sxx * syy - sxy * sxy;
+  if (!(det > 0.0f) || !(sxx > 0.0f)) {
+    *a = *b = *c = 0.0f;
+    return false;
+  }
+  const float inv = 1.0f / det;
+  *a = syy * inv;
+  *b = -sxy * inv;
+  *c = sxx * inv;
+  return true;
+}
+
+// Vector-Jacobian product of conic_from_cov: given dL/d(a, b, c), dL/d(sxx, sxy, syy) where sxy is
+// the (single) off-diagonal entry. d(Sigma^-1) = -Sigma^-1 dSigma Sigma^-1.
+HD inline void conic_vjp(float a, float b, float c, float ga, float gb, float gc, float* gsxx,
+                         float* gsxy, float* gsyy) {
+  // Symmetric upstream matrix G = [[ga, gb/2], [gb/2, gc]]; dL/dSigma = -Q G Q with Q = conic.
+  const float g01 = 0.5f * gb;
+  const float m00 = a * ga + b * g01, m01 = a * g01 + b * gc;
+  const float m10 = b * ga + c * g01, m11 = b * g01 + c * gc;
+  *gsxx = -(m00 * a + m01 * b);
+  *gsyy = -(m10 * b + m11 * c);
+  *gsxy = -2.0f * (m00 * b + m01 * c);  // both off-diagonal entries of dL/dSigma
+}
+
+// Conservative half-extents (pixels) of the region where a pair can contribute: power <=
+// min(POWER_MAX, ln(o / ALPHA_MIN)) is an ellipse whose axis-aligned half-widths are
+// sqrt(2 P) sqrt(Sigma_xx), sqrt(2 P) sqrt(Sigma_yy) with Sigma = conic^-1. Double precision,
+// inflated by a small margin: the box only selects candidate pixels, the per-pixel test decides.
+// Returns false when nothing can contribute (invalid conic, or o < ALPHA_MIN).
+HD inline bool support_extent(double a, double b, double c, double o, double* rx, double* ry) {
+  const double det = a * c - b * b;
+  if (!(a > 0.0) || !(c > 0.0) || !(det > 0.0) || !(o >= (double)ALPHA_MIN)) return false;
+  double P = log(o / (double)ALPHA_MIN);
+  P = (P < (double)POWER_MAX ? P : (double)POWER_MAX) * 1.0001 + 1e-4;
+  const double k = sqrt(2.0 * P / det);
+  *rx = k * sqrt(c) + 1e-3;
+  *ry = k * sqrt(a) + 1e-3;
+  return true;
+}
+
+// Inclusive pixel range [lo, hi] (clipped to [0, n-1]) of the pixels whose centre k + 0.5 lies in
+// [m - r, m + r]; hi < lo when empty.
+HD inline void pixel_range(double m, double r, int n, int* lo, int* hi) {
+  double l = ceil(m - r - 0.5), h = floor(m + r - 0.5);
+  l = l < 0.0 ? 0.0 : l;
+  h = h > (double)(n - 1) ? (double)(n - 1) : h;
+  if (!(l <= h)) {  // also catches NaN
+    *lo = 0;
+    *hi = -1;
+    return;
+  }
+  *lo = (int)l;
+  *hi = (int)h;
+}
+
+// Sort key for front-to-back order by DECREASING altitude: ascending unsigned order of the key is
+// descending float order (-0 is folded onto +0 so that ties follow the index, as in torch).
+HD inline uint32_t altitude_key(float alt) {
+  alt = alt + 0.0f;
+  uint32_t u;
+#if defined(__CUDA_ARCH__)
+  u = (uint32_t)__float_as_int(alt);
+#else
+  std::memcpy(&u, &alt, sizeof u);
+#endif
+  return (u & 0x80000000u) ? u : (~u & 0x7fffffffu);
+}
+
+}  // namespace gm

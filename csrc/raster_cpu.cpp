@@ -1,0 +1,583 @@
+// CPU (OpenMP) backend of the differentiable Gaussian rasterizer (eogs-spec.md section 3.2,
+// 3DGS tile rasterizer): parallel binning into 16 x 16 tiles (front to back by decreasing
+// altitude), forward front to back with early termination, per-pixel contributor lists, and the
+// 3DGS backward back to front. The inner loops run over one tile row (16 pixels) with
+// `#pragma omp simd` so that g++ vectorises them (one AVX-512 register per row); all per-pair math
+// comes from gauss_math.h, which the CUDA backend shares.
+//
+// Ops (namespace hlc_raster, loaded with torch.ops.load_library by methods/eogs/raster_native.py):
+//   forward(means2d, conics, opacities, features, altitude, background, width, height, K)
+//   backward(<saved forward state>, grad_features, grad_opacity, background, N)
+// Inputs are float32, contiguous, on the CPU; the Python glue checks shapes for the user.
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+#include <omp.h>
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
+
+#include <algorithm>
+#include <cstdint>
+#include <cstring>
+#include <memory>
+#include <vector>
+
+#include "gauss_math.h"
+
+namespace {
+
+using gm::TILE;
+constexpr int TP = TILE * TILE;  // pixels per tile
+
+// One Gaussian in front-to-back rank order: 2-D mean, conic, opacity and its inclusive pixel box.
+struct Rec {
+  float mx, my, a, b, c, o;
+  int32_t x0, x1, y0, y1;
+};
+static_assert(sizeof(Rec) == 10 * sizeof(int32_t), "Rec must pack into 10 int32");
+
+int threads() { return std::max(1, at::get_num_threads()); }
+
+// Flush denormals to zero inside the kernels (restored on scope exit). The lanes of a tile row
+// outside a Gaussian's support compute exp(-power) ~ 1e-38 and products of it, whose denormal
+// results would otherwise cost a microcode assist each; no kept value is anywhere near 1e-38.
+struct DenormalsOff {
+#if defined(__SSE__)
+  unsigned int saved = _mm_getcsr();
+  DenormalsOff() { _mm_setcsr(saved | 0x8040u); }  // FTZ | DAZ
+  ~DenormalsOff() { _mm_setcsr(saved); }
+#endif
+};
+
+int64_t chunk_begin(int64_t n, int chunks, int c) { return n * c / chunks; }
+
+// Stable LSD radix sort of (key, value) by ascending key, 8-bit digits, digits that are equal over
+// all keys skipped. Chunks are processed in parallel; the per-(digit, chunk) prefix keeps it stable.
+void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val, int nth) {
+  const int64_t n = static_cast<int64_t>(key.size());
+  if (n < 2) return;
+  uint32_t any_or = 0, all_and = ~0u;
+  for (int64_t i = 0; i < n; ++i) {
+    any_or |= key[i];
+    all_and &= key[i];
+  }
+  const uint32_t varying = any_or ^ all_and;
+  const int chunks = static_cast<int>(std::min<int64_t>(nth, std::max<int64_t>(1, n / 4096)));
+  std::vector<uint32_t> key2(n);
+  std::vector<int32_t> val2(n);
+  std::vector<int64_t> hist(static_cast<size_t>(chunks) * 256);
+  for (int shift = 0; shift < 32; shift += 8) {
+    if (((varying >> shift) & 0xffu) == 0) continue;
+    std::fill(hist.begin(), hist.end(), 0);
+#pragma omp parallel for num_threads(chunks) schedule(static, 1)
+    for (int c = 0; c < chunks; ++c) {
+      int64_t* h = hist.data() + 256 * c;
+      for (int64_t i = chunk_begin(n, chunks, c); i < chunk_begin(n, chunks, c + 1); ++i)
+        ++h[(key[i] >> shift) & 0xffu];
+    }
+    int64_t run = 0;
+    for (int d = 0; d < 256; ++d)
+      for (int c = 0; c < chunks; ++c) {
+        const int64_t v = hist[256 * c + d];
+        hist[256 * c + d] = run;
+        run += v;
+      }
+#pragma omp parallel for num_threads(chunks) schedule(static, 1)
+    for (int c = 0; c < chunks; ++c) {
+      int64_t* h = hist.data() + 256 * c;
+      for (int64_t i = chunk_begin(n, chunks, c); i < chunk_begin(n, chunks, c + 1); ++i) {
+        const int64_t j = h[(key[i] >> shift) & 0xffu]++;
+        key2[j] = key[i];
+        val2[j] = val[i];
+      }
+    }
+    key.swap(key2);
+    val.swap(val2);
+  }
+}
+
+struct Binning {
+  at::Tensor recs;     // [M, 10] int32 holding Rec, by rank (front to back)
+  at::Tensor order;    // [M] int32, rank -> Gaussian id
+  at::Tensor feats;    // [M, C] float32, features by rank
+  at::Tensor offsets;  // [num_tiles + 1] int32
+  at::Tensor ids;      // [P] int32 ranks; tile t's list is ids[offsets[t] : offsets[t + 1]]
+};
+
+const char* kInputNames[] = {"means2d", "conics", "opacities", "features", "altitude"};
+
+Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor& opac,
+            const at::Tensor& feats, const at::Tensor& alt, int W, int H, int nth) {
+  const int64_t N = means.size(0);
+  const int C = static_cast<int>(feats.size(1));
+  const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
+  const float* m = means.data_ptr<float>();
+  const float* cn = conics.data_ptr<float>();
+  const float* op = opac.data_ptr<float>();
+  const float* f = feats.data_ptr<float>();
+  const float* al = alt.data_ptr<float>();
+
+  // 1. Per Gaussian: input check, support box, sort key.
+  std::vector<int32_t> box(4 * N);
+  std::vector<uint8_t> valid(N);
+  std::vector<uint32_t> key_all(N);
+  int bad = 0;
+#pragma omp parallel for num_threads(nth) schedule(static) reduction(| : bad)
+  for (int64_t g = 0; g < N; ++g) {
+    const float mx = m[2 * g], my = m[2 * g + 1];
+    const float a = cn[3 * g], b = cn[3 * g + 1], c = cn[3 * g + 2], o = op[g];
+    int flag = 0;
+    if (!std::isfinite(mx) || !std::isfinite(my)) flag |= 1;
+    if (!std::isfinite(a) || !std::isfinite(b) || !std::isfinite(c)) flag |= 2;
+    if (!std::isfinite(o)) flag |= 4;
+    for (int ch = 0; ch < C; ++ch)
+      if (!std::isfinite(f[g * C + ch])) flag |= 8;
+    if (!std::isfinite(al[g])) flag |= 16;
+    bad |= flag;
+    double rx, ry;
+    int x0 = 0, x1 = -1, y0 = 0, y1 = -1;
+    if (!flag && gm::support_extent(a, b, c, o, &rx, &ry)) {
+      gm::pixel_range(mx, rx, W, &x0, &x1);
+      gm::pixel_range(my, ry, H, &y0, &y1);
+    }
+    valid[g] = x0 <= x1 && y0 <= y1;
+    box[4 * g] = x0;
+    box[4 * g + 1] = x1;
+    box[4 * g + 2] = y0;
+    box[4 * g + 3] = y1;
+    key_all[g] = gm::altitude_key(al[g]);
+  }
+  for (int i = 0; i < 5; ++i)
+    TORCH_CHECK(!(bad & (1 << i)), "rasterize: ", kInputNames[i], " has non-finite values");
+
+  // 2. Compact the Gaussians that can touch a pixel, sort them front to back (stable: ties keep
+  //    the id order, as torch.argsort(stable=True) in the torch backend).
+  std::vector<int32_t> order;
+  std::vector<uint32_t> key;
+  order.reserve(N);
+  key.reserve(N);
+  for (int64_t g = 0; g < N; ++g)
+    if (valid[g]) {
+      order.push_back(static_cast<int32_t>(g));
+      key.push_back(key_all[g]);
+    }
+  radix_sort(key, order, nth);
+  const int64_t M = static_cast<int64_t>(order.size());
+
+  // 3. Parallel counting sort of (tile, rank) pairs: chunk c of the ranks counts per tile, a
+  //    prefix over (tile, chunk) gives each chunk its slots, so every tile list stays in rank order.
+  const int chunks = static_cast<int>(std::min<int64_t>(nth, std::max<int64_t>(1, M / 2048)));
+  std::vector<int64_t> hist(static_cast<size_t>(chunks) * nt, 0);
+  Binning out;
+  out.recs = at::empty({M, 10}, at::kInt);
+  out.order = at::empty({M}, at::kInt);
+  out.feats = at::empty({M, C}, at::kFloat);
+  Rec* recs = reinterpret_cast<Rec*>(out.recs.data_ptr<int32_t>());
+  int32_t* ord = out.order.data_ptr<int32_t>();
+  float* fs = out.feats.data_ptr<float>();
+#pragma omp parallel for num_threads(chunks) schedule(static, 1)
+  for (int c = 0; c < chunks; ++c) {
+    int64_t* h = hist.data() + static_cast<int64_t>(nt) * c;
+    for (int64_t r = chunk_begin(M, chunks, c); r < chunk_begin(M, chunks, c + 1); ++r) {
+      const int64_t g = order[r];
+      const int32_t* bx = box.data() + 4 * g;
+      for (int ty = bx[2] / TILE; ty <= bx[3] / TILE; ++ty)
+        for (int tx = bx[0] / TILE; tx <= bx[1] / TILE; ++tx) ++h[ty * tw + tx];
+      recs[r] = Rec{m[2 * g], m[2 * g + 1], cn[3 * g], cn[3 * g + 1], cn[3 * g + 2], op[g],
+                    bx[0], bx[1], bx[2], bx[3]};
+      ord[r] = static_cast<int32_t>(g);
+      std::memcpy(fs + r * C, f + g * C, sizeof(float) * C);
+    }
+  }
+  out.offsets = at::empty({nt + 1}, at::kInt);
+  int32_t* off = out.offsets.data_ptr<int32_t>();
+  int64_t run = 0;
+  for (int t = 0; t < nt; ++t) {
+    off[t] = static_cast<int32_t>(run);
+    for (int c = 0; c < chunks; ++c) {
+      const int64_t v = hist[static_cast<int64_t>(nt) * c + t];
+      hist[static_cast<int64_t>(nt) * c + t] = run;
+      run += v;
+    }
+  }
+  TORCH_CHECK(run < INT32_MAX, "rasterize: more than 2^31 (Gaussian, tile) pairs");
+  off[nt] = static_cast<int32_t>(run);
+  out.ids = at::empty({run}, at::kInt);
+  int32_t* ids = out.ids.data_ptr<int32_t>();
+#pragma omp parallel for num_threads(chunks) schedule(static, 1)
+  for (int c = 0; c < chunks; ++c) {
+    int64_t* h = hist.data() + static_cast<int64_t>(nt) * c;
+    for (int64_t r = chunk_begin(M, chunks, c); r < chunk_begin(M, chunks, c + 1); ++r) {
+      const Rec& R = recs[r];
+      for (int ty = R.y0 / TILE; ty <= R.y1 / TILE; ++ty)
+        for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx)
+          ids[h[ty * tw + tx]++] = static_cast<int32_t>(r);
+    }
+  }
+  return out;
+}
+
+// Clip a Gaussian's pixel box to tile (X0, Y0) of nx x ny valid pixels, in tile-local indices.
+struct Span {
+  int xa, xb, ya, yb;
+};
+inline Span clip(const Rec& R, int X0, int Y0, int nx, int ny) {
+  return {std::max(R.x0 - X0, 0), std::min(R.x1 - X0, nx - 1), std::max(R.y0 - Y0, 0),
+          std::min(R.y1 - Y0, ny - 1)};
+}
+
+// Forward of one tile. State per pixel p (tile-local, row-major 16 x 16): transmittance T, feature
+// sums acc (channel-major), last = 1 + position in the tile list of the last pair taken (the
+// backward starts there), done flag, contributor count.
+template <bool CONTRIB>
+int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
+                     const float* fs, const int32_t* order, const int32_t* off,
+                     const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
+                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* acc) {
+  const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
+  const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
+  alignas(64) float T[TP];
+  alignas(64) int32_t last[TP], done[TP], cnt[TP];
+  alignas(64) float xc[TILE];
+  for (int p = 0; p < TP; ++p) {
+    T[p] = 1.0f;
+    last[p] = done[p] = cnt[p] = 0;
+  }
+  std::fill(acc, acc + C * TP, 0.0f);
+  for (int lx = 0; lx < TILE; ++lx) xc[lx] = static_cast<float>(X0 + lx) + 0.5f;
+  const int npx = nx * ny;
+  int ndone = 0;
+  int64_t taken = 0;
+  const int k0 = off[t], k1 = off[t + 1];
+  for (int k = k0; k < k1 && ndone < npx; ++k) {
+    const int r = ids[k];
+    const Rec R = recs[r];
+    const Span s = clip(R, X0, Y0, nx, ny);
+    const float* f = fs + static_cast<int64_t>(r) * C;
+    const int32_t kk = k - k0 + 1;
+    for (int ly = s.ya; ly <= s.yb; ++ly) {
+      const float dy = (static_cast<float>(Y0 + ly) + 0.5f) - R.my;
+      float* Tr = T + ly * TILE;
+      int32_t* dn = done + ly * TILE;
+      int32_t* ls = last + ly * TILE;
+      alignas(64) float wv[TILE];
+      alignas(64) int32_t tk[TILE];
+      int nstop = 0, ntake = 0;
+#pragma omp simd reduction(+ : nstop, ntake)
+      for (int lx = 0; lx < TILE; ++lx) {
+        const float dx = xc[lx] - R.mx;
+        const float pw = gm::power(R.a, R.b, R.c, dx, dy);
+        const float alpha = gm::alpha_clamp(gm::alpha_raw(R.o, gm::fast_exp(-pw)));
+        // int masks, not bools: g++ vectorises int & int but not some bool combinations
+        const int in = (lx >= s.xa ? 1 : 0) & (lx <= s.xb ? 1 : 0) & (dn[lx] == 0 ? 1 : 0) &
+                       (gm::contributes(pw, alpha) ? 1 : 0);
+        const float T0 = Tr[lx];
+        const float tT = T0 * (1.0f - alpha);
+        const int stop = in & (tT < gm::T_EPS ? 1 : 0);
+        const int take = in & (tT < gm::T_EPS ? 0 : 1);
+        wv[lx] = take ? alpha * T0 : 0.0f;
+        Tr[lx] = take ? tT : T0;
+        ls[lx] = take ? kk : ls[lx];
+        dn[lx] = dn[lx] | stop;
+        tk[lx] = take;
+        nstop += stop;
+        ntake += take;
+      }
+      ndone += nstop;
+      taken += ntake;
+      if (ntake == 0) continue;
+      for (int ch = 0; ch < C; ++ch) {
+        const float fc = f[ch];
+        float* A = acc + ch * TP + ly * TILE;
+#pragma omp simd
+        for (int lx = 0; lx < TILE; ++lx) A[lx] += wv[lx] * fc;
+      }
+      if (CONTRIB) {
+        const int64_t id = order[r];
+        for (int lx = s.xa; lx <= s.xb; ++lx) {
+          if (!tk[lx]) continue;
+          const int p = ly * TILE + lx;
+          if (cnt[p] < K)
+            contrib[(static_cast<int64_t>(Y0 + ly) * W + X0 + lx) * K + cnt[p]] = id;
+          ++cnt[p];
+        }
+      }
+    }
+  }
+  for (int ly = 0; ly < ny; ++ly)
+    for (int lx = 0; lx < nx; ++lx) {
+      const int p = ly * TILE + lx;
+      const int64_t q = static_cast<int64_t>(Y0 + ly) * W + X0 + lx;
+      for (int ch = 0; ch < C; ++ch) out[q * C + ch] = acc[ch * TP + p] + T[p] * bg[ch];
+      opacity[q] = 1.0f - T[p];
+      Tf[q] = T[p];
+      last_out[q] = last[p];
+      if (CONTRIB) ncontrib[q] = std::min(cnt[p], K);
+    }
+  return taken;
+}
+
+void check_input(const at::Tensor& x, const char* name, int64_t dim) {
+  TORCH_CHECK(x.device().is_cpu(), "rasterize(cpu): ", name, " must be on the CPU");
+  TORCH_CHECK(x.scalar_type() == at::kFloat, "rasterize(cpu): ", name, " must be float32");
+  TORCH_CHECK(x.is_contiguous(), "rasterize(cpu): ", name, " must be contiguous");
+  TORCH_CHECK(x.dim() == dim, "rasterize(cpu): ", name, " must have ", dim, " dimensions");
+}
+
+// Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
+// [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0),
+// stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
+// back: recs, order, sorted features, offsets, ids].
+std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
+                                const at::Tensor& opac, const at::Tensor& feats,
+                                const at::Tensor& alt, const at::Tensor& bg, int64_t width,
+                                int64_t height, int64_t num_contrib) {
+  check_input(means, "means2d", 2);
+  check_input(conics, "conics", 2);
+  check_input(opac, "opacities", 1);
+  check_input(feats, "features", 2);
+  check_input(alt, "altitude", 1);
+  check_input(bg, "background", 1);
+  const int W = static_cast<int>(width), H = static_cast<int>(height);
+  const int C = static_cast<int>(feats.size(1)), K = static_cast<int>(num_contrib);
+  TORCH_CHECK(W > 0 && H > 0 && K >= 0, "rasterize(cpu): bad width/height/num_contributors");
+  TORCH_CHECK(bg.size(0) == C, "rasterize(cpu): background must have C entries");
+  const int nth = threads();
+  Binning bn = bin(means, conics, opac, feats, alt, W, H, nth);
+  const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
+
+  auto out = at::empty({H, W, C}, at::kFloat);
+  auto opacity = at::empty({H, W}, at::kFloat);
+  auto Tf = at::empty({H, W}, at::kFloat);
+  auto last = at::empty({H, W}, at::kInt);
+  auto contrib = K > 0 ? at::full({H, W, K}, -1, at::kLong) : at::empty({0}, at::kLong);
+  auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
+  const Rec* recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
+  const float* fs = bn.feats.data_ptr<float>();
+  const int32_t* order = bn.order.data_ptr<int32_t>();
+  const int32_t* off = bn.offsets.data_ptr<int32_t>();
+  const int32_t* ids = bn.ids.data_ptr<int32_t>();
+  const float* pbg = bg.data_ptr<float>();
+  float* pout = out.data_ptr<float>();
+  float* pop = opacity.data_ptr<float>();
+  float* pT = Tf.data_ptr<float>();
+  int32_t* plast = last.data_ptr<int32_t>();
+  int64_t* pc = K > 0 ? contrib.data_ptr<int64_t>() : nullptr;
+  int32_t* pnc = K > 0 ? ncontrib.data_ptr<int32_t>() : nullptr;
+  int64_t taken = 0;
+#pragma omp parallel num_threads(nth) reduction(+ : taken)
+  {
+    DenormalsOff ftz;
+    std::vector<float> acc(static_cast<size_t>(C) * TP);
+#pragma omp for schedule(dynamic, 1)
+    for (int t = 0; t < nt; ++t) {
+      taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
+                                          pop, pT, plast, pc, pnc, acc.data())
+                     : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
+                                           pout, pop, pT, plast, pc, pnc, acc.data());
+    }
+  }
+  auto stats = at::empty({2}, at::kLong);
+  stats.data_ptr<int64_t>()[0] = taken;
+  stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
+  return {out, opacity, Tf, last, contrib, ncontrib, stats,
+          bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
+}
+
+// Backward of one tile, back to front (3DGS): transmittance recovered by division, S the
+// weighted feature/opacity gradient of everything behind (initialised with the background's).
+// Accumulates per-rank gradient records [mx, my, a, b, c, o, f_0..f_{C-1}] into G.
+void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const float* fs,
+                   const int32_t* off, const int32_t* ids, const float* Tf, const int32_t* last_in,
+                   const float* gout, const float* gop, const float* bg, float* G, float* gF,
+                   float* accf) {
+  const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
+  const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
+  const int KG = 6 + C;
+  alignas(64) float T[TP], S[TP], gO[TP];
+  alignas(64) int32_t last[TP];
+  alignas(64) float xc[TILE];
+  for (int lx = 0; lx < TILE; ++lx) xc[lx] = static_cast<float>(X0 + lx) + 0.5f;
+  int kmax = 0;
+  for (int p = 0; p < TP; ++p) {
+    T[p] = 1.0f;
+    S[p] = gO[p] = 0.0f;
+    last[p] = 0;
+  }
+  std::fill(gF, gF + C * TP, 0.0f);
+  for (int ly = 0; ly < ny; ++ly)
+    for (int lx = 0; lx < nx; ++lx) {
+      const int p = ly * TILE + lx;
+      const int64_t q = static_cast<int64_t>(Y0 + ly) * W + X0 + lx;
+      float bgdot = 0.0f;
+      for (int ch = 0; ch < C; ++ch) {
+        gF[ch * TP + p] = gout[q * C + ch];
+        bgdot += bg[ch] * gout[q * C + ch];
+      }
+      T[p] = Tf[q];
+      S[p] = Tf[q] * bgdot;
+      gO[p] = gop[q];
+      last[p] = last_in[q];
+      kmax = std::max(kmax, last[p]);
+    }
+  const int k0 = off[t];
+  for (int k = kmax - 1; k >= 0; --k) {
+    const int r = ids[k0 + k];
+    const Rec R = recs[r];
+    const Span s = clip(R, X0, Y0, nx, ny);
+    const float* f = fs + static_cast<int64_t>(r) * C;
+    alignas(64) float smx[TILE] = {}, smy[TILE] = {}, sa[TILE] = {}, sb[TILE] = {},
+                      sc[TILE] = {}, so[TILE] = {};
+    std::fill(accf, accf + C * TILE, 0.0f);
+    int any = 0;
+    for (int ly = s.ya; ly <= s.yb; ++ly) {
+      const float dy = (static_cast<float>(Y0 + ly) + 0.5f) - R.my;
+      float* Tr = T + ly * TILE;
+      float* Sr = S + ly * TILE;
+      const int32_t* ls = last + ly * TILE;
+      alignas(64) float fd[TILE], wv[TILE];
+      for (int lx = 0; lx < TILE; ++lx) fd[lx] = gO[ly * TILE + lx];
+      for (int ch = 0; ch < C; ++ch) {
+        const float fc = f[ch];
+        const float* g = gF + ch * TP + ly * TILE;
+#pragma omp simd
+        for (int lx = 0; lx < TILE; ++lx) fd[lx] += fc * g[lx];
+      }
+      int nin = 0;
+#pragma omp simd reduction(+ : nin)
+      for (int lx = 0; lx < TILE; ++lx) {
+        const float dx = xc[lx] - R.mx;
+        const float pw = gm::power(R.a, R.b, R.c, dx, dy);
+        const float G = gm::fast_exp(-pw);
+        const float alpha = gm::alpha_clamp(gm::alpha_raw(R.o, G));
+        const int in = (lx >= s.xa ? 1 : 0) & (lx <= s.xb ? 1 : 0) & (k < ls[lx] ? 1 : 0) &
+                       (gm::contributes(pw, alpha) ? 1 : 0);
+        const float inv = 1.0f / (1.0f - alpha);
+        const float Ti = Tr[lx] * inv;  // transmittance in front of this Gaussian
+        const float dLda = gm::dl_dalpha(Ti, fd[lx], Sr[lx], inv);
+        float dLdo;
+        const float dLdp = gm::alpha_vjp(R.o, G, dLda, &dLdo);
+        float gmx, gmy, ga, gb, gc;
+        gm::power_vjp(R.a, R.b, R.c, dx, dy, dLdp, &gmx, &gmy, &ga, &gb, &gc);
+        const float w = alpha * Ti;
+        Tr[lx] = in ? Ti : Tr[lx];
+        Sr[lx] = in ? Sr[lx] + w * fd[lx] : Sr[lx];
+        wv[lx] = in ? w : 0.0f;
+        smx[lx] += in ? gmx : 0.0f;
+        smy[lx] += in ? gmy : 0.0f;
+        sa[lx] += in ? ga : 0.0f;
+        sb[lx] += in ? gb : 0.0f;
+        sc[lx] += in ? gc : 0.0f;
+        so[lx] += in ? dLdo : 0.0f;
+        nin += in;
+      }
+      if (nin == 0) continue;
+      any = 1;
+      for (int ch = 0; ch < C; ++ch) {
+        const float* g = gF + ch * TP + ly * TILE;
+        float* a = accf + ch * TILE;
+#pragma omp simd
+        for (int lx = 0; lx < TILE; ++lx) a[lx] += wv[lx] * g[lx];
+      }
+    }
+    if (!any) continue;
+    float* Gr = G + static_cast<int64_t>(r) * KG;
+    float v[6] = {0, 0, 0, 0, 0, 0};
+    for (int lx = 0; lx < TILE; ++lx) {
+      v[0] += smx[lx];
+      v[1] += smy[lx];
+      v[2] += sa[lx];
+      v[3] += sb[lx];
+      v[4] += sc[lx];
+      v[5] += so[lx];
+    }
+    for (int j = 0; j < 6; ++j) Gr[j] += v[j];
+    for (int ch = 0; ch < C; ++ch) {
+      float sum = 0.0f;
+      for (int lx = 0; lx < TILE; ++lx) sum += accf[ch * TILE + lx];
+      Gr[6 + ch] += sum;
+    }
+  }
+}
+
+// Returns [grad_means2d [N,2], grad_conics [N,3], grad_opacities [N], grad_features [N,C]].
+std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& order_t,
+                                 const at::Tensor& feats_t, const at::Tensor& offsets_t,
+                                 const at::Tensor& ids_t, const at::Tensor& Tf_t,
+                                 const at::Tensor& last_t, const at::Tensor& gout_t,
+                                 const at::Tensor& gop_t, const at::Tensor& bg_t, int64_t n) {
+  check_input(gout_t, "grad_features", 3);
+  check_input(gop_t, "grad_opacity", 2);
+  const int H = static_cast<int>(Tf_t.size(0)), W = static_cast<int>(Tf_t.size(1));
+  const int C = static_cast<int>(feats_t.size(1)), KG = 6 + C;
+  const int64_t M = recs_t.size(0);
+  const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
+  const int nth = threads();
+  auto gm_ = at::zeros({n, 2}, at::kFloat);
+  auto gc_ = at::zeros({n, 3}, at::kFloat);
+  auto go_ = at::zeros({n}, at::kFloat);
+  auto gf_ = at::zeros({n, C}, at::kFloat);
+  if (M == 0) return {gm_, gc_, go_, gf_};
+  const Rec* recs = reinterpret_cast<const Rec*>(recs_t.data_ptr<int32_t>());
+  const int32_t* order = order_t.data_ptr<int32_t>();
+  const float* fs = feats_t.data_ptr<float>();
+  const int32_t* off = offsets_t.data_ptr<int32_t>();
+  const int32_t* ids = ids_t.data_ptr<int32_t>();
+  const float* Tf = Tf_t.data_ptr<float>();
+  const int32_t* last = last_t.data_ptr<int32_t>();
+  const float* gout = gout_t.data_ptr<float>();
+  const float* gop = gop_t.data_ptr<float>();
+  const float* bg = bg_t.data_ptr<float>();
+  // One gradient record per rank and thread: tiles of one Gaussian run on different threads.
+  std::unique_ptr<float[]> buf(new float[static_cast<size_t>(nth) * M * KG]);
+  float* pbuf = buf.get();
+  float* pgm = gm_.data_ptr<float>();
+  float* pgc = gc_.data_ptr<float>();
+  float* pgo = go_.data_ptr<float>();
+  float* pgf = gf_.data_ptr<float>();
+#pragma omp parallel num_threads(nth)
+  {
+    DenormalsOff ftz;
+    const int tid = omp_get_thread_num(), nthr = omp_get_num_threads();
+    float* G = pbuf + static_cast<int64_t>(tid) * M * KG;
+    std::fill(G, G + M * KG, 0.0f);
+    std::vector<float> gF(static_cast<size_t>(C) * TP), accf(static_cast<size_t>(C) * TILE);
+#pragma omp for schedule(dynamic, 1)
+    for (int t = 0; t < nt; ++t)
+      backward_tile(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, G, gF.data(),
+                    accf.data());
+    // (the implicit barrier of the loop above orders every thread's writes before this sum)
+#pragma omp for schedule(static)
+    for (int64_t r = 0; r < M; ++r) {
+      const int64_t g = order[r];
+      auto sum = [&](int j) {
+        float v = 0.0f;
+        for (int u = 0; u < nthr; ++u) v += pbuf[(static_cast<int64_t>(u) * M + r) * KG + j];
+        return v;
+      };
+      pgm[2 * g] = sum(0);
+      pgm[2 * g + 1] = sum(1);
+      pgc[3 * g] = sum(2);
+      pgc[3 * g + 1] = sum(3);
+      pgc[3 * g + 2] = sum(4);
+      pgo[g] = sum(5);
+      for (int ch = 0; ch < C; ++ch) pgf[g * C + ch] = sum(6 + ch);
+    }
+  }
+  return {gm_, gc_, go_, gf_};
+}
+
+}  // namespace
+
+TORCH_LIBRARY(hlc_raster, m) {
+  m.def(
+      "forward(Tensor means2d, Tensor conics, Tensor opacities, Tensor features, Tensor altitude, "
+      "Tensor background, int width, int height, int num_contributors) -> Tensor[]",
+      &forward);
+  m.def(
+      "backward(Tensor recs, Tensor order, Tensor features_sorted, Tensor offsets, Tensor ids, "
+      "Tensor T_final, Tensor last, Tensor grad_features, Tensor grad_opacity, Tensor background, "
+      "int n) -> Tensor[]",
+      &backward);
+}

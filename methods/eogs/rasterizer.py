@@ -1,0 +1,226 @@
+"""Differentiable Gaussian rasterizer for affine satellite cameras (public front-end).
+
+EOGS's renderer is vanilla 3DGS with an affine projection (eogs-spec.md section 3.2):
+
+* ``project_gaussians``: 3-D Gaussians -> 2-D means (pixels), conics, altitude sort key, radii;
+* ``rasterize``: front-to-back compositing of C-channel features by decreasing altitude, with
+  accumulated opacity and, optionally, each pixel's first K contributors (HLC-GS section 3.2);
+* ``render``: both in one call;
+* ``contributor_weights``: per-contributor alpha, transmittance, weight and altitude recomputed
+  in PyTorch from the contributor ids, so height-layer statistics are plain autograd code.
+
+The compositing rule (power <= 4.5 ellipse test, alpha = min(0.99, o exp(-power)) >= 1/255,
+stop before T < 1e-4) is stated once in ``raster_torch``'s docstring and implemented once per
+language (raster_torch.py, csrc/gauss_math.h). Backends: ``"torch"`` (pure PyTorch reference,
+any device and dtype), ``"cpu"`` (C++/OpenMP, float32), ``"auto"`` (cpu for float32 CPU
+tensors when the extension builds, else torch with one warning; torch for CUDA tensors until a
+CUDA backend exists; torch for float64).
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from . import raster_native
+from .raster_torch import contributor_weights, rasterize_torch
+
+__all__ = ["Projection", "RasterResult", "project_gaussians", "rasterize", "render",
+           "contributor_weights", "BACKENDS"]
+
+BACKENDS = ("auto", "torch", "cpu")
+COV2D_DILATION = 0.3  # eogs-spec 3.2 item 3 (vanilla 3DGS low-pass filter)
+
+_warned: set[str] = set()
+
+
+@dataclass
+class Projection:
+    """2-D footprint of N Gaussians in one affine view (all differentiable but ``radii``)."""
+
+    means2d: Tensor  # [N, 2] continuous pixel coords (x, y); pixel k's centre at k + 0.5
+    conics: Tensor  # [N, 3] (a, b, c) of the inverse 2-D covariance
+    altitude: Tensor  # [N] a = (A mean + b)[2], metres; front to back = decreasing altitude
+    radii: Tensor  # [N] int32, ceil(3 sqrt(lambda_max)) px, 0 = culled
+
+
+@dataclass
+class RasterResult:
+    features: Tensor  # [H, W, C] sum_i w_i f_i + T_final background
+    opacity: Tensor  # [H, W] sum_i w_i = 1 - T_final
+    contributors: Tensor | None = None  # [H, W, K] int64 ids in compositing order, -1 padded
+    num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
+    pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
+
+
+def _check_size(width, height, fn: str) -> tuple[int, int]:
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise ValueError(f"{fn}: {name} must be a positive int, got {v!r}")
+    return int(width), int(height)
+
+
+def _check_shape(t, name: str, shape: tuple, fn: str) -> None:
+    """``shape`` entries: int (exact) or None (any)."""
+    if not isinstance(t, Tensor):
+        raise TypeError(f"{fn}: {name} must be a torch.Tensor, got {type(t).__name__}")
+    ok = t.dim() == len(shape) and all(s is None or t.shape[i] == s for i, s in enumerate(shape))
+    if not ok:
+        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{fn}: {name} must have shape {want}, got {list(t.shape)}")
+
+
+def _quat_to_rotmat(quats: Tensor) -> Tensor:
+    """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z), normalised here."""
+    q = quats / quats.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1).view(-1, 3, 3)
+
+
+def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | None, A: Tensor,
+                      b: Tensor, width: int, height: int,
+                      covariances: Tensor | None = None) -> Projection:
+    """Project 3-D Gaussians through the affine camera (u, v, a) = A x + b (eogs-spec 3.2).
+
+    means [N, 3] world; log_scales [N, 3]; quats [N, 4] (w, x, y, z); A [3, 3], b [3]. The
+    2-D covariance is the top-left 2 x 2 of J A Sigma A^T J, J = diag(W/2, H/2, 1), plus 0.3 on
+    the diagonal, with Sigma = R S S^T R^T or ``covariances`` [N, 3, 3] when given (then
+    log_scales and quats are ignored). Pixel coordinates x = (u + 1) W / 2, y = (v + 1) H / 2
+    (pixel k's centre at k + 0.5, bench/scene.py). A Gaussian is culled (radius 0, zero conic)
+    when its 2-D covariance is not positive definite or its radius square misses the image.
+    Everything but the radii is differentiable.
+    """
+    fn = "project_gaussians"
+    width, height = _check_size(width, height, fn)
+    _check_shape(means, "means", (None, 3), fn)
+    N = means.shape[0]
+    _check_shape(A, "A", (3, 3), fn)
+    _check_shape(b, "b", (3,), fn)
+    A = A.to(means)
+    b = b.to(means)
+    uva = means @ A.T + b
+    x = (uva[:, 0] + 1.0) * (width / 2.0)
+    y = (uva[:, 1] + 1.0) * (height / 2.0)
+    M = A[:2] * torch.tensor([width / 2.0, height / 2.0], dtype=means.dtype,
+                             device=means.device)[:, None]  # top two rows of J A
+    if covariances is None:
+        if log_scales is None or quats is None:
+            raise ValueError(f"{fn}: give log_scales and quats, or covariances")
+        _check_shape(log_scales, "log_scales", (N, 3), fn)
+        _check_shape(quats, "quats", (N, 4), fn)
+        L = (M @ _quat_to_rotmat(quats.to(means))) * torch.exp(log_scales.to(means))[:, None, :]
+        sxx = (L[:, 0] * L[:, 0]).sum(-1)
+        sxy = (L[:, 0] * L[:, 1]).sum(-1)
+        syy = (L[:, 1] * L[:, 1]).sum(-1)
+    else:
+        _check_shape(covariances, "covariances", (N, 3, 3), fn)
+        S = M @ covariances.to(means) @ M.T
+        sxx, sxy, syy = S[:, 0, 0], 0.5 * (S[:, 0, 1] + S[:, 1, 0]), S[:, 1, 1]
+    sxx = sxx + COV2D_DILATION
+    syy = syy + COV2D_DILATION
+    det = sxx * syy - sxy * sxy
+    ok = (det > 0) & (sxx > 0) & torch.isfinite(det)
+    det_safe = torch.where(ok, det, torch.ones_like(det))
+    conics = torch.stack([syy, -sxy, sxx], -1) / det_safe[:, None] * ok[:, None]
+    with torch.no_grad():
+        mid = 0.5 * (sxx + syy)
+        lam = mid + torch.sqrt((mid * mid - det).clamp(min=0))
+        r = torch.ceil(3.0 * torch.sqrt(lam.clamp(min=0)))
+        inside = (x + r > 0) & (x - r < width) & (y + r > 0) & (y - r < height)
+        radii = torch.where(ok & inside & torch.isfinite(r), r, torch.zeros_like(r))
+        radii = radii.clamp(max=2**30).to(torch.int32)
+    return Projection(torch.stack([x, y], -1), conics, uva[:, 2], radii)
+
+
+def _resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"rasterize: backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "torch":
+        return "torch"
+    if backend == "cpu":
+        if device.type != "cpu" or dtype != torch.float32:
+            raise ValueError(f"rasterize: backend 'cpu' needs float32 CPU tensors, got {dtype} "
+                             f"on {device}")
+        raster_native.load_cpu()  # raises NativeBuildError with the reason
+        return "cpu"
+    if device.type != "cpu" or dtype != torch.float32:
+        return "torch"  # CUDA backend: later issue; float64: the exact reference
+    if raster_native.cpu_available():
+        return "cpu"
+    if "cpu" not in _warned:
+        _warned.add("cpu")
+        warnings.warn("rasterize: native CPU backend unavailable "
+                      f"({raster_native.build_error()}); using the slow pure-PyTorch backend",
+                      RuntimeWarning, stacklevel=3)
+    return "torch"
+
+
+def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
+              altitude: Tensor, width: int, height: int, background: Tensor | None = None,
+              num_contributors: int = 0, backend: str = "auto") -> RasterResult:
+    """Composite N 2-D Gaussians front to back by decreasing ``altitude`` (eogs-spec 3.2, 3.3).
+
+    means2d [N, 2] pixels, conics [N, 3], opacities [N] in (0, 1) (already sigmoid-ed),
+    features [N, C] (any C), altitude [N] sort key, background [C] (None: zeros). The rule is
+    in raster_torch's docstring. ``num_contributors`` K > 0 also returns each pixel's first K
+    contributors. Differentiable w.r.t. means2d, conics, opacities, features and background.
+    """
+    fn = "rasterize"
+    width, height = _check_size(width, height, fn)
+    _check_shape(means2d, "means2d", (None, 2), fn)
+    N = means2d.shape[0]
+    _check_shape(conics, "conics", (N, 3), fn)
+    _check_shape(opacities, "opacities", (N,), fn)
+    _check_shape(features, "features", (N, None), fn)
+    _check_shape(altitude, "altitude", (N,), fn)
+    C = features.shape[1]
+    if C < 1:
+        raise ValueError(f"{fn}: features needs at least one channel, got shape "
+                         f"{list(features.shape)}")
+    dtype, device = means2d.dtype, means2d.device
+    if not dtype.is_floating_point:
+        raise ValueError(f"{fn}: means2d must be floating point, got {dtype}")
+    for name, t in (("conics", conics), ("opacities", opacities), ("features", features),
+                    ("altitude", altitude)):
+        if t.dtype != dtype or t.device != device:
+            raise ValueError(f"{fn}: {name} is {t.dtype} on {t.device}, means2d is {dtype} on "
+                             f"{device}")
+    if background is None:
+        background = torch.zeros(C, dtype=dtype, device=device)
+    else:
+        _check_shape(background, "background", (C,), fn)
+        background = background.to(dtype=dtype, device=device)
+    if isinstance(num_contributors, bool) or not isinstance(num_contributors, int) \
+            or num_contributors < 0:
+        raise ValueError(f"{fn}: num_contributors must be an int >= 0, got {num_contributors!r}")
+    with torch.no_grad():
+        for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities),
+                        ("features", features), ("altitude", altitude),
+                        ("background", background)):
+            if not bool(torch.isfinite(t).all()):
+                raise ValueError(f"{fn}: {name} has non-finite values")
+    chosen = _resolve_backend(backend, device, dtype)
+    if chosen == "cpu":
+        out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
+                                          height, background, num_contributors)
+    else:
+        out = rasterize_torch(means2d, conics, opacities, features, altitude, width, height,
+                              background, num_contributors)
+    return RasterResult(*out)
+
+
+def render(means: Tensor, log_scales: Tensor, quats: Tensor, opacities: Tensor, features: Tensor,
+           A: Tensor, b: Tensor, width: int, height: int, background: Tensor | None = None,
+           num_contributors: int = 0, backend: str = "auto",
+           covariances: Tensor | None = None) -> tuple[RasterResult, Projection]:
+    """``project_gaussians`` then ``rasterize`` with the projected altitude as sort key."""
+    proj = project_gaussians(means, log_scales, quats, A, b, width, height, covariances)
+    res = rasterize(proj.means2d, proj.conics, opacities, features, proj.altitude, width, height,
+                    background, num_contributors, backend)
+    return res, proj
