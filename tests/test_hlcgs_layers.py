@@ -241,6 +241,10 @@ def test_flat_dispersion_uses_the_quantile_floor_and_no_valid_pixel_gives_zero_l
     assert not s.valid.any()
     losses = hlc_losses(s, HLCConfig())
     assert losses.total.item() == 0.0
+    # A view without any contributor.
+    s = layer_statistics(omega, omega, h, torch.zeros(3, dtype=torch.int64), GSD, HLCConfig())
+    assert s.n_layers.tolist() == [0, 0, 0] and s.layer_id.tolist() == [[-1]] * 3
+    assert torch.all(s.C_dom == 0) and torch.all(s.R_hlc == 0) and torch.all(s.F_far == 0)
 
 
 def _leaves():
@@ -252,7 +256,7 @@ def test_gradients_reach_only_the_intended_inputs():
     cfg = HLCConfig()
     alpha, omega, h, count = _leaves()
     s = layer_statistics(alpha, omega, h, count, GSD, cfg)
-    for name in ("rho_tail", "W", "h_bar", "q_foot", "S", "dominant", "H_dom", "C_dom", "G_dom",
+    for name in ("rho_tail", "W", "h_bar", "q_foot", "S", "dominant_entry", "H_dom", "C_dom", "G_dom",
                  "q_foot_bar", "q_rel", "U_dom", "R_hlc", "M_far", "q_rel_k", "quantiles", "valid"):
         assert not getattr(s, name).requires_grad, name
     for name in ("sigma_h", "rho_sigma", "opacity", "B_sec", "F_far"):

@@ -60,7 +60,7 @@ class LayerStats:
     h_bar: Tensor  # [..., K'] eq. 4
     q_foot: Tensor  # [..., K'] Q_foot,k
     S: Tensor  # [..., K'] eq. 4
-    dominant: Tensor  # [..., K'] float one-hot at the dominant layer's end (eq. 5)
+    dominant_entry: Tensor  # float index of the entry closing the dominant layer m(u) (eq. 5)
     H_dom: Tensor  # eq. 5 (0 where no layer)
     C_dom: Tensor  # eq. 5
     G_dom: Tensor  # eq. 5
@@ -95,7 +95,8 @@ class LayerStats:
     @property
     def m(self) -> Tensor:
         """Dominant layer index m(u) (int64; 0 where no layer)."""
-        return ((self.layers_through - 1) * self.dominant).sum(-1).clamp_min(0).to(torch.int64)
+        at = self.layers_through.gather(-1, self.dominant_entry.to(torch.int64).unsqueeze(-1))
+        return (at.squeeze(-1) - 1).clamp_min(0).to(torch.int64)
 
     def by_layer(self, name: str) -> Tensor:
         """A per-layer field as [..., L] in layer order (L = most layers of any pixel; zeros pad)."""
@@ -209,45 +210,104 @@ def _rows(x: Tensor, k_end: int) -> Tensor:
     return x.reshape(-1, x.shape[-1])[:, :k_end].t().contiguous()
 
 
-@torch.no_grad()
-def _walk(h: Tensor, w: Tensor, wfoot: Tensor, mf: Tensor, tau_h: float, grouping: str):
-    """Group entry-major rows [K, P] into candidate layers, front to back (sec. 3.2).
-
-    Float arithmetic only (no bool tensors, no where: on CPU those ran 20-30x slower than float
-    ops here). Returns ``new`` (1 where an entry opens a layer), ``through`` (layers opened up to
-    each entry) and the running per-layer sums of omega, omega*h and omega*footprint through
-    each entry (at a layer's last entry: that layer's sums)."""
-    K, P = h.shape
-    new, through, rw, rwh, rwf = (torch.empty_like(h) for _ in range(5))
-    wh = w * h
-    # ref starts far away, so that a pixel's first entry always opens layer 0.
-    ref = torch.full((P,), 1e30, dtype=h.dtype, device=h.device)
-    zero = torch.zeros(P, dtype=h.dtype, device=h.device)
-    prev_w, prev_wh, prev_wf, prev_n = zero, zero, zero, zero
-    d = torch.empty_like(ref)
-    keep = torch.empty_like(ref)
-    for k in range(K):
-        nk = new[k]
-        torch.gt(torch.sub(h[k], ref, out=d).abs_(), tau_h, out=nk)
-        nk.mul_(mf[k])  # padding never opens a layer
-        torch.neg(nk, out=keep).add_(1.0)
-        torch.addcmul(w[k], prev_w, keep, out=rw[k])
-        torch.addcmul(wh[k], prev_wh, keep, out=rwh[k])
-        torch.addcmul(wfoot[k], prev_wf, keep, out=rwf[k])
-        torch.add(prev_n, nk, out=through[k])
-        prev_w, prev_wh, prev_wf, prev_n = rw[k], rwh[k], rwf[k], through[k]
-        if grouping == "running_mean":
-            # The layer's running weighted mean; the 1e-30 terms make a zero-weight opener's
-            # mean its own altitude. Padding (w = 0, h = 0) leaves it unchanged.
-            ref = torch.add(rwh[k], h[k], alpha=1e-30).div_(rw[k] + 1e-30)
-        else:
-            ref = torch.lerp(ref, h[k], mf[k])
-    return new, through, rw, rwh, rwf
-
-
 def _check_grouping(grouping: str) -> None:
     if grouping not in ("running_mean", "previous"):
         raise ValueError(f"unknown layer grouping {grouping!r}")
+
+
+class _Walk:
+    """Candidate layers (sec. 3.2) and their statistics (eqs. 4, 5, 9, 10, 12) from entry-major
+    rows [K, P], in two passes over the entries; detached.
+
+    Row-by-row float arithmetic only: each step works on P contiguous values that stay in cache,
+    where the same maths on whole [K, P] tensors, bool masks or ``where`` ran several times
+    slower on CPU here. Per-layer values are stored at the entry that closes the layer.
+
+    Forward (front to back): entry k opens a layer when it is valid and lies more than tau_h from
+    the current layer's reference altitude (its running omega-weighted mean, or the previous
+    entry's altitude); entry k - 1 closes a layer when entry k opens one or is padding (the valid
+    entries are a prefix). On closing: W_k, h_bar_k, Q_foot,k, S_k, and the running best and
+    second-best scores (a strictly larger score replaces the best: ties stay with the front-most
+    layer), H_dom and the dominant entry. Backward: M_far,k, Q_rel,k and the per-entry layer
+    coefficients that spread M_far,k and M_far,k (1 - Q_rel,k) over the layer's entries.
+    """
+
+    def __init__(self, h: Tensor, w: Tensor, wh: Tensor, wfoot: Tensor, mf: Tensor, tau_h: float,
+                 grouping: str, eps: float, sec_rel_scale: float = 0.5, statistics: bool = True):
+        K, P = h.shape
+        row = lambda: torch.empty(P, dtype=h.dtype, device=h.device)  # noqa: E731
+        self.through = torch.empty_like(h)
+        self.end = torch.empty_like(h)
+        if statistics:
+            self.W, self.h_bar, self.q_foot, self.S = (torch.empty_like(h) for _ in range(4))
+            self.best, self.second, self.sum_S, self.H_dom, self.dom_entry = (
+                torch.zeros(P, dtype=h.dtype, device=h.device) for _ in range(5))
+        self._inv, self._tmp = row(), row()
+        ref = torch.full((P,), 1e30, dtype=h.dtype, device=h.device)  # entry 0 always opens
+        zero = torch.zeros(P, dtype=h.dtype, device=h.device)
+        prev_w, prev_wh, prev_wf, prev_n = zero, zero, zero, zero
+        cur_w, cur_wh, cur_wf = row(), row(), row()
+        d, keep, new = row(), row(), row()
+        for k in range(K):
+            torch.gt(torch.sub(h[k], ref, out=d).abs_(), tau_h, out=new)
+            new.mul_(mf[k])  # padding never opens a layer
+            if k:
+                torch.maximum(new, torch.sub(mf[k - 1], mf[k], out=d), out=self.end[k - 1])
+                if statistics:
+                    self._close(k - 1, prev_w, prev_wh, prev_wf, eps)
+            torch.neg(new, out=keep).add_(1.0)
+            torch.addcmul(w[k], prev_w, keep, out=cur_w)
+            torch.addcmul(wh[k], prev_wh, keep, out=cur_wh)
+            torch.addcmul(wfoot[k], prev_wf, keep, out=cur_wf)
+            torch.add(prev_n, new, out=self.through[k])
+            prev_n = self.through[k]
+            if grouping == "running_mean":
+                # The 1e-30 terms make a zero-weight opener's mean its own altitude; padding
+                # (w = 0, h = 0) leaves the mean unchanged.
+                ref = torch.add(cur_wh, h[k], alpha=1e-30).div_(cur_w + 1e-30)
+            else:
+                ref = torch.lerp(ref, h[k], mf[k])
+            if prev_w is zero:
+                prev_w, prev_wh, prev_wf = row(), row(), row()
+            prev_w, cur_w = cur_w, prev_w
+            prev_wh, cur_wh = cur_wh, prev_wh
+            prev_wf, cur_wf = cur_wf, prev_wf
+        self.end[K - 1] = mf[K - 1]
+        if statistics:
+            self._close(K - 1, prev_w, prev_wh, prev_wf, eps)
+            self._far(tau_h, sec_rel_scale)
+
+    def _close(self, j: int, sw: Tensor, swh: Tensor, swf: Tensor, eps: float) -> None:
+        e, inv, tmp = self.end[j], self._inv, self._tmp
+        Wj, hj, qj, Sj = self.W[j], self.h_bar[j], self.q_foot[j], self.S[j]
+        torch.mul(sw, e, out=Wj)
+        torch.add(Wj, eps, out=inv).reciprocal_()
+        torch.mul(swh, e, out=hj).mul_(inv)
+        torch.mul(swf, e, out=qj).mul_(inv)
+        torch.add(qj, eps, out=Sj).sqrt_().mul_(Wj)
+        better = torch.gt(Sj, self.best, out=tmp)
+        self.H_dom.lerp_(hj, better)
+        self.dom_entry.add_(better * (j - self.dom_entry))
+        torch.maximum(self.second, torch.minimum(Sj, self.best, out=inv), out=self.second)
+        torch.maximum(self.best, Sj, out=self.best)
+        self.sum_S.add_(Sj)
+
+    def _far(self, tau_h: float, sec_rel_scale: float) -> None:
+        K = self.end.shape[0]
+        self.M_far, self.q_rel_k, self.coef_far, self.coef_sec = (
+            torch.empty_like(self.end) for _ in range(4))
+        nxt_far = torch.zeros_like(self.best)
+        nxt_sec = torch.zeros_like(self.best)
+        d = self._tmp
+        for k in range(K - 1, -1, -1):
+            e, far, q = self.end[k], self.M_far[k], self.q_rel_k[k]
+            # The dominant layer has |h_bar - H_dom| = 0 <= tau_h: never far (k != m in eq. 9).
+            torch.gt(torch.sub(self.h_bar[k], self.H_dom, out=d).abs_(), tau_h, out=far).mul_(e)
+            # sqrt(0) ran 20x slower than sqrt(x > 0) on this CPU: clamp, then zero off the ends.
+            torch.mul(self.q_foot[k], sec_rel_scale, out=q).clamp_min_(1e-30).sqrt_().mul_(e)
+            nxt_far = torch.lerp(nxt_far, far, e, out=self.coef_far[k])
+            torch.neg(q, out=d).add_(1.0).mul_(far)
+            nxt_sec = torch.lerp(nxt_sec, d, e, out=self.coef_sec[k])
 
 
 def assign_layers(h: Tensor, omega: Tensor, valid: Tensor, tau_h: float,
@@ -258,36 +318,16 @@ def assign_layers(h: Tensor, omega: Tensor, valid: Tensor, tau_h: float,
     K = h.shape[-1]
     count = contributor_count(valid, K)
     mf = _rows(entry_mask(count, K), K).to(h.dtype)
-    hz, wz = _rows(h.detach(), K) * mf, _rows(omega.detach(), K) * mf
-    _, through, _, _, _ = _walk(hz, wz, wz, mf, tau_h, grouping)
-    ids = (through.t().reshape(h.shape) - 1).to(torch.int64)
-    return ids.masked_fill(~entry_mask(count, K), -1), through[-1].reshape(h.shape[:-1]).to(torch.int64)
+    with torch.no_grad():
+        hz, wz = _rows(h.detach(), K) * mf, _rows(omega.detach(), K) * mf
+        walk = _Walk(hz, wz, wz * hz, wz, mf, tau_h, grouping, 1e-8, statistics=False)
+    ids = (walk.through.t().reshape(h.shape) - 1).to(torch.int64)
+    return ids.masked_fill(~entry_mask(count, K), -1), walk.through[-1].reshape(h.shape[:-1]).to(torch.int64)
 
 
 def _phi(x: Tensor, tau: float) -> Tensor:
     """phi(x; tau) = [x - tau]_+ / (1 - tau) (eq. 6)."""
     return torch.clamp(x - tau, min=0.0) / (1.0 - tau)
-
-
-@torch.no_grad()
-def _first_of(is_max: Tensor) -> Tensor:
-    """One-hot of the first row where ``is_max`` [K, P] (float 0/1) is 1 (front-most tie)."""
-    out = torch.empty_like(is_max)
-    found = torch.zeros_like(is_max[0])
-    for k in range(is_max.shape[0]):
-        torch.mul(is_max[k], 1.0 - found, out=out[k])
-        found.add_(out[k])
-    return out
-
-
-@torch.no_grad()
-def _fill_back(values: Tensor, end: Tensor) -> Tensor:
-    """Spread per-layer values held at layer ends [K, P] onto every entry of the layer."""
-    out = torch.empty_like(values)
-    nxt = torch.zeros_like(values[0])
-    for k in range(values.shape[0] - 1, -1, -1):
-        nxt = torch.lerp(nxt, values[k], end[k], out=out[k])
-    return out
 
 
 def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd: float,
@@ -296,8 +336,8 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
 
     ``alpha``, ``omega``, ``h``: [..., K] front to back; ``valid``: count [...] or bool prefix
     mask [..., K]; ``gsd``: metres per pixel (sets tau_h); ``pixel_mask``: optional bool [...]
-    restricting Omega. Internally entry-major [K, P] rows, so that the loops over entries read
-    contiguous memory; entries past every pixel's last contributor cost nothing.
+    restricting Omega. Internally entry-major [K, P] rows (see :class:`_Walk`); entries past
+    every pixel's last contributor cost nothing.
     """
     _check_inputs(alpha, omega, h)
     _check_grouping(cfg.layer_grouping)
@@ -306,7 +346,8 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     eps = cfg.eps
     tau_h = cfg.tau_h(gsd)
     count = contributor_count(valid, K).reshape(-1)
-    k_end = int(count.max()) if count.numel() else 0
+    # At least one (possibly all-padding) entry row, so that a view without contributors works.
+    k_end = max(int(count.max()) if count.numel() else 0, 1)
     dt = omega.dtype
     entry = torch.arange(k_end, device=h.device, dtype=dt).unsqueeze(1)
     mf = torch.empty(k_end, count.numel(), dtype=dt, device=h.device)
@@ -319,40 +360,19 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     rho_sigma, rho_tail, quant = dispersion_responses(sigma_h, pix_valid, cfg)
 
     with torch.no_grad():
-        wd, hd, Od = w.detach(), hz.detach(), O.detach()
+        wd, Od = w.detach(), O.detach()
         wfoot = wd * _rows(alpha.detach(), k_end) * mf if cfg.footprint == "alpha" else wd
-        new, through, rw, rwh, rwf = _walk(hd, wd, wfoot, mf, tau_h, cfg.layer_grouping)
-        # A layer ends at entry k when entry k + 1 opens a new one or is padding.
-        end = torch.empty_like(mf)
-        if k_end:
-            torch.maximum(new[1:], mf[:-1] - mf[1:], out=end[:-1])
-            end[-1] = mf[-1]
-        Wl = rw * end
-        inv = 1.0 / (Wl + eps)
-        h_bar = rwh * end * inv
-        q_foot = rwf * end * inv
-        S = Wl * torch.sqrt(q_foot + eps)  # zero away from layer ends
-
-        S_m = S.amax(0) if k_end else torch.zeros_like(Od)
-        # Pixels without layers have S = 0 everywhere: their (meaningless) winner is entry 0.
-        dominant = _first_of(torch.ge(S, S_m).to(dt))
-        S_2 = (S * (1.0 - dominant)).amax(0) if k_end else torch.zeros_like(Od)
-        C_dom = S_m / (S.sum(0) + eps)
-        G_dom = (S_m - S_2) / (S_m + eps)
-        H_dom = (dominant * h_bar).sum(0)
-
+        walk = _Walk(hz.detach(), wd, wh.detach(), wfoot, mf, tau_h, cfg.layer_grouping, eps,
+                     cfg.sec_rel_scale)
+        C_dom = walk.best / (walk.sum_S + eps)
+        G_dom = (walk.best - walk.second) / (walk.best + eps)
         q_foot_bar = wfoot.sum(0) / (Od + eps)
         q_rel = C_dom * q_foot_bar
         U_dom = _phi(C_dom, cfg.tau_c) * _phi(G_dom, cfg.tau_g) * torch.clamp(cfg.tau_u - q_rel, min=0.0)
         R_hlc = (rho_sigma.detach() + U_dom) * Od * (1.0 + cfg.tail_gain * rho_tail)
 
-        M_far = end * (1.0 - dominant) * torch.gt((h_bar - H_dom).abs_(), tau_h).to(dt)
-        q_rel_k = torch.sqrt(cfg.sec_rel_scale * q_foot)
-        coef_far = _fill_back(M_far, end)
-        coef_sec = _fill_back(M_far * (1.0 - q_rel_k), end)
-
-    B_sec = (w * coef_sec).sum(0) / (O + eps)
-    F_far = (w * coef_far).sum(0) / (O + eps)
+    B_sec = (w * walk.coef_sec).sum(0) / (O + eps)
+    F_far = (w * walk.coef_far).sum(0) / (O + eps)
 
     def px(x: Tensor) -> Tensor:
         return x.reshape(lead)
@@ -362,11 +382,12 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
 
     return LayerStats(tau_h=tau_h, valid=px(pix_valid), opacity=px(O), sigma_h=px(sigma_h),
                       rho_sigma=px(rho_sigma), rho_tail=px(rho_tail), quantiles=quant,
-                      layers_through=per_entry(through), layer_end=per_entry(end), W=per_entry(Wl),
-                      h_bar=per_entry(h_bar), q_foot=per_entry(q_foot), S=per_entry(S),
-                      dominant=per_entry(dominant), H_dom=px(H_dom), C_dom=px(C_dom), G_dom=px(G_dom),
-                      q_foot_bar=px(q_foot_bar), q_rel=px(q_rel), U_dom=px(U_dom), R_hlc=px(R_hlc),
-                      M_far=per_entry(M_far), q_rel_k=per_entry(q_rel_k), B_sec=px(B_sec), F_far=px(F_far))
+                      layers_through=per_entry(walk.through), layer_end=per_entry(walk.end),
+                      W=per_entry(walk.W), h_bar=per_entry(walk.h_bar), q_foot=per_entry(walk.q_foot),
+                      S=per_entry(walk.S), dominant_entry=px(walk.dom_entry), H_dom=px(walk.H_dom),
+                      C_dom=px(C_dom), G_dom=px(G_dom), q_foot_bar=px(q_foot_bar), q_rel=px(q_rel),
+                      U_dom=px(U_dom), R_hlc=px(R_hlc), M_far=per_entry(walk.M_far),
+                      q_rel_k=per_entry(walk.q_rel_k), B_sec=px(B_sec), F_far=px(F_far))
 
 
 def hlc_losses(stats: LayerStats, cfg: HLCConfig) -> HLCLosses:
