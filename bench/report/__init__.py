@@ -5,6 +5,7 @@ LaTeX (booktabs); a section whose runs are missing becomes a one-line note.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from bench.report import sections
@@ -14,17 +15,23 @@ from bench.report.tables import LATEX_PACKAGES, Table, note, render
 
 
 def _sections(sel: Selection, cache: RasterCache, rois: dict):
-    """(title, items) of every section, in the paper's order."""
-    return (("Per-AOI results", sections.results_tables(sel)),
-            ("Ablation", sections.ablation_table(sel)),
-            ("Post-hoc replacement", sections.replacement_table(sel, cache)),
-            ("Height-dispersion regularisation", sections.dispersion_table(sel)),
-            ("Runtime", sections.runtime_table(sel)),
-            ("Parameter sensitivity", sections.sensitivity_tables(sel)),
-            ("Dominant-height confidence", sections.confidence_table(sel, cache)),
-            ("Error quartiles", sections.quartile_tables(sel, cache)),
-            ("Pre-HLC risk localisation", sections.risk_table(sel, cache)),
-            ("Local ROI", sections.roi_table(sel, cache, rois)))
+    """(title, items) of every section, in the paper's order. The sections run on a thread
+    pool: the raster analyses spend their time in numpy sorts, which release the GIL."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = (("Per-AOI results", sections.results_tables, (sel,)),
+            ("Ablation", sections.ablation_table, (sel,)),
+            ("Post-hoc replacement", sections.replacement_table, (sel, cache)),
+            ("Height-dispersion regularisation", sections.dispersion_table, (sel,)),
+            ("Runtime", sections.runtime_table, (sel,)),
+            ("Parameter sensitivity", sections.sensitivity_tables, (sel,)),
+            ("Dominant-height confidence", sections.confidence_table, (sel, cache)),
+            ("Error quartiles", sections.quartile_tables, (sel, cache)),
+            ("Pre-HLC risk localisation", sections.risk_table, (sel, cache)),
+            ("Local ROI", sections.roi_table, (sel, cache, rois)))
+    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+        futures = [(title, pool.submit(fn, *args)) for title, fn, args in jobs]
+        return [(title, fut.result()) for title, fut in futures]
 
 
 def build_report(sel: Selection, fmt: str = "markdown", rois: dict | None = None,

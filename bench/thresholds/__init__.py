@@ -1,0 +1,1 @@
+"""Shipped threshold files for `python -m bench check` (package data: ``*.toml``)."""

@@ -1,0 +1,140 @@
+"""`bench check --thresholds`: passing and failing thresholds, relative improvements, missing
+runs, malformed files, the shipped synthetic thresholds."""
+import json
+
+import numpy as np
+import pytest
+
+from bench.cli import main
+from bench.cli_check import BUILTIN_DIR, build_checks, load_thresholds, metric_name
+from test_cli_fakemethod import fabricate
+
+AOIS = ("SYN_SUBURB", "SYN_DOWNTOWN", "SYN_HILLSIDE")
+
+
+def _err(scale, seed):
+    return scale * np.random.default_rng(seed).normal(0, 1, (20, 20)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("check_runs")
+    for aoi in AOIS[:2]:
+        for seed in (0, 1):
+            fabricate(out, "eogs", aoi, seed, _err(2.0, seed))  # MAE ~1.6
+            fabricate(out, "hlcgs", aoi, seed, _err(1.0, seed))  # half the error
+    return out
+
+
+def check(capsys, runs, tmp_path, text, suffix=".toml"):
+    path = tmp_path / f"t{suffix}"
+    path.write_text(text)
+    code = main(["check", "--thresholds", str(path), "--runs", str(runs)])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_metric_names():
+    assert metric_name("mae") == "mae" and metric_name("pag_2_5") == "pag_2.5"
+    assert metric_name("pag_2.5") == "pag_2.5" and metric_name("pag_1") == "pag_1"
+    assert metric_name("maee") is None
+
+
+def test_passing_thresholds(runs, tmp_path, capsys):
+    code, out, err = check(capsys, runs, tmp_path, """
+[select]
+aois = ["SYN_SUBURB", "SYN_DOWNTOWN"]
+[[limit]]
+methods = ["eogs", "hlcgs"]
+mae_max = 2.0
+pag_2_5_min = 60.0
+"pag_7.5_min" = 99.0
+[[improvement]]
+method = "hlcgs"
+over = "eogs"
+metric = "mae"
+min_relative = 0.45
+[[improvement]]
+method = "hlcgs"
+over = "eogs"
+metric = "pag_2.5"
+min_relative = 0.05
+aois = ["SYN_SUBURB"]
+""")
+    assert code == 0, out + err
+    assert "15 of 15 check(s) passed" in out
+    assert "ok   hlcgs over eogs on SYN_SUBURB: relative mae improvement >= +45.0%" in out
+    assert "+50.0%" in out  # exactly half the error
+
+
+def test_failing_thresholds_list_what_falls_short(runs, tmp_path, capsys):
+    code, out, err = check(capsys, runs, tmp_path, """
+[select]
+aois = ["SYN_SUBURB", "SYN_DOWNTOWN", "SYN_HILLSIDE"]
+[[limit]]
+method = "eogs"
+mae_max = 1.0
+[[limit]]
+method = "hlcgs"
+aois = ["SYN_SUBURB"]
+mae_max = 1.0
+[[improvement]]
+method = "eogs"
+over = "hlcgs"
+metric = "mae"
+min_relative = 0.0
+aois = ["SYN_SUBURB"]
+""")
+    assert code == 1
+    short = [ln for ln in err.splitlines() if ln.startswith("  - ")]
+    assert len(short) == 4
+    mae = np.mean([np.abs(_err(2.0, s)).mean() for s in (0, 1)])
+    assert f"  - eogs on SYN_SUBURB: mae <= 1: mae = {mae:.4g} (mean of 2 seed(s))" in short
+    assert "  - eogs on SYN_HILLSIDE: mae <= 1: no finished run of eogs on SYN_HILLSIDE with mae" in short
+    assert any("eogs over hlcgs on SYN_SUBURB" in s and "-100.0%" in s for s in short)
+    assert "ok   hlcgs on SYN_SUBURB: mae <= 1" in out
+    assert "4 check(s) fall short:" in err
+
+
+def test_json_thresholds_and_builtin_name(runs, tmp_path, capsys):
+    code, out, _ = check(capsys, runs, tmp_path, json.dumps(
+        {"limit": [{"method": "hlcgs", "aois": ["SYN_SUBURB"], "rmse_max": 5}]}), ".json")
+    assert code == 0 and "1 of 1 check(s) passed" in out
+    assert load_thresholds("synthetic")["_path"] == str(BUILTIN_DIR / "synthetic.toml")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[[limit]\nmethod = 1", "not valid TOML"),
+    ("[[limit]]\nmethod = \"eogs\"\nmaee_max = 1", "limit #1: unknown key 'maee_max'"),
+    ("[[limit]]\nmethod = \"eogs\"", "limit #1: no <metric>_max / <metric>_min bound"),
+    ("[[limit]]\nmethod = \"nope\"\nmae_max = 1", "limit #1: unknown method 'nope'"),
+    ("[[limit]]\nmethod = \"eogs\"\nmae_max = \"x\"", "limit #1: mae_max must be a number"),
+    ("[[limit]]\nmae_max = 1", "method / methods must be a name or a list"),
+    ("[[improvement]]\nmethod = \"hlcgs\"\nmetric = \"mae\"\nmin_relative = 0.1",
+     "improvement #1: missing over"),
+    ("[[improvement]]\nmethod = \"hlcgs\"\nover = \"eogs\"\nmetric = \"iou\"\nmin_relative = 0",
+     "improvement #1: unknown metric 'iou'"),
+    ("[limits]\nx = 1", "unknown section(s) limits"),
+    ("description = \"nothing\"", "no [[limit]] or [[improvement]] entry"),
+    ("[select]\nfoo = 1\n[[limit]]\nmethod = \"eogs\"\nmae_max = 1", "[select] takes preset"),
+])
+def test_malformed_thresholds_are_one_line_errors(runs, tmp_path, capsys, text, message):
+    code, out, err = check(capsys, runs, tmp_path, text)
+    assert code == 2 and err.startswith("error: ") and message in err and err.count("\n") == 1, err
+
+
+def test_missing_file_and_runs(runs, tmp_path, capsys):
+    assert main(["check", "--thresholds", str(tmp_path / "none.toml"), "--runs", str(runs)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    assert main(["check", "--thresholds", "synthetic", "--runs", str(tmp_path / "x")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+def test_shipped_synthetic_thresholds_cover_the_builtin_aois():
+    data = load_thresholds(BUILTIN_DIR / "synthetic.toml")
+    assert data["select"]["preset"] == "tiny" and data["select"]["data_preset"] == "tiny"
+    checks = build_checks(data, data["select"]["aois"], {"eogs", "hlcgs"})
+    assert {c.aoi for c in checks} == set(AOIS)
+    assert {c.method for c in checks} == {"eogs", "hlcgs"}
+    assert sum(c.kind == "improvement" for c in checks) == 3
+    assert len(checks) == 2 * 3 * 2 + 3
