@@ -20,12 +20,14 @@ def register(sub) -> None:
     p.add_argument("--data-preset", default=None,
                    help="size of the built-in synthetic AOIs: tiny | small | full (default small)")
     p.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
-    p.add_argument("--preset", default="cpu", help="method preset: cpu | paper | tiny (default cpu)")
+    p.add_argument("--preset", default="cpu",
+                   help="method preset: cpu | paper | tiny (default cpu)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V[,V...]",
                    help="config override, e.g. hlcgs.tau_c=0.35,0.40 (a list sweeps); repeatable")
     p.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default ./runs)")
     p.add_argument("--executor", default="local", choices=("local", "dask"))
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address (default: a LocalCluster)")
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda (default cpu)")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
@@ -128,6 +130,10 @@ def cmd_run(args) -> int:
                     failed.append((job, rec))
                     state = f"FAILED: {rec['error']['type']}: {rec['error']['message']}"
                 print(f"[{k}/{len(todo)}] {job.label}: {state}", file=sys.stderr)
+        except KeyboardInterrupt:
+            print("\ninterrupted: finished jobs are kept, the interrupted one left no record; "
+                  "run the same command again to resume", file=sys.stderr)
+            return 130
         finally:
             executor.close()
         print(f"ran {len(todo)} job(s) in {time.perf_counter() - t0:.1f} s", file=sys.stderr)

@@ -47,7 +47,8 @@ HISTORY_POINTS = 50
 
 # ---------------------------------------------------------------------------- environment
 def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is an error."""
+    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is an
+    error."""
     if device not in ("auto", "cpu", "cuda"):
         raise ValueError(f"--device {device!r}: choose auto, cpu or cuda")
     if device == "cpu":
@@ -139,7 +140,8 @@ class Progress:
         done = step >= self.total
         if self.tty:
             if done or now - self.last >= self.interval:
-                self.stream.write("\r" + self.line(step, losses) + ("\n" if done else ""))
+                # carriage return + erase to the end of the line: redraw in place
+                self.stream.write("\r" + self.line(step, losses) + "\x1b[K" + ("\n" if done else ""))
                 self.stream.flush()
                 self.last = now
         elif done or step % self.every == 0:

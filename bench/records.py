@@ -193,7 +193,8 @@ class Staging:
                 self.abort()
                 raise RecordExists(f"{self.final}: a finished record exists")
             record["superseded"] = str(self._move_aside())
-        atomic_write_text(self.path / RECORD_NAME, json.dumps(json_safe(record), indent=1, allow_nan=False))
+        text = json.dumps(json_safe(record), indent=1, allow_nan=False)
+        atomic_write_text(self.path / RECORD_NAME, text)
         try:
             os.rename(self.path, self.final)
         except OSError as exc:  # someone committed the same run in between

@@ -131,7 +131,8 @@ class Selection:
         for m, vs in self.variants.items():
             items = sorted(vs.items(), key=lambda it: max(r.rec.get("finished", "")
                                                           for r in it[1]), reverse=True)
-            items.sort(key=lambda it: (len(json.loads(it[0])), -len(it[1])))  # stable: latest wins ties
+            # stable sort: among equals the latest stays first
+            items.sort(key=lambda it: (len(json.loads(it[0])), -len(it[1])))
             self.reference_variant[m] = items[0][0]
 
     @property

@@ -87,7 +87,8 @@ def results_tables(sel: Selection) -> list:
         seeds = sorted({r.seed for m in methods for a in g_aois for r in sel.by_aoi(m).get(a, [])})
         t.notes.append(f"Mean ± std over seeds {', '.join(map(str, seeds))} where several; best "
                        "in bold; the Mean columns only for methods with every AOI of the group.")
-        incomplete = [m for m in methods if show_mean and not all(a in sel.by_aoi(m) for a in g_aois)]
+        incomplete = [m for m in methods
+                      if show_mean and not all(a in sel.by_aoi(m) for a in g_aois)]
         if incomplete:
             t.notes.append(f"No mean for {', '.join(incomplete)}: runs missing on some "
                            f"{group} AOIs.")
@@ -97,7 +98,8 @@ def results_tables(sel: Selection) -> list:
 
 def variant_label(run) -> str:
     """``method`` plus its changed config fields, e.g. ``hlcgs tau_c=0.35``."""
-    extra = " ".join(f"{k.rsplit('.', 1)[-1]}={_plain_text(v)}" for k, v in sorted(run.diff.items()))
+    extra = " ".join(f"{k.rsplit('.', 1)[-1]}={_plain_text(v)}"
+                     for k, v in sorted(run.diff.items()))
     return f"{run.method} {extra}".strip()
 
 
@@ -115,7 +117,8 @@ def summary_table(runs: list) -> Table:
     for r in runs:
         groups.setdefault((r.aoi, r.method, variant_label(r)), []).append(r)
     for aoi in sorted({k[0] for k in groups}):
-        keys = sorted((k for k in groups if k[0] == aoi), key=lambda k: (method_sort_key(k[1]), k[2]))
+        keys = sorted((k for k in groups if k[0] == aoi),
+                      key=lambda k: (method_sort_key(k[1]), k[2]))
         rows = []
         for k in keys:
             rs = groups[k]
@@ -326,7 +329,8 @@ def sensitivity_tables(sel: Selection) -> list:
             if not aois:
                 continue
             order = sorted(by_val, key=_value_order)
-            ref_val = json.dumps(sel.reference(m)[0].config_value(field)) if sel.reference(m) else None
+            ref_runs = sel.reference(m)
+            ref_val = json.dumps(ref_runs[0].config_value(field)) if ref_runs else None
             t = Table(f"Sensitivity of {m} to {field} ({', '.join(aois)})",
                       f"sensitivity_{m}_{field}".replace(".", "_").replace("-", "_"),
                       [field] + [lbl for _, lbl, _ in MAIN_METRICS])
@@ -416,8 +420,8 @@ def quartile_tables(sel: Selection, cache: RasterCache) -> list:
     allq = [df for dfs in per_aoi.values() for df in dfs]
     for q in range(4):
         # mean over seeds per AOI, then over AOIs
-        b = np.mean([np.mean([df.iloc[q]["baseline_mae"] for df in dfs]) for dfs in per_aoi.values()])
-        c = np.mean([np.mean([df.iloc[q]["candidate_mae"] for df in dfs]) for dfs in per_aoi.values()])
+        b, c = (np.mean([np.mean([df.iloc[q][col] for df in dfs]) for dfs in per_aoi.values()])
+                for col in ("baseline_mae", "candidate_mae"))
         t.add([allq[0].iloc[q]["quartile"], fmt(b), fmt(c), fmt(b - c)])
     t.notes.append(f"Strict common mask; mean over seeds then AOIs ({', '.join(per_aoi)}); "
                    "positive ΔMAE = HLC-GS better.")

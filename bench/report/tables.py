@@ -103,7 +103,8 @@ def to_markdown(t: Table, level: int = 3) -> str:
 # ---------------------------------------------------------------------------- LaTeX
 _PAG = re.compile(r"PAG_(\d+(?:\.\d+)?)")
 _SYMBOLS = {"↓": r"$\downarrow$", "↑": r"$\uparrow$", "±": r"$\pm$", "Δ": r"$\Delta$",
-            "✓": r"$\checkmark$", "×": r"$\times$", "–": "--", "τ": r"$\tau$", "η": r"$\eta$",
+            "✓": r"$\checkmark$", "×": r"$\times$", "–": "--", "τ": r"$\tau$",
+            "η": r"$\eta$",
             "≥": r"$\geq$", "≤": r"$\leq$"}
 
 
