@@ -16,6 +16,30 @@ from bench.harness import run_job
 from bench.jobs import Job
 
 
+def _run_after(job: Job, out, force: bool, _after: list) -> dict:
+    """:func:`run_job` as a task that Dask starts once the ``_after`` tasks are done (their
+    results, the source runs' records, are not needed: the checkpoint is on disk)."""
+    return run_job(job, out, force=force)
+
+
+def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
+    """id(job) -> the jobs of this batch whose checkpoint it can reuse (same AOI, seed and
+    inputs; method = its class's ``checkpoint_source``; agreeing configs)."""
+    from bench.harness import can_reuse
+    from methods.base import get
+
+    out: dict[int, list[Job]] = {}
+    for job in jobs:
+        cls = get(job.method)
+        source = getattr(cls, "checkpoint_source", None)
+        if not source:
+            continue
+        out[id(job)] = [j for j in jobs if j.method == source and j.aoi == job.aoi
+                        and j.seed == job.seed and j.inputs == job.inputs
+                        and can_reuse(cls, j.config_dict, job.config)]
+    return out
+
+
 def _lost(job: Job, exc: BaseException) -> dict:
     """A record-like dict for a job whose task died outside the harness (nothing committed)."""
     return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "status": "failed",
@@ -75,13 +99,16 @@ class DaskExecutor:
         from dask.distributed import as_completed
 
         # progress lines go to each worker's stderr (a stream does not travel to a worker)
-        futures = {}
-        for job in jobs:
+        futures, by_job = {}, {}
+        deps = reuse_dependencies(jobs)
+        for job in jobs:  # sources come before the jobs that reuse them (expand_jobs' order)
             resources = {"GPU": 1} if job.device == "cuda" else None
-            fut = self.client.submit(run_job, job, str(out), force, None, pure=False,
+            after = [by_job[id(d)] for d in deps.get(id(job), []) if id(d) in by_job]
+            fut = self.client.submit(_run_after, job, str(out), force, after, pure=False,
                                      key=f"bench-{job.method}-{job.aoi}-{job.dirname}",
                                      resources=resources)
             futures[fut] = job
+            by_job[id(job)] = fut
         for fut in as_completed(futures):
             job = futures[fut]
             try:

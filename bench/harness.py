@@ -154,7 +154,7 @@ class Progress:
 
 
 # ---------------------------------------------------------------------------- checkpoint reuse
-def _configs_agree(source_cfg: dict, config) -> bool:
+def configs_agree(source_cfg: dict, config) -> bool:
     """Every field of the source config that ``config`` also has (by full dotted path, or as
     the unique tail of one of its paths) holds the same value; at least one field is shared."""
     mine = {p: to_plain(v) for p, v in leaf_paths(config).items()}
@@ -183,6 +183,16 @@ def _configs_agree(source_cfg: dict, config) -> bool:
     return shared > 0
 
 
+def can_reuse(cls, source_config: dict, config) -> bool:
+    """Whether a run of ``cls`` with ``config`` may start from a source run with
+    ``source_config`` (the class's ``accepts_checkpoint`` if it has one, else
+    :func:`configs_agree`)."""
+    accepts = getattr(cls, "accepts_checkpoint", None)
+    if accepts is not None:
+        return bool(accepts(source_config, config))
+    return configs_agree(source_config, config)
+
+
 def find_checkpoint(out, job: Job, cls) -> Path | None:
     """The run folder of a finished ``cls.checkpoint_source`` run this job can start from."""
     source = getattr(cls, "checkpoint_source", None)
@@ -203,10 +213,8 @@ def find_checkpoint(out, job: Job, cls) -> Path | None:
         if (rec is None or rec.get("status") != records.STATUS_OK or rec.get("seed") != job.seed
                 or rec.get("inputs", {}).get("fingerprint") != fp):
             continue
-        accepts = getattr(cls, "accepts_checkpoint", None)
-        ok = accepts(rec["config"], job.config) if accepts else _configs_agree(rec["config"],
-                                                                                job.config)
-        if ok and rec.get("finished", "") >= best_time:
+        finished = rec.get("finished", "")
+        if can_reuse(cls, rec["config"], job.config) and finished >= best_time:
             best, best_time = folder, rec.get("finished", "")
     return best
 

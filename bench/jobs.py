@@ -387,7 +387,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 sets: list[str], data_root, data_preset: str | None = None,
                 device: str = "cpu", protocol: str = "eogs") -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
-    the order of ``methods``, then by seed; duplicates removed."""
+    the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
+    by seed; duplicates removed."""
     configs = method_configs(methods, preset, sets, device)
     jobs, seen = [], set()
     inputs = {aoi: aoi_inputs(data_root, aoi) for aoi in aois}
@@ -406,7 +407,11 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)
-    order = {m: i for i, m in enumerate(methods)}
+    from methods.base import get
+
+    # a method whose checkpoint another selected method reuses runs first on each AOI
+    sources = {getattr(get(m), "checkpoint_source", None) for m in methods}
+    order = {m: (m not in sources, i) for i, m in enumerate(methods)}
     jobs.sort(key=lambda j: (aois.index(j.aoi), order[j.method], j.seed))
     return jobs
 

@@ -38,6 +38,23 @@ def test_dask_records_equal_local_records(tiny_root, tmp_path, capsys):
     assert "12 job(s): 0 to run, 12 already finished" in capsys.readouterr().err
 
 
+def test_dask_runs_a_reusing_job_after_its_source(tiny_root, tmp_path, capsys):
+    from bench.executors import reuse_dependencies
+    from bench.jobs import expand_jobs
+
+    jobs = expand_jobs(["test-reuse", "test-plane"], ["SYN_SUBURB"], [0, 1], "cpu", [], tiny_root)
+    deps = reuse_dependencies(jobs)
+    reuse = [j for j in jobs if j.method == "test-reuse"]
+    assert [[d.method, d.seed] for j in reuse for d in deps[id(j)]] == [["test-plane", 0],
+                                                                         ["test-plane", 1]]
+    assert main(["run", "--methods", "test-reuse,test-plane", "--aois", "SYN_SUBURB",
+                 "--data-root", str(tiny_root), "--seeds", "0,1", "--out", str(tmp_path),
+                 "--executor", "dask"]) == 0
+    for r in records.load_records(tmp_path):
+        if r.record["method"] == "test-reuse":
+            assert r.record["reused_checkpoint"] is not None and r.record["steps"] == 0
+
+
 def test_dask_bad_scheduler_is_one_line(tiny_root, tmp_path, capsys):
     code = main(["run", "--methods", "test-plane", "--aois", "SYN_SUBURB", "--data-root",
                  str(tiny_root), "--out", str(tmp_path), "--executor", "dask",

@@ -124,6 +124,12 @@ def test_expand_jobs_keys_and_input_fingerprint(tiny_root, tmp_path):
     assert j1.config_hash == j2.config_hash and j1.run_hash != j2.run_hash
 
 
+def test_checkpoint_source_jobs_come_first(tiny_root):
+    jobs = expand_jobs(["test-reuse", "test-noisy", "test-plane"], ["SYN_SUBURB"], [0], "cpu",
+                       [], tiny_root)
+    assert [j.method for j in jobs] == ["test-plane", "test-reuse", "test-noisy"]
+
+
 def test_parse_seeds():
     assert parse_seeds("0,1,2") == [0, 1, 2]
     assert parse_seeds("3,3") == [3]
