@@ -18,6 +18,7 @@
 #endif
 
 #include <algorithm>
+#include <chrono>
 #include <cstdint>
 #include <cstring>
 #include <memory>
@@ -38,6 +39,15 @@ struct Rec {
 static_assert(sizeof(Rec) == 10 * sizeof(int32_t), "Rec must pack into 10 int32");
 
 int threads() { return std::max(1, at::get_num_threads()); }
+
+// Wall-clock milliseconds of the last call's phases: binning, forward tiles, backward (for
+// benchmarks; not synchronised across concurrent calls).
+double g_phase_ms[3] = {0.0, 0.0, 0.0};
+double now_ms() {
+  return std::chrono::duration<double, std::milli>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
 
 // Flush denormals to zero inside the kernels (restored on scope exit). The lanes of a tile row
 // outside a Gaussian's support compute exp(-power) ~ 1e-38 and products of it, whose denormal
@@ -118,8 +128,9 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
   const float* f = feats.data_ptr<float>();
   const float* al = alt.data_ptr<float>();
 
-  // 1. Per Gaussian: input check, support box, sort key.
-  std::vector<int32_t> box(4 * N);
+  // 1. Per Gaussian, in id order (streaming reads): input check, support box, sort key, and
+  //    the packed record that the rank-order pass below gathers in one access.
+  std::unique_ptr<Rec[]> rec_by_id(new Rec[N > 0 ? N : 1]);
   std::vector<uint8_t> valid(N);
   std::vector<uint32_t> key_all(N);
   int bad = 0;
@@ -142,10 +153,7 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
       gm::pixel_range(my, ry, H, &y0, &y1);
     }
     valid[g] = x0 <= x1 && y0 <= y1;
-    box[4 * g] = x0;
-    box[4 * g + 1] = x1;
-    box[4 * g + 2] = y0;
-    box[4 * g + 3] = y1;
+    rec_by_id[g] = Rec{mx, my, a, b, c, o, x0, x1, y0, y1};
     key_all[g] = gm::altitude_key(al[g]);
   }
   for (int i = 0; i < 5; ++i)
@@ -165,8 +173,10 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
   radix_sort(key, order, nth);
   const int64_t M = static_cast<int64_t>(order.size());
 
-  // 3. Parallel counting sort of (tile, rank) pairs: chunk c of the ranks counts per tile, a
-  //    prefix over (tile, chunk) gives each chunk its slots, so every tile list stays in rank order.
+  // 3. Gather records and features into rank order (prefetched: random reads) while counting
+  //    (tile, rank) pairs per chunk of ranks; a prefix over (tile, chunk) gives each chunk its
+  //    slots, so the scatter below keeps every tile list in rank order (a parallel stable
+  //    counting sort).
   const int chunks = static_cast<int>(std::min<int64_t>(nth, std::max<int64_t>(1, M / 2048)));
   std::vector<int64_t> hist(static_cast<size_t>(chunks) * nt, 0);
   Binning out;
@@ -176,16 +186,22 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
   Rec* recs = reinterpret_cast<Rec*>(out.recs.data_ptr<int32_t>());
   int32_t* ord = out.order.data_ptr<int32_t>();
   float* fs = out.feats.data_ptr<float>();
+  constexpr int64_t kAhead = 16;
 #pragma omp parallel for num_threads(chunks) schedule(static, 1)
   for (int c = 0; c < chunks; ++c) {
     int64_t* h = hist.data() + static_cast<int64_t>(nt) * c;
-    for (int64_t r = chunk_begin(M, chunks, c); r < chunk_begin(M, chunks, c + 1); ++r) {
+    const int64_t r1 = chunk_begin(M, chunks, c + 1);
+    for (int64_t r = chunk_begin(M, chunks, c); r < r1; ++r) {
+      if (r + kAhead < r1) {
+        const int64_t ga = order[r + kAhead];
+        __builtin_prefetch(&rec_by_id[ga]);
+        __builtin_prefetch(f + ga * C);
+      }
       const int64_t g = order[r];
-      const int32_t* bx = box.data() + 4 * g;
-      for (int ty = bx[2] / TILE; ty <= bx[3] / TILE; ++ty)
-        for (int tx = bx[0] / TILE; tx <= bx[1] / TILE; ++tx) ++h[ty * tw + tx];
-      recs[r] = Rec{m[2 * g], m[2 * g + 1], cn[3 * g], cn[3 * g + 1], cn[3 * g + 2], op[g],
-                    bx[0], bx[1], bx[2], bx[3]};
+      const Rec& R = rec_by_id[g];
+      for (int ty = R.y0 / TILE; ty <= R.y1 / TILE; ++ty)
+        for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx) ++h[ty * tw + tx];
+      recs[r] = R;
       ord[r] = static_cast<int32_t>(g);
       std::memcpy(fs + r * C, f + g * C, sizeof(float) * C);
     }
@@ -247,11 +263,15 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
   std::fill(acc, acc + C * TP, 0.0f);
   for (int lx = 0; lx < TILE; ++lx) xc[lx] = static_cast<float>(X0 + lx) + 0.5f;
   const int npx = nx * ny;
-  int ndone = 0;
-  int64_t taken = 0;
+  // per-lane counters: no horizontal reduction inside the row loop
+  alignas(64) int32_t lane_done[TILE] = {}, lane_taken[TILE] = {};
   const int k0 = off[t], k1 = off[t + 1];
-  for (int k = k0; k < k1 && ndone < npx; ++k) {
+  for (int k = k0; k < k1; ++k) {
     const int r = ids[k];
+    if (k + 4 < k1) {  // tile lists jump through the rank order: fetch ahead
+      __builtin_prefetch(recs + ids[k + 4]);
+      __builtin_prefetch(fs + static_cast<int64_t>(ids[k + 4]) * C);
+    }
     const Rec R = recs[r];
     const Span s = clip(R, X0, Y0, nx, ny);
     const float* f = fs + static_cast<int64_t>(r) * C;
@@ -263,8 +283,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       int32_t* ls = last + ly * TILE;
       alignas(64) float wv[TILE];
       alignas(64) int32_t tk[TILE];
-      int nstop = 0, ntake = 0;
-#pragma omp simd reduction(+ : nstop, ntake)
+#pragma omp simd
       for (int lx = 0; lx < TILE; ++lx) {
         const float dx = xc[lx] - R.mx;
         const float pw = gm::power(R.a, R.b, R.c, dx, dy);
@@ -281,12 +300,9 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         ls[lx] = take ? kk : ls[lx];
         dn[lx] = dn[lx] | stop;
         tk[lx] = take;
-        nstop += stop;
-        ntake += take;
+        lane_done[lx] += stop;
+        lane_taken[lx] += take;
       }
-      ndone += nstop;
-      taken += ntake;
-      if (ntake == 0) continue;
       for (int ch = 0; ch < C; ++ch) {
         const float fc = f[ch];
         float* A = acc + ch * TP + ly * TILE;
@@ -304,7 +320,12 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         }
       }
     }
+    int ndone = 0;
+    for (int lx = 0; lx < TILE; ++lx) ndone += lane_done[lx];
+    if (ndone == npx) break;  // every pixel of the tile has terminated
   }
+  int64_t taken = 0;
+  for (int lx = 0; lx < TILE; ++lx) taken += lane_taken[lx];
   for (int ly = 0; ly < ny; ++ly)
     for (int lx = 0; lx < nx; ++lx) {
       const int p = ly * TILE + lx;
@@ -344,7 +365,10 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   TORCH_CHECK(W > 0 && H > 0 && K >= 0, "rasterize(cpu): bad width/height/num_contributors");
   TORCH_CHECK(bg.size(0) == C, "rasterize(cpu): background must have C entries");
   const int nth = threads();
+  double t0 = now_ms();
   Binning bn = bin(means, conics, opac, feats, alt, W, H, nth);
+  g_phase_ms[0] = now_ms() - t0;
+  t0 = now_ms();
   const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
 
   auto out = at::empty({H, W, C}, at::kFloat);
@@ -378,6 +402,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
                                            pout, pop, pT, plast, pc, pnc, acc.data());
     }
   }
+  g_phase_ms[1] = now_ms() - t0;
   auto stats = at::empty({2}, at::kLong);
   stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
@@ -424,6 +449,13 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
   const int k0 = off[t];
   for (int k = kmax - 1; k >= 0; --k) {
     const int r = ids[k0 + k];
+    if (k >= 4) {  // the records and this thread's gradient record: random ranks
+      const int64_t ra = ids[k0 + k - 4];
+      __builtin_prefetch(recs + ra);
+      __builtin_prefetch(fs + ra * C);
+      __builtin_prefetch(G + ra * KG, 1);
+      __builtin_prefetch(G + ra * KG + KG - 1, 1);
+    }
     const Rec R = recs[r];
     const Span s = clip(R, X0, Y0, nx, ny);
     const float* f = fs + static_cast<int64_t>(r) * C;
@@ -519,6 +551,7 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   auto go_ = at::zeros({n}, at::kFloat);
   auto gf_ = at::zeros({n, C}, at::kFloat);
   if (M == 0) return {gm_, gc_, go_, gf_};
+  const double t0 = now_ms();
   const Rec* recs = reinterpret_cast<const Rec*>(recs_t.data_ptr<int32_t>());
   const int32_t* order = order_t.data_ptr<int32_t>();
   const float* fs = feats_t.data_ptr<float>();
@@ -565,7 +598,14 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
       for (int ch = 0; ch < C; ++ch) pgf[g * C + ch] = sum(6 + ch);
     }
   }
+  g_phase_ms[2] = now_ms() - t0;
   return {gm_, gc_, go_, gf_};
+}
+
+at::Tensor phase_ms() {
+  auto t = at::empty({3}, at::kDouble);
+  std::copy(g_phase_ms, g_phase_ms + 3, t.data_ptr<double>());
+  return t;
 }
 
 }  // namespace
@@ -580,4 +620,5 @@ TORCH_LIBRARY(hlc_raster, m) {
       "Tensor T_final, Tensor last, Tensor grad_features, Tensor grad_opacity, Tensor background, "
       "int n) -> Tensor[]",
       &backward);
+  m.def("phase_ms() -> Tensor", &phase_ms);
 }

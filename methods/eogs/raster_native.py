@@ -156,10 +156,16 @@ def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: 
     Inputs must be float32 CPU tensors (the front-end in rasterizer.py checks and converts).
     """
     load_cpu()
-    out, opacity, contrib, ncontrib, stats = _RasterizeCPU.apply(
-        means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
-        features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
-        int(height), int(num_contributors))
+    try:
+        out, opacity, contrib, ncontrib, stats = _RasterizeCPU.apply(
+            means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
+            features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
+            int(height), int(num_contributors))
+    except RuntimeError as exc:  # the kernel's input checks: one clean line
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        if first.startswith("rasterize: "):
+            raise ValueError(first) from None
+        raise
     if num_contributors <= 0:
         contrib = ncontrib = None
     return out, opacity, contrib, ncontrib, stats[0]

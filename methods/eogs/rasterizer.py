@@ -199,17 +199,18 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
     if isinstance(num_contributors, bool) or not isinstance(num_contributors, int) \
             or num_contributors < 0:
         raise ValueError(f"{fn}: num_contributors must be an int >= 0, got {num_contributors!r}")
-    with torch.no_grad():
-        for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities),
-                        ("features", features), ("altitude", altitude),
-                        ("background", background)):
-            if not bool(torch.isfinite(t).all()):
-                raise ValueError(f"{fn}: {name} has non-finite values")
+    if not bool(torch.isfinite(background).all()):
+        raise ValueError(f"{fn}: background has non-finite values")
     chosen = _resolve_backend(backend, device, dtype)
-    if chosen == "cpu":
+    if chosen == "cpu":  # checks finiteness in its binning pass (ValueError naming the input)
         out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
                                           height, background, num_contributors)
     else:
+        with torch.no_grad():
+            for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities),
+                            ("features", features), ("altitude", altitude)):
+                if not bool(torch.isfinite(t).all()):
+                    raise ValueError(f"{fn}: {name} has non-finite values")
         out = rasterize_torch(means2d, conics, opacities, features, altitude, width, height,
                               background, num_contributors)
     return RasterResult(*out)
