@@ -7,9 +7,12 @@ the valid entries (a count [...]: the first ``count`` entries are valid, or the 
 prefix mask [..., K]). Padding entries are ignored (multiplied by 0: they must be finite). The
 leading dimensions are the pixels of ONE view: the quantiles of eq. 3 are taken over all of them.
 
-Readings where the paper is silent (DESIGN.md; each a field of :class:`HLCConfig`):
+Readings where the paper is silent (DESIGN.md; the thresholds and choices are fields of
+:class:`HLCConfig`):
 
-* O(u) = sum of omega over the listed contributors, so W_k / O(u) <= 1 (eqs. 7, 10, 12).
+* O(u) = sum of omega over the listed contributors (the rasterizer keeps each pixel's first K),
+  so that sum_k W_k = O(u) and B_sec, F_far <= 1 (eqs. 7, 10, 12). When K truncates a pixel's
+  list, the statistics describe its front K contributors.
 * Valid pixels Omega: O(u) >= ``valid_opacity`` (and inside ``pixel_mask`` when given). They
   define the quantiles of eq. 3 and the sums over u in eqs. 8, 11 and 13.
 * Layer grouping walks the contributors front to back; one joins the current layer when
@@ -23,6 +26,8 @@ Readings where the paper is silent (DESIGN.md; each a field of :class:`HLCConfig
   rho_sigma, so L_dom), and B_sec, F_far through W_k and O(u) (so L_sec and L_far). B_sec is
   evaluated as sum_i omega_i c_(layer of i) / (O + eps) with the detached layer coefficient
   c_k = M_far,k (1 - Q_rel,k): the same value and gradient as sum_k W_k c_k / (O + eps).
+  As written in eq. 3, rho_sigma is clipped to [0, 1], so L_dom has a gradient only at pixels
+  whose sigma_h lies between Q_0.75 and Q_0.95.
 * eq. 2 is evaluated in centred form, sum omega (h - mu)^2 / (sum omega + eps): the literal
   E[h^2] - E[h]^2 cancels catastrophically in float32 at altitudes of tens of metres and carries an
   eps * mu^2 term that makes a single-altitude pixel's sigma_h depend on its altitude; both forms
@@ -56,7 +61,7 @@ class LayerStats:
     quantiles: Tensor  # (4,) Q at q_sigma_lo, q_sigma_hi, q_tail_lo, q_tail_hi (zeros: no valid pixel)
     layers_through: Tensor  # [..., K'] float: layers opened up to and including each entry
     layer_end: Tensor  # [..., K'] float 0/1
-    W: Tensor  # [..., K'] eq. 4 at layer ends
+    W: Tensor  # [..., K'] eq. 4 at layer ends (detached: B_sec, F_far differentiate via omega)
     h_bar: Tensor  # [..., K'] eq. 4
     q_foot: Tensor  # [..., K'] Q_foot,k
     S: Tensor  # [..., K'] eq. 4
@@ -76,8 +81,6 @@ class LayerStats:
     @property
     def n_layers(self) -> Tensor:
         """Number of candidate layers per pixel (int64)."""
-        if self.layers_through.shape[-1] == 0:
-            return torch.zeros(self.layers_through.shape[:-1], dtype=torch.int64)
         return self.layers_through[..., -1].to(torch.int64)
 
     @property
