@@ -62,45 +62,36 @@ struct DenormalsOff {
 
 int64_t chunk_begin(int64_t n, int chunks, int c) { return n * c / chunks; }
 
-// Stable LSD radix sort of (key, value) by ascending key, 8-bit digits, digits that are equal over
-// all keys skipped. Chunks are processed in parallel; the per-(digit, chunk) prefix keeps it stable.
-void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val, int nth) {
+// Stable LSD radix sort of (key, value) by ascending key, 11-bit digits (3 passes at most, the
+// 2048-bucket histograms stay in L1), digits equal over all keys skipped. Serial on purpose: it
+// costs ~1 ms for 150k keys, less than the fork/join of a parallel version on a loaded machine.
+void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val) {
   const int64_t n = static_cast<int64_t>(key.size());
   if (n < 2) return;
+  constexpr int BITS = 11, NB = 1 << BITS;
   uint32_t any_or = 0, all_and = ~0u;
   for (int64_t i = 0; i < n; ++i) {
     any_or |= key[i];
     all_and &= key[i];
   }
   const uint32_t varying = any_or ^ all_and;
-  const int chunks = static_cast<int>(std::min<int64_t>(nth, std::max<int64_t>(1, n / 4096)));
   std::vector<uint32_t> key2(n);
   std::vector<int32_t> val2(n);
-  std::vector<int64_t> hist(static_cast<size_t>(chunks) * 256);
-  for (int shift = 0; shift < 32; shift += 8) {
-    if (((varying >> shift) & 0xffu) == 0) continue;
-    std::fill(hist.begin(), hist.end(), 0);
-#pragma omp parallel for num_threads(chunks) schedule(static, 1)
-    for (int c = 0; c < chunks; ++c) {
-      int64_t* h = hist.data() + 256 * c;
-      for (int64_t i = chunk_begin(n, chunks, c); i < chunk_begin(n, chunks, c + 1); ++i)
-        ++h[(key[i] >> shift) & 0xffu];
-    }
+  std::vector<int64_t> pos(NB);
+  for (int shift = 0; shift < 32; shift += BITS) {
+    if (((varying >> shift) & (NB - 1)) == 0) continue;
+    std::fill(pos.begin(), pos.end(), 0);
+    for (int64_t i = 0; i < n; ++i) ++pos[(key[i] >> shift) & (NB - 1)];
     int64_t run = 0;
-    for (int d = 0; d < 256; ++d)
-      for (int c = 0; c < chunks; ++c) {
-        const int64_t v = hist[256 * c + d];
-        hist[256 * c + d] = run;
-        run += v;
-      }
-#pragma omp parallel for num_threads(chunks) schedule(static, 1)
-    for (int c = 0; c < chunks; ++c) {
-      int64_t* h = hist.data() + 256 * c;
-      for (int64_t i = chunk_begin(n, chunks, c); i < chunk_begin(n, chunks, c + 1); ++i) {
-        const int64_t j = h[(key[i] >> shift) & 0xffu]++;
-        key2[j] = key[i];
-        val2[j] = val[i];
-      }
+    for (int d = 0; d < NB; ++d) {
+      const int64_t v = pos[d];
+      pos[d] = run;
+      run += v;
+    }
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t j = pos[(key[i] >> shift) & (NB - 1)]++;
+      key2[j] = key[i];
+      val2[j] = val[i];
     }
     key.swap(key2);
     val.swap(val2);
@@ -170,7 +161,7 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
       order.push_back(static_cast<int32_t>(g));
       key.push_back(key_all[g]);
     }
-  radix_sort(key, order, nth);
+  radix_sort(key, order);
   const int64_t M = static_cast<int64_t>(order.size());
 
   // 3. Gather records and features into rank order (prefetched: random reads) while counting
