@@ -299,7 +299,10 @@ def test_figures_share_a_colour_range_per_aoi(runs_dir, tmp_path):
     allv = np.concatenate([np.abs(a[np.isfinite(a)]) for _, a in errs])
     assert lo == 0.0 and hi == pytest.approx(np.percentile(allv, 98))
     assert len(errs) == len(SCALE)
-    assert [n for n, _ in panels["risk"][0]] == ["hlcgs R_HLC_pre", "hlcgs R_HLC"]
+    risks, lo, hi = panels["risk"]
+    assert [n for n, _ in risks] == ["hlcgs R_HLC_pre", "hlcgs R_HLC"]
+    allr = np.concatenate([a[np.isfinite(a)] for _, a in risks])
+    assert lo == 0.0 and hi == pytest.approx(min(np.percentile(allr, 99), 1.0))
     written = write_figures(sel, tmp_path / "fig", aois=["SYN_A"])
     assert sorted(p.name for p in written) == ["SYN_A_abs_error.png", "SYN_A_dsm.png",
                                                "SYN_A_risk.png"]

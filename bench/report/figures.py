@@ -2,9 +2,9 @@
 of each method side by side with one colour range per AOI and kind (paper figures 5-7).
 
 Ranges: DSM 2nd-98th percentile of every shown DSM's finite cells; |error| 0 to the 98th
-percentile of every shown |error|; risk 0 to 1. Cells without a value are pale blue. One run per
-method: its reference variant's lowest seed that every shown method ran (else each method's
-lowest seed).
+percentile of every shown |error|; risk 0 to the 99th percentile of every shown risk (at most 1,
+the risk's own bound). Cells without a value are pale blue. One run per method: its reference
+variant's lowest seed that every shown method ran (else each method's lowest seed).
 """
 from __future__ import annotations
 
@@ -70,8 +70,10 @@ def figure_panels(sel: Selection, aoi: str, cache: RasterCache) -> dict:
         out["abs_error"] = (errs, 0.0, max(float(np.percentile(vals, 98)), 1e-3))
     risks = [(f"{m} {name}", cache.diagnostic(r, name)) for m, r in runs.items()
              for name in RISK_NAMES if cache.diagnostic(r, name) is not None]
-    if risks:
-        out["risk"] = (risks, 0.0, 1.0)
+    vals = _finite(risks)
+    if vals.size:
+        hi = float(np.clip(np.percentile(vals, 99), 1e-6, 1.0))
+        out["risk"] = (risks, 0.0, hi)
     return out
 
 

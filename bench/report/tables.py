@@ -58,15 +58,16 @@ def fmt_ms(mean, std=None, n: int = 1, digits: int = 2) -> str:
     return fmt(mean, digits)
 
 
-def bold_best(cells: list[Cell], values: list[float | None], higher_better: bool) -> None:
-    """Bold every cell whose value equals the best finite one (ties all bold; nothing when all
-    values are equal)."""
-    vals = [v for v in values if v is not None and math.isfinite(v)]
-    if len(vals) < 2 or len({round(v, 6) for v in vals}) == 1:
+def bold_best(cells: list[Cell], values: list[float | None], higher_better: bool,
+              digits: int = 2) -> None:
+    """Bold every cell whose value, at the shown precision, equals the best finite one (ties
+    all bold; nothing when all shown values are equal)."""
+    vals = [round(v, digits) for v in values if v is not None and math.isfinite(v)]
+    if len(vals) < 2 or len(set(vals)) == 1:
         return
     best = max(vals) if higher_better else min(vals)
     for c, v in zip(cells, values):
-        if v is not None and math.isfinite(v) and round(v, 6) == round(best, 6):
+        if v is not None and math.isfinite(v) and round(v, digits) == best:
             c.bold = True
 
 
