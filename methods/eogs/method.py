@@ -1,0 +1,370 @@
+"""EOGS behind the :class:`methods.base.Method` interface (eogs-spec.md sections 3-5).
+
+One training step (spec 4.4): pop a camera from a shuffled stack; draw the RGB background; render
+the main view (RGB + altitude); after ``shadow_start`` render the sun view (f W x f H, altitude
+only) and shade the colour-corrected render with the resampled shadow map; after
+``consistency_start`` render a randomly sheared view and compare altitude and raw RGB; one
+backward pass over the sum of the losses; Adam on the Gaussians and on the per-image colour
+models (none on the last step, which instead folds the reference camera's correction into the
+colours, spec 4.5); prune every Gaussian whose opacity logit is below -6.
+
+Hooks for subclasses (HLC-GS and other backbones' users):
+
+* :meth:`contributors_needed` (0 here) -- how many contributors per pixel the main render keeps;
+* :meth:`extra_losses` -- more loss terms from the main render's pieces, added to the total;
+* :meth:`export_contributors_needed` and :meth:`export_diagnostics` -- the same for the nadir view
+  of the DSM export; ``nadir["view"].splat_to_grid(values)`` puts any nadir-view raster onto the
+  DSM grid exactly as the elevation.
+
+No ground truth is used: :meth:`setup` drops ``scene.truth`` itself, and the init box and the
+background altitude come from the scene's ``min_alt`` / ``max_alt``.
+"""
+from __future__ import annotations
+
+import math
+import random
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+from methods.base import DSMResult, Method, register
+from methods.eogs import losses as L
+from methods.eogs.altitude import altitude_variance, composite_altitude, sigma_h
+from methods.eogs.cameras import (Camera, pixel_uv, resample_from_view, sample_shear, scene_box,
+                                  shear_map, sun_view_map)
+from methods.eogs.config import EOGSConfig, apply_preset, enable_fixes
+from methods.eogs.export import NadirView, back_project, nadir_camera
+from methods.eogs.model import (GaussianModel, initial_gaussians, init_box, rgb_to_sh,
+                                spatial_lr_scale)
+from methods.eogs.radiometry import Radiometry
+from methods.eogs.rasterizer import project_gaussians, rasterize
+from methods.eogs.shadows import shadow_factor, sun_altitude
+
+STATE_FORMAT = "eogs-state/1"
+
+
+def image_gsd(cam: Camera, scale: float) -> float:
+    """Ground sampling distance (m / px) of an affine view: sqrt of the ground area per pixel."""
+    det = abs(float(torch.linalg.det(cam.A[:2, :2].double())))
+    return math.sqrt(4.0 * scale * scale / (cam.width * cam.height * det))
+
+
+@register
+class EOGSMethod(Method):
+    """EOGS, faithful to the spec (the named fixes off)."""
+
+    name = "eogs"
+    config_class = EOGSConfig
+
+    @classmethod
+    def default_config(cls, preset: str = "cpu"):
+        """The config for preset ``spec``, ``paper``, ``cpu`` or ``tiny`` (see config.py)."""
+        return apply_preset(cls.config_class(), preset)
+
+    # ------------------------------------------------------------------ setup
+    def setup(self, scene, config, seed: int) -> None:
+        if not isinstance(config, EOGSConfig):
+            raise TypeError(f"{self.name}: config must be an EOGSConfig, got {type(config).__name__}")
+        scene = scene.for_training()  # nothing derived from the truth reaches training
+        views = scene.train_views
+        if not views:
+            raise ValueError(f"{self.name}: scene {scene.name!r} has no training views")
+        self.config = config
+        self.seed = int(seed)
+        self.scene = scene
+        self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu")
+                                   if config.device == "auto" else config.device)
+        vc = config.views
+        self.min_alt = float(scene.min_alt)
+        self.pivot = 0.5 * (scene.min_alt + scene.max_alt) if vc.shear_about_mid_altitude else 0.0
+
+        self.cameras, self.images, self.sun_maps, self.sun_cameras, self.uv, self.gsd = \
+            [], [], [], [], [], []
+        for v in views:
+            cam = Camera.from_affine(v.camera, self.device)
+            img = np.asarray(v.image)
+            if img.shape != (cam.height, cam.width, 3):
+                raise ValueError(f"view {v.name!r}: image shape {img.shape} does not match its "
+                                 f"camera ({cam.height}, {cam.width}, 3)")
+            sun = torch.as_tensor(np.asarray(v.sun_dir, np.float64), dtype=torch.float32,
+                                  device=self.device)
+            Ls, ts = sun_view_map(cam.A, sun, self.pivot, vc.sun_view_factor)
+            self.cameras.append(cam)
+            self.images.append(torch.as_tensor(img, dtype=torch.float32, device=self.device))
+            self.sun_maps.append((Ls, ts))
+            self.sun_cameras.append(cam.mapped(Ls, ts, vc.sun_view_factor * cam.width,
+                                               vc.sun_view_factor * cam.height))
+            self.uv.append(pixel_uv(cam.width, cam.height, vc.eogs_linspace_grid, self.device))
+            self.gsd.append(image_gsd(cam, scene.frame.scale))
+
+        ic = config.init
+        lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
+                                     scene.max_alt), ic.box_margin, ic.box_about_centre)
+        params = initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
+                                   ic.knn, ic.min_sq_dist,
+                                   0.5 if config.fixes.half_initial_scale else 1.0,
+                                   np.random.default_rng(self.seed))
+        self.spatial_lr_scale = spatial_lr_scale(params["means"])
+        oc = config.optim
+        lrs = {"means": oc.lr_xyz * self.spatial_lr_scale, "f_dc": oc.lr_f_dc,
+               "opacity_logit": oc.lr_opacity, "log_scales": oc.lr_scaling,
+               "quats": oc.lr_rotation}
+        self.model = GaussianModel(params, lrs, oc.eps, self.device)
+        self.n_initial = len(self.model)
+        fx = config.fixes
+        self.radiometry = Radiometry(len(views), config.radiometry.ambient_init,
+                                     fx.bounded_ambient, fx.ambient_bounds).to(self.device)
+        self.camera_optimizer = torch.optim.Adam(self.radiometry.parameters(), lr=oc.lr_camera)
+
+        self._py_random = random.Random(self.seed)  # camera order (spec 4.6)
+        self._stack: list[int] = []
+        self._generator = torch.Generator().manual_seed(self.seed)  # background, shear
+        self.step = 0
+        self.timings: dict[str, float] = defaultdict(float)
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.config.schedule.iterations)
+
+    # ------------------------------------------------------------------ hooks
+    def contributors_needed(self, step: int) -> int:
+        """Contributors per pixel the main render must list at ``step`` (0: none)."""
+        return 0
+
+    def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
+        """More loss terms, added unweighted to the total. ``main`` holds the main render's
+        pieces: ``result`` (RasterResult with ``num_contributors=contributors_needed(step)``),
+        ``projection``, ``opacities`` [N], ``view`` (training-view index), ``camera``
+        (:class:`Camera`), ``gsd`` (m / px of that view), ``altitude`` [H, W] (the altitude the
+        shadow and consistency terms use), ``opacity`` [H, W], ``pivot`` (metres; the altitude
+        features are ``a - pivot``), ``step``."""
+        return {}
+
+    def export_contributors_needed(self) -> int:
+        """Contributors per pixel the nadir render of :meth:`export_dsm` must list."""
+        return 0
+
+    def export_diagnostics(self, nadir: dict) -> dict[str, np.ndarray]:
+        """Per-cell diagnostics on the DSM grid from the nadir render's pieces (see
+        :meth:`export_dsm`); subclasses extend the returned dict."""
+        view: NadirView = nadir["view"]
+        return {"opacity": view.splat_to_grid(nadir["opacity"]),
+                "sigma_h": view.splat_to_grid(nadir["sigma_h"])}
+
+    # ------------------------------------------------------------------ rendering
+    def _render(self, cam: Camera, colours: torch.Tensor | None, moments: int,
+                bg_rgb: torch.Tensor | None = None, num_contributors: int = 0):
+        """Render [colours,] altitude moments ``(a - pivot)^k``, k = 1..moments, with a zero
+        altitude background. Returns (RasterResult, Projection, opacities)."""
+        m = self.model
+        proj = project_gaussians(m.means, m.log_scales, m.quats, cam.A, cam.b, cam.width,
+                                 cam.height)
+        rel = (proj.altitude - self.pivot)[:, None]
+        feats = [rel ** (k + 1) for k in range(moments)]
+        bgs = [torch.zeros(moments, device=self.device)]
+        if colours is not None:
+            feats.insert(0, colours)
+            bgs.insert(0, bg_rgb)
+        opac = m.opacities()
+        res = rasterize(proj.means2d, proj.conics, opac, torch.cat(feats, dim=1), proj.altitude,
+                        cam.width, cam.height, background=torch.cat(bgs),
+                        num_contributors=num_contributors, backend=self.config.backend)
+        return res, proj, opac
+
+    def _altitude(self, m1: torch.Tensor, opacity: torch.Tensor, normalised: bool) -> torch.Tensor:
+        return composite_altitude(m1, opacity, self.min_alt, self.pivot, normalised,
+                                  self.config.export.opacity_eps)
+
+    @contextmanager
+    def _timed(self, key: str):
+        t0 = time.perf_counter()
+        yield
+        self.timings[key] += time.perf_counter() - t0
+
+    def _next_view(self) -> int:
+        if not self._stack:
+            self._stack = list(range(len(self.cameras)))
+            self._py_random.shuffle(self._stack)
+        return self._stack.pop()
+
+    # ------------------------------------------------------------------ training
+    def train_step(self, step: int) -> dict[str, float]:
+        if step != self.step + 1 or step > self.num_steps:
+            raise ValueError(f"{self.name}: train_step({step}) out of order (last step "
+                             f"{self.step}, {self.num_steps} in all)")
+        cfg, sc, lc, vc, fx = (self.config, self.config.schedule, self.config.losses,
+                               self.config.views, self.config.fixes)
+        i = self._next_view()
+        cam, (u, v) = self.cameras[i], self.uv[i]
+        bg = (torch.rand(3, generator=self._generator) if vc.random_background
+              else torch.zeros(3)).to(self.device)
+        shadows_on = step > sc.shadow_start
+        consistency_on = step > sc.consistency_start
+        variance_on = fx.altitude_variance and step > sc.altitude_variance_start
+        terms: dict[str, torch.Tensor] = {}
+        weights: dict[str, float] = {}
+
+        with self._timed("main_render"):
+            colours = self.model.colours()
+            res, proj, opac = self._render(cam, colours, 2 if variance_on else 1, bg,
+                                           self.contributors_needed(step))
+            raw_rgb, m1, acc = res.features[..., :3], res.features[..., 3], res.opacity
+            alt = self._altitude(m1, acc, fx.normalised_altitude)
+            corrected = self.radiometry.correct(i, raw_rgb)
+
+        shaded = corrected
+        if shadows_on:
+            with self._timed("sun_render"):
+                sres, _, _ = self._render(self.sun_cameras[i], None, 1)
+                sun_alt_map = self._altitude(sres.features[..., 0], sres.opacity,
+                                             fx.normalised_altitude)
+                Ls, ts = self.sun_maps[i]
+                alt_sun = sun_altitude(sun_alt_map, u, v, alt, Ls, ts, vc.out_of_view_altitude,
+                                       vc.eogs_linspace_grid)
+                shadow = shadow_factor(alt, alt_sun, vc.shadow_sharpness)
+                shaded = self.radiometry.shade(i, corrected, shadow)
+            terms["shadow_binarisation"] = L.shadow_binarisation(shadow, lc.binarisation_clip)
+            weights["shadow_binarisation"] = lc.shadow_binarisation
+
+        if consistency_on:
+            with self._timed("random_view"):
+                delta = sample_shear(self._generator, vc.random_shear).to(cam.A)
+                Lr, tr = shear_map(delta, self.pivot)
+                rres, _, _ = self._render(cam.mapped(Lr, tr), colours, 1, bg)
+                alt_r_map = self._altitude(rres.features[..., 3], rres.opacity,
+                                           fx.normalised_altitude)
+                maps = torch.cat([rres.features[..., :3], alt_r_map[..., None]], dim=-1)
+                sampled, inside = resample_from_view(maps, u, v, alt, Lr, tr,
+                                                     vc.eogs_linspace_grid)
+                alt_r = sampled[..., 3]
+                mask = L.consistency_mask(alt, alt_r, inside, lc.consistency_threshold_m)
+            terms["consistency_altitude"] = L.consistency_altitude(alt, alt_r, mask)
+            terms["consistency_rgb"] = L.consistency_rgb(raw_rgb, sampled[..., :3], mask)
+            weights["consistency_altitude"] = lc.consistency_altitude
+            weights["consistency_rgb"] = lc.consistency_rgb
+
+        with self._timed("losses"):
+            terms["photometric"] = L.photometric(shaded, self.images[i], lc.l1, lc.dssim,
+                                                 lc.ssim_window, lc.ssim_sigma)
+            weights["photometric"] = 1.0
+            if step > sc.sparsity_start:
+                terms["sparsity"] = L.sparsity(opac, self.n_initial)
+                weights["sparsity"] = lc.sparsity
+            if variance_on:
+                var = altitude_variance(m1, res.features[..., 4], acc, cfg.export.opacity_eps)
+                terms["altitude_variance"] = L.altitude_variance_penalty(var)
+                weights["altitude_variance"] = fx.altitude_variance_weight
+            main = {"result": res, "projection": proj, "opacities": opac, "view": i,
+                    "camera": cam, "gsd": self.gsd[i], "altitude": alt, "opacity": acc,
+                    "pivot": self.pivot, "step": step}
+            extra = self.extra_losses(step, main)
+            for key in extra:
+                if key in terms:
+                    raise ValueError(f"extra loss {key!r} clashes with an EOGS loss term")
+            terms.update(extra)
+            weights.update({key: 1.0 for key in extra})
+            total = sum(weights[k] * terms[k] for k in terms)
+
+        with self._timed("backward"):
+            total.backward()
+
+        with self._timed("optimiser"), torch.no_grad():
+            if step == self.num_steps:
+                self._normalise_colours()
+            else:
+                self.model.step()
+                self.camera_optimizer.step()
+            self.model.zero_grad()
+            self.camera_optimizer.zero_grad(set_to_none=True)
+            self.model.prune(self.model.opacity_logit >= cfg.optim.prune_logit)
+        self.step = step
+        out = {k: float(t.detach()) for k, t in terms.items()}
+        out["total"] = float(total.detach())
+        return out
+
+    @torch.no_grad()
+    def _normalise_colours(self) -> None:
+        """Spec 4.5: the first training camera becomes the colour reference."""
+        colours = self.radiometry.normalise_to_reference(self.model.colours(), ref=0)
+        self.model.params["f_dc"].copy_(rgb_to_sh(colours))
+
+    # ------------------------------------------------------------------ export
+    @torch.no_grad()
+    def export_dsm(self, grid) -> DSMResult:
+        """Spec 5: render a nadir view over ``grid`` (pitch = its GSD unless configured),
+        back-project each pixel to UTM (E, N, h) and splat it onto the grid (3x3 blocks, holes
+        NaN). Diagnostics: accumulated opacity and sigma_h on the same grid, plus a subclass's.
+
+        The nadir pieces handed to :meth:`export_diagnostics`: ``result`` (with
+        ``export_contributors_needed()`` contributors), ``projection``, ``opacities``,
+        ``camera``, ``altitude`` [H, W] (the elevation before splatting), ``opacity``,
+        ``sigma_h``, ``pivot`` and ``view`` (:class:`NadirView`).
+        """
+        ec = self.config.export
+        cam_np = nadir_camera(self.scene.frame, grid, ec.pixel_pitch, ec.margin_cells)
+        cam = Camera.from_affine(cam_np, self.device)
+        res, proj, opac = self._render(cam, None, 2,
+                                       num_contributors=self.export_contributors_needed())
+        m1, m2, acc = res.features[..., 0], res.features[..., 1], res.opacity
+        alt = self._altitude(m1, acc, ec.normalise_altitude)
+        u, v = pixel_uv(cam.width, cam.height, self.config.views.eogs_linspace_grid,
+                        dtype=torch.float64)
+        enh = back_project(cam_np, self.scene.frame, u.numpy(), v.numpy(),
+                           alt.double().cpu().numpy())
+        view = NadirView(cam_np, grid, enh[..., 0], enh[..., 1], ec.splat_radius)
+        nadir = {"result": res, "projection": proj, "opacities": opac, "camera": cam,
+                 "altitude": alt, "opacity": acc, "sigma_h": sigma_h(m1, m2, acc, ec.opacity_eps),
+                 "pivot": self.pivot, "view": view}
+        return DSMResult(elevation=view.splat_to_grid(enh[..., 2]),
+                         diagnostics=self.export_diagnostics(nadir))
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {"format": STATE_FORMAT, "method": self.name, "step": self.step,
+                "n_initial": self.n_initial, "spatial_lr_scale": self.spatial_lr_scale,
+                "n_cameras": len(self.cameras),
+                "model": self.model.state_dict(),
+                "radiometry": {k: t.detach().cpu().clone()
+                               for k, t in self.radiometry.state_dict().items()},
+                "camera_optimizer": self.camera_optimizer.state_dict(),
+                "rng": {"python": self._py_random.getstate(), "stack": list(self._stack),
+                        "torch": self._generator.get_state()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(f"{self.name}: not an EOGS checkpoint (format "
+                             f"{state.get('format')!r}, expected {STATE_FORMAT!r})")
+        if state["n_cameras"] != len(self.cameras):
+            raise ValueError(f"{self.name}: checkpoint has {state['n_cameras']} training cameras, "
+                             f"the scene {len(self.cameras)}")
+        self.step = int(state["step"])
+        self.n_initial = int(state["n_initial"])
+        self.spatial_lr_scale = float(state["spatial_lr_scale"])
+        self.model.load_state_dict(state["model"])
+        self.radiometry.load_state_dict(state["radiometry"])
+        self.camera_optimizer.load_state_dict(state["camera_optimizer"])
+        self._py_random.setstate(state["rng"]["python"])
+        self._stack = list(state["rng"]["stack"])
+        self._generator.set_state(state["rng"]["torch"])
+
+    def info(self) -> dict:
+        n = len(self.model)
+        return {"gaussians": n, "initial_gaussians": self.n_initial,
+                "parameters": n * 14 + sum(p.numel() for p in self.radiometry.parameters()),
+                "step": self.step, "spatial_lr_scale": self.spatial_lr_scale,
+                "timings_s": dict(self.timings)}
+
+
+@register
+class EOGSFixedMethod(EOGSMethod):
+    """EOGS with every named fix of DESIGN.md on: normalised altitude in the shadow test and the
+    consistency losses, bounded ambient factor, altitude-variance penalty, half initial scale."""
+
+    name = "eogs-fixed"
+
+    @classmethod
+    def default_config(cls, preset: str = "cpu"):
+        return enable_fixes(super().default_config(preset))

@@ -1,0 +1,241 @@
+"""EOGSMethod: registry and presets, initialisation, pruning, hooks, checkpoints, determinism and a
+short training run on a tiny synthetic AOI."""
+import dataclasses
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from methods import base
+from methods.eogs.cameras import scene_box
+from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule
+from methods.eogs.method import EOGSFixedMethod, EOGSMethod
+from methods.eogs.model import GaussianModel, init_box, knn_log_scale
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from bench.synthetic import synthetic_scene
+
+    return synthetic_scene("SYN_SUBURB", preset="tiny", seed=0)
+
+
+def small_config(iterations=12, density=0.04, **fixes):
+    """Paper schedule scaled to ``iterations`` (stages after 10 %), fewer Gaussians."""
+    cfg = EOGSMethod.default_config("paper")
+    return dataclasses.replace(cfg, device="cpu",
+                               schedule=scale_schedule(cfg.schedule, iterations),
+                               init=dataclasses.replace(cfg.init, density=density),
+                               fixes=dataclasses.replace(cfg.fixes, **fixes))
+
+
+def trained(scene, cfg, seed=0, steps=None, cls=EOGSMethod):
+    m = cls()
+    m.setup(scene.for_training(), cfg, seed)
+    for s in range(1, (steps or m.num_steps) + 1):
+        m.train_step(s)
+    return m
+
+
+# ---------------------------------------------------------------- registry and config
+def test_registry_and_presets():
+    assert {"eogs", "eogs-fixed"} <= set(base.available())
+    assert base.get("eogs") is EOGSMethod and base.get("eogs-fixed") is EOGSFixedMethod
+    spec = EOGSConfig()
+    assert (spec.schedule.iterations, spec.schedule.shadow_start) == (5000, 1000)
+    paper = EOGSMethod.default_config("paper").schedule
+    assert (paper.iterations, paper.shadow_start, paper.consistency_start) == (10_000, 1000, 1000)
+    cpu = EOGSMethod.default_config("cpu").schedule
+    assert cpu.shadow_start * 10 == cpu.iterations and cpu.consistency_start == cpu.shadow_start
+    assert cpu.sparsity_start == -1  # "always" is not a schedule point
+    tiny = EOGSMethod.default_config("tiny").schedule
+    assert 20 <= tiny.iterations <= 100
+    # a preset changes only the schedule
+    for preset in ("spec", "paper", "cpu", "tiny"):
+        cfg = EOGSMethod.default_config(preset)
+        assert dataclasses.replace(cfg, schedule=spec.schedule) == EOGSConfig()
+    with pytest.raises(ValueError, match="unknown preset"):
+        apply_preset(EOGSConfig(), "fast")
+
+
+def test_eogs_is_faithful_and_eogs_fixed_turns_every_fix_on():
+    f = EOGSMethod.default_config("cpu").fixes
+    assert not (f.normalised_altitude or f.bounded_ambient or f.altitude_variance
+                or f.half_initial_scale)
+    g = EOGSFixedMethod.default_config("cpu").fixes
+    assert g.normalised_altitude and g.bounded_ambient and g.altitude_variance
+    assert g.half_initial_scale
+    assert EOGSFixedMethod.default_config("cpu").schedule == EOGSMethod.default_config("cpu").schedule
+
+
+def test_scale_schedule_scales_every_point():
+    s = scale_schedule(EOGSMethod.default_config("paper").schedule, 500)
+    assert (s.iterations, s.shadow_start, s.consistency_start, s.altitude_variance_start) == \
+        (500, 50, 50, 50)
+    with pytest.raises(ValueError, match="iterations"):
+        scale_schedule(s, 0)
+
+
+# ---------------------------------------------------------------- initialisation
+def test_init_box_grows_about_its_centre():
+    lo, hi = np.array([-0.5, -0.4, 0.2]), np.array([0.5, 0.4, 0.6])
+    c_lo, c_hi = init_box(lo, hi, 1.1, about_centre=True)
+    assert c_lo == pytest.approx([-0.55, -0.44, 0.18]) and c_hi == pytest.approx([0.55, 0.44, 0.62])
+    e_lo, e_hi = init_box(lo, hi, 1.1, about_centre=False)  # EOGS: the z range moves up
+    assert e_lo[2] == pytest.approx(0.22) and e_hi[2] == pytest.approx(0.66)
+    big_lo, big_hi = init_box(np.full(3, -0.99), np.full(3, 0.99), 1.1, True)
+    assert np.all(big_lo == -1.0) and np.all(big_hi == 1.0)  # inside [-1, 1]^3
+
+
+def test_knn_log_scale_by_hand():
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0], [7.0, 0, 0]])
+    got = knn_log_scale(pts, 3, 1e-7)
+    # point 0: neighbours at 1, 3, 7 -> mean square (1 + 9 + 49) / 3
+    assert got[0] == pytest.approx(0.5 * math.log(59 / 3))
+    assert got[2] == pytest.approx(0.5 * math.log((4 + 9 + 16) / 3))
+
+
+def test_setup_follows_the_spec_initialisation_and_ignores_truth(scene):
+    assert scene.truth is not None
+    cfg = small_config(density=0.05)
+    m = EOGSMethod()
+    m.setup(scene, cfg, seed=3)
+    assert m.scene.truth is None
+    lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt, scene.max_alt),
+                      1.1, True)
+    s = scene.frame.scale
+    assert len(m.model) == int(0.05 * np.prod(hi - lo) * s ** 3)
+    means = m.model.means.detach().numpy()
+    assert np.all(means >= lo - 1e-6) and np.all(means <= hi + 1e-6)
+    assert means[:, 2].min() * s < scene.min_alt and means[:, 2].max() * s > scene.max_alt
+    assert torch.allclose(m.model.colours(), torch.full((len(m.model), 3), 1.1))
+    assert torch.allclose(m.model.opacities(), torch.full((len(m.model),), 0.01))
+    assert torch.equal(m.model.quats[:, 0], torch.ones(len(m.model)))
+    ls = m.model.log_scales.detach()
+    assert torch.equal(ls[:, 0], ls[:, 1]) and torch.equal(ls[:, 0], ls[:, 2])
+    # half-scale fix: the same points, scales halved
+    h = EOGSMethod()
+    h.setup(scene.for_training(), small_config(density=0.05, half_initial_scale=True), seed=3)
+    assert torch.equal(h.model.means, m.model.means)
+    assert torch.allclose(h.model.log_scales, ls + math.log(0.5))
+    lr = {g["name"]: g["lr"] for g in m.model.optimizer.param_groups}
+    assert lr["means"] == pytest.approx(1.6e-4 * m.spatial_lr_scale)
+    assert (lr["f_dc"], lr["opacity_logit"], lr["log_scales"], lr["quats"]) == \
+        (2.5e-3, 0.05, 5e-3, 1e-3)
+    assert m.model.optimizer.defaults["eps"] == 1e-15
+
+
+def test_prune_drops_rows_from_parameters_and_adam_moments():
+    n = 5
+    params = {"means": torch.randn(n, 3), "f_dc": torch.randn(n, 3),
+              "opacity_logit": torch.tensor([0.0, -7.0, 1.0, -6.5, 2.0]),
+              "log_scales": torch.randn(n, 3), "quats": torch.randn(n, 4)}
+    g = GaussianModel(params, {k: 0.01 for k in params}, 1e-15)
+    (g.opacities().sum() + g.means.sum()).backward()
+    g.step()
+    before = g.optimizer.state[g.params["means"]]["exp_avg"].clone()
+    assert g.prune(g.opacity_logit >= -6.0) == 2
+    assert len(g) == 3
+    kept = torch.tensor([0, 2, 4])
+    assert torch.equal(g.optimizer.state[g.params["means"]]["exp_avg"], before[kept])
+    assert g.optimizer.param_groups[0]["params"][0] is g.params["means"]
+    g.zero_grad()
+    g.means.sum().backward()
+    g.step()  # keeps working after pruning
+
+
+# ---------------------------------------------------------------- training behaviour
+def test_train_step_order_hooks_and_colour_normalisation(scene):
+    seen = {}
+
+    class Hooked(EOGSMethod):
+        name = "eogs-test-hooked"  # not registered
+
+        def contributors_needed(self, step):
+            return 3
+
+        def extra_losses(self, step, main):
+            seen.update(main)
+            return {"hook": 0.5 * main["opacities"].sum() / len(main["opacities"])}
+
+    m = Hooked()
+    m.setup(scene.for_training(), small_config(iterations=6), seed=0)
+    with pytest.raises(ValueError, match="out of order"):
+        m.train_step(2)
+    out = m.train_step(1)
+    assert {"photometric", "sparsity", "hook", "total"} <= set(out)
+    assert "shadow_binarisation" not in out  # stages start after step 1 of 6 (10 %)
+    assert out["total"] == pytest.approx(out["photometric"] + 0.1 * out["sparsity"] + out["hook"],
+                                         rel=1e-5)
+    assert seen["result"].contributors.shape[-1] == 3 and seen["step"] == 1
+    assert {"projection", "opacities", "view", "camera", "gsd", "altitude"} <= set(seen)
+    assert seen["gsd"] == pytest.approx(0.5, rel=0.05)  # the tiny AOI's image GSD
+    out = m.train_step(2)
+    assert {"shadow_binarisation", "consistency_altitude", "consistency_rgb"} <= set(out)
+    for s in range(3, 7):
+        m.train_step(s)
+    assert torch.allclose(m.radiometry.W[0], torch.eye(3), atol=1e-6)  # spec 4.5
+    assert torch.allclose(m.radiometry.beta[0], torch.zeros(3), atol=1e-6)
+    assert torch.all(m.model.opacity_logit >= -6.0)  # pruned every step
+    with pytest.raises(ValueError, match="out of order"):
+        m.train_step(7)
+    info = m.info()
+    assert info["gaussians"] == len(m.model) and info["parameters"] > 14 * len(m.model)
+    assert set(info["timings_s"]) >= {"main_render", "sun_render", "random_view", "losses",
+                                      "backward", "optimiser"}
+
+
+@pytest.fixture
+def one_thread():
+    """Bit-reproducible CPU runs: the native rasterizer's multi-threaded backward sums gradients
+    in a varying order (differences ~1e-6, which Adam's eps = 1e-15 turns into visible ones)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_same_seed_same_dsm_and_checkpoint_reload_exports_the_same_dsm(scene, one_thread):
+    cfg = small_config(iterations=14)
+    a = trained(scene, cfg, seed=5, steps=8)
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    b = EOGSMethod()
+    b.setup(scene.for_training(), cfg, seed=5)
+    buf.seek(0)
+    b.load_state_dict(torch.load(buf, weights_only=False))
+    np.testing.assert_array_equal(a.export_dsm(scene.grid).elevation,
+                                  b.export_dsm(scene.grid).elevation)
+    for s in range(9, 15):  # resuming continues exactly as the uninterrupted run
+        a.train_step(s)
+        b.train_step(s)
+    c = trained(scene, cfg, seed=5)
+    dsm_a = a.export_dsm(scene.grid).elevation
+    np.testing.assert_array_equal(dsm_a, b.export_dsm(scene.grid).elevation)
+    np.testing.assert_array_equal(dsm_a, c.export_dsm(scene.grid).elevation)
+    d = trained(scene, cfg, seed=6)
+    assert not np.array_equal(dsm_a, d.export_dsm(scene.grid).elevation)
+    with pytest.raises(ValueError, match="checkpoint"):
+        b.load_state_dict({"format": "something-else"})
+
+
+def test_a_short_run_lowers_the_dsm_error(scene):
+    """A bound a broken trainer fails. Untrained, the DSM is a near-flat blend of the box column
+    (MAE ~3.1 m, correlation with the truth ~0); 120 steps must bring the error well down and
+    the DSM into clear correlation with the true relief (measured: 2.4 m, 0.51)."""
+    m = EOGSMethod()
+    m.setup(scene.for_training(), small_config(iterations=120, density=0.13), seed=0)
+    truth = scene.truth.dsm
+
+    def scores():
+        dsm = m.export_dsm(scene.grid).elevation
+        return float(np.abs(dsm - truth).mean()), float(np.corrcoef(dsm.ravel(), truth.ravel())[0, 1])
+
+    mae0, corr0 = scores()
+    for s in range(1, m.num_steps + 1):
+        m.train_step(s)
+    mae, corr = scores()
+    assert corr0 < 0.1 and corr > 0.35, (corr0, corr)
+    assert mae < 0.85 * mae0, (mae0, mae)
