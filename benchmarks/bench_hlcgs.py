@@ -1,0 +1,93 @@
+"""HLC-GS cost targets (issue 6): an HLC-GS training step <= 1.15x an EOGS step on the same scene
+and backend, measured as a ratio in one run (paper: 7.22 vs 7.81 minutes per scene), and the cost
+of the height-layer statistics alone.
+
+    python -m pytest benchmarks/bench_hlcgs.py --benchmark-only -s
+
+Environment: HLCBENCH_BENCH_AOI (default SYN_DOWNTOWN), HLCBENCH_BENCH_PRESET (synthetic data
+preset, default small), HLCBENCH_BENCH_STEPS (timed steps per method, default 6).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import pytest
+import torch
+
+import methods.hlcgs.method  # noqa: F401  (registers hlcgs)
+from methods.base import get
+from methods.hlcgs import HLCConfig, hlc_losses, layer_statistics
+
+torch.set_num_threads(2)
+
+TARGET_RATIO = 1.15
+
+
+def _contributors(H, W, K, seed=0):
+    """A view of H x W pixels with K contributors each: alpha in [0.05, 0.95], altitudes falling
+    front to back with 1-6 m jumps (so several layers per pixel), float32."""
+    g = torch.Generator().manual_seed(seed)
+    alpha = torch.rand(H, W, K, generator=g) * 0.9 + 0.05
+    T = torch.cumprod(torch.cat([torch.ones(H, W, 1), 1 - alpha[..., :-1]], -1), -1)
+    jumps = (torch.rand(H, W, K, generator=g) < 0.25) * (1 + 5 * torch.rand(H, W, K, generator=g))
+    h = 40.0 - torch.cumsum(torch.rand(H, W, K, generator=g) * 0.6 + jumps, -1)
+    return alpha, alpha * T, h, torch.full((H, W), K, dtype=torch.int64)
+
+
+@pytest.mark.parametrize("K", [16, 32])
+def test_layer_statistics_forward_backward(benchmark, K):
+    alpha, omega, h, count = _contributors(256, 256, K)
+    omega.requires_grad_(True)
+    h.requires_grad_(True)
+    cfg = HLCConfig()
+
+    def run():
+        losses = hlc_losses(layer_statistics(alpha, omega, h, count, 0.5, cfg), cfg)
+        losses.total.backward()
+
+    benchmark.pedantic(run, rounds=5, iterations=1, warmup_rounds=1)
+
+
+def _method(name, scene):
+    cls = get(name)
+    cfg = cls.default_config("cpu")
+    # Time the regime in which every stage runs (sun shadows, random views and, for HLC-GS, the
+    # HLC objective from step 1).
+    cfg = dataclasses.replace(cfg, schedule=dataclasses.replace(cfg.schedule, shadow_start=0,
+                                                                 consistency_start=0))
+    if hasattr(cfg, "hlc"):
+        cfg = dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, t_start=1))
+    m = cls()
+    m.setup(scene, cfg, seed=0)
+    return m
+
+
+def test_hlcgs_step_over_eogs_step(benchmark):
+    from bench.synthetic import synthetic_scene
+
+    scene = synthetic_scene(os.environ.get("HLCBENCH_BENCH_AOI", "SYN_DOWNTOWN"),
+                            os.environ.get("HLCBENCH_BENCH_PRESET", "small"), 0)
+    steps = int(os.environ.get("HLCBENCH_BENCH_STEPS", "6"))
+    eogs, hlcgs = _method("eogs", scene), _method("hlcgs", scene)
+    times = {"eogs": 0.0, "hlcgs": 0.0}
+
+    def run():
+        # Interleaved, so that both see the same machine load; the first two steps warm up.
+        for step in range(1, steps + 3):
+            for name, m in (("eogs", eogs), ("hlcgs", hlcgs)):
+                t0 = time.perf_counter()
+                m.train_step(step)
+                if step > 2:
+                    times[name] += time.perf_counter() - t0
+
+    benchmark.pedantic(run, rounds=1, iterations=1)
+    ratio = times["hlcgs"] / times["eogs"]
+    benchmark.extra_info.update(eogs_step_s=times["eogs"] / steps, hlcgs_step_s=times["hlcgs"] / steps,
+                                ratio=ratio, gaussians=len(eogs.model),
+                                view=f"{eogs.cameras[0].width}x{eogs.cameras[0].height}",
+                                contributors=hlcgs.config.hlc.contributors)
+    print(f"\nEOGS {times['eogs'] / steps:.3f} s/step, HLC-GS {times['hlcgs'] / steps:.3f} s/step, "
+          f"ratio {ratio:.3f} (target <= {TARGET_RATIO})")
+    assert ratio <= TARGET_RATIO

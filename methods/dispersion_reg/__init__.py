@@ -1,0 +1,1 @@
+"""Same-backbone height-dispersion regularisation baseline (HLC-GS paper, "Comparison with Height-Dispersion Regularization")."""

@@ -1,0 +1,28 @@
+"""``dispersion-reg``: EOGS + eta(t) x (O-weighted mean of sigma_h), the same backbone, eta(t)
+schedule (T_start, warm-up, eta_max of ``hlc``) and contributor lists as HLC-GS."""
+from __future__ import annotations
+
+import torch
+
+from methods.base import register
+from methods.eogs.rasterizer import contributor_weights
+from methods.hlcgs.backbone import LayerBackbone
+from methods.hlcgs.schedule import eta, hlc_active
+
+from .loss import dispersion_loss
+
+
+@register
+class DispersionRegMethod(LayerBackbone):
+    name = "dispersion-reg"
+    trains_with_layers = True
+
+    def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
+        hc = self.config.hlc
+        if not hlc_active(step, hc):
+            return {}
+        res, proj = main["result"], main["projection"]
+        _, _, omega, h = contributor_weights(res.contributors, proj.means2d, proj.conics,
+                                             main["opacities"], proj.altitude)
+        loss = dispersion_loss(omega, h, res.num_contributors.to(torch.int64), hc)
+        return {"dispersion": eta(step, hc) * loss}

@@ -1,0 +1,145 @@
+"""HLC-GS (paper section 3, Algorithm 1) and its ablation variants (b)-(d) as registered methods.
+
+Training is EOGS's step plus, for t >= T_start, eta(t) L_HLC (eqs. 14, 15) computed on the
+training view rendered at that step, from its first ``hlc.contributors`` contributors per pixel.
+The loss is reported as three terms whose sum is eta(t) L_HLC: ``hlc_dom`` = eta lambda_dom
+L_dom, ``hlc_sec`` = eta lambda_sec L_sec, ``hlc_far`` = eta lambda_far L_far.
+
+Pre-HLC risk (paper, "Pre-HLC Risk Localization Analysis"): at the start of step T_start, before that step's update, the
+model is exported once over the scene's DSM grid and its R_HLC raster kept; it is exported as the
+diagnostic ``R_HLC_pre`` and saved in the checkpoint.
+
+``info()`` adds running means over the HLC steps (``hlc_stats``): the share of valid pixels
+(Omega), the mean R_HLC over Omega, the unweighted L_dom / L_sec / L_far, and the share of the
+rendered opacity that the listed contributors hold (1 when K covers every contributor).
+
+Note the activation convention: Algorithm 1 applies HLC for t >= T_start, while EOGS's stages
+start at ``step > start``; HLC follows the paper.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from bench.scene import DSMGrid
+from methods.base import register
+
+from .backbone import LayerBackbone, contributor_statistics
+from .layers import HLCLosses, LayerStats, hlc_losses
+from .schedule import eta, hlc_active
+
+PRE_RISK = "R_HLC_pre"
+
+
+@register
+class HLCGSMethod(LayerBackbone):
+    """HLC-GS: RM + DRC + SLS on the EOGS backbone (variant (e) of the ablation)."""
+
+    name = "hlcgs"
+    trains_with_layers = True
+    hlc_overrides: ClassVar[dict[str, Any]] = {}  # the ablation variants' HLCConfig changes
+
+    @classmethod
+    def default_config(cls, preset: str = "cpu"):
+        cfg = super().default_config(preset)
+        if cls.hlc_overrides:
+            cfg = dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, **cls.hlc_overrides))
+        return cfg
+
+    def setup(self, scene, config, seed: int) -> None:
+        super().setup(scene, config, seed)
+        self._pre_risk: np.ndarray | None = None
+        self._pre_risk_grid: DSMGrid | None = None
+        self._stat_sums: dict[str, torch.Tensor] = {}
+        self._stat_steps = 0
+
+    def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
+        if not hlc_active(step, self.config.hlc):
+            return {}
+        hc = self.config.hlc
+        stats = contributor_statistics(main["result"], main["projection"], main["opacities"],
+                                       main["gsd"], hc)
+        losses = hlc_losses(stats, hc)
+        self._accumulate(stats, losses, main["opacity"])
+        e = eta(step, hc)
+        return {"hlc_dom": (e * hc.lambda_dom) * losses.dom, "hlc_sec": (e * hc.lambda_sec) * losses.sec,
+                "hlc_far": (e * hc.lambda_far) * losses.far}
+
+    @torch.no_grad()
+    def _accumulate(self, stats: LayerStats, losses: HLCLosses, rendered_opacity: torch.Tensor) -> None:
+        hc = self.config.hlc
+        n_valid = stats.valid.sum()
+        values = {"valid_share": stats.valid.mean(),
+                  "mean_risk": (stats.R_hlc * stats.valid).sum() / n_valid.clamp_min(1.0),
+                  "L_dom": losses.dom, "L_sec": losses.sec, "L_far": losses.far,
+                  "listed_opacity_share": stats.opacity.sum() / rendered_opacity.sum().clamp_min(hc.eps)}
+        for k, v in values.items():
+            self._stat_sums[k] = self._stat_sums.get(k, 0.0) + v.detach().float()
+        self._stat_steps += 1
+
+    def info(self) -> dict:
+        out = super().info()
+        if self._stat_steps:
+            out["hlc_stats"] = {k: float(v) / self._stat_steps for k, v in self._stat_sums.items()}
+            out["hlc_stats"]["steps"] = self._stat_steps
+        return out
+
+    def train_step(self, step: int) -> dict[str, float]:
+        if step == self.config.hlc.t_start and self._pre_risk is None and step == self.step + 1:
+            self.capture_pre_risk()
+        return super().train_step(step)
+
+    def capture_pre_risk(self) -> None:
+        """Keep the R_HLC raster of the current (not yet HLC-regularised) model on the DSM grid."""
+        grid = self.scene.grid
+        self._pre_risk = self.export_dsm(grid).diagnostics["R_HLC"]
+        self._pre_risk_grid = grid
+
+    def layer_diagnostics(self, nadir: dict, stats: LayerStats) -> dict[str, np.ndarray]:
+        out = super().layer_diagnostics(nadir, stats)
+        if self._pre_risk is not None and nadir["view"].grid == self._pre_risk_grid:
+            out[PRE_RISK] = self._pre_risk
+        return out
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        state[PRE_RISK] = None if self._pre_risk is None else {
+            "raster": self._pre_risk.copy(), "grid": dataclasses.asdict(self._pre_risk_grid)}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        pre = state.get(PRE_RISK)
+        if pre is None:
+            self._pre_risk, self._pre_risk_grid = None, None
+        else:
+            grid = dict(pre["grid"])
+            grid["transform"] = tuple(grid["transform"])
+            self._pre_risk, self._pre_risk_grid = np.asarray(pre["raster"], np.float32), DSMGrid(**grid)
+
+
+@register
+class HLCGSNoRM(HLCGSMethod):
+    """Variant (b), w/o RM: R_HLC replaced by O(u) in eqs. 8, 11 and 13."""
+
+    name = "hlcgs-no-rm"
+    hlc_overrides = {"use_risk_map": False}
+
+
+@register
+class HLCGSNoDRC(HLCGSMethod):
+    """Variant (c), w/o DRC: lambda_dom = 0."""
+
+    name = "hlcgs-no-drc"
+    hlc_overrides = {"lambda_dom": 0.0}
+
+
+@register
+class HLCGSNoSLS(HLCGSMethod):
+    """Variant (d), w/o SLS: lambda_sec = lambda_far = 0."""
+
+    name = "hlcgs-no-sls"
+    hlc_overrides = {"lambda_sec": 0.0, "lambda_far": 0.0}

@@ -1,0 +1,281 @@
+"""HLC-GS, its ablations, dispersion-reg and eogs-replacement on the EOGS backbone: registry,
+presets, the training hooks and the DSM-level diagnostics on planted Gaussians."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import methods.dispersion_reg.method  # noqa: F401  (registers dispersion-reg)
+import methods.hlcgs.method  # noqa: F401  (registers hlcgs and its variants)
+import methods.replacement.method  # noqa: F401  (registers eogs-replacement)
+from bench.scene import DSMGrid, Scene, SceneFrame, View
+from methods.base import get
+from methods.dispersion_reg.loss import dispersion_loss
+from methods.eogs.config import EOGSConfig
+from methods.eogs.export import nadir_camera
+from methods.eogs.method import EOGSMethod
+from methods.eogs.model import GaussianModel, rgb_to_sh
+from methods.hlcgs.backbone import HLCGSConfig, contributor_statistics, layer_rasters
+from methods.hlcgs.config import HLCConfig
+from methods.hlcgs.layers import hlc_losses
+from methods.hlcgs.schedule import eta
+from methods.replacement.readout import dominant_readout
+
+E0, N0, SCALE = 431000.0, 3358000.0, 40.0
+FRAME = SceneFrame(center=np.array([E0, N0, 0.0]), scale=SCALE)
+LEFT, TOP = E0 - 16.0, N0 + 16.0
+GRID = DSMGrid(crs="EPSG:32617", transform=(0.5, 0.0, LEFT, 0.0, -0.5, TOP), height=64, width=64)
+MIN_ALT, MAX_ALT = 2.0, 30.0
+CELL = (20, 30)
+E_C, N_C = LEFT + 30.5 * 0.5, TOP - 20.5 * 0.5  # centre of CELL
+
+
+def _scene():
+    cam = nadir_camera(FRAME, GRID, margin=4)
+    img = np.full((cam.height, cam.width, 3), 0.5, np.float32)
+    view = View("v0", img, cam, 60.0, 180.0, np.array([0.0, -0.5, math.sqrt(0.75)]), "20150101", "train")
+    return Scene("PLANTED", (view,), FRAME, MIN_ALT, MAX_ALT, GRID)
+
+
+def _config(cls=HLCGSConfig, **hlc):
+    cfg = cls(device="cpu")
+    cfg = dataclasses.replace(cfg, init=dataclasses.replace(cfg.init, density=0.001))
+    if hlc:
+        cfg = dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, **hlc))
+    return cfg
+
+
+def _plant(m, points, sigma_m=20.0, opacity=0.5):
+    """Replace ``m``'s Gaussians by isotropic ones at UTM (E, N, h), front to back as given."""
+    pts = torch.tensor(FRAME.to_world(np.asarray(points, np.float64)), dtype=torch.float32)
+    n = len(pts)
+    quats = torch.zeros(n, 4)
+    quats[:, 0] = 1.0
+    m.model = GaussianModel({"means": pts, "f_dc": torch.full((n, 3), rgb_to_sh(0.5)),
+                             "opacity_logit": torch.full((n,), math.log(opacity / (1 - opacity))),
+                             "log_scales": torch.full((n, 3), math.log(sigma_m / SCALE)),
+                             "quats": quats}, m.model.lrs, 1e-15)
+    m.n_initial = n
+    return m
+
+
+TWO_LAYERS = [(E_C, N_C, 14.0), (E_C, N_C, 10.0)]  # alpha 0.5 each: omega 0.5 (14 m), 0.25 (10 m)
+
+
+def _method(name, cfg):
+    m = get(name)()
+    m.setup(_scene(), cfg, seed=0)
+    return _plant(m, TWO_LAYERS)
+
+
+def test_registry_and_presets():
+    for name in ("hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "dispersion-reg", "eogs-replacement"):
+        assert isinstance(get(name).default_config("cpu"), HLCGSConfig), name
+    paper = get("hlcgs").default_config("paper")
+    assert (paper.schedule.iterations, paper.hlc.t_start, paper.hlc.warmup) == (10_000, 3000, 1000)
+    assert paper.hlc == HLCConfig()
+    cpu = get("hlcgs").default_config("cpu")
+    ratio = cpu.schedule.iterations / 10_000
+    assert (cpu.hlc.t_start, cpu.hlc.warmup) == (round(3000 * ratio), round(1000 * ratio))
+    assert get("hlcgs-no-rm").default_config("cpu").hlc == dataclasses.replace(cpu.hlc, use_risk_map=False)
+    assert get("hlcgs-no-drc").default_config("cpu").hlc == dataclasses.replace(cpu.hlc, lambda_dom=0.0)
+    assert get("hlcgs-no-sls").default_config("cpu").hlc == dataclasses.replace(
+        cpu.hlc, lambda_sec=0.0, lambda_far=0.0)
+    assert get("eogs-replacement").checkpoint_source == "eogs"
+    rep = _method("eogs-replacement", _config(t_start=1))
+    disp = _method("dispersion-reg", _config(t_start=3))
+    assert rep.contributors_needed(5) == 0  # trains exactly as EOGS
+    assert (disp.contributors_needed(2), disp.contributors_needed(3)) == (0, 32)
+    assert rep.export_contributors_needed() == disp.export_contributors_needed() == 32
+    with pytest.raises(TypeError, match="HLCGSConfig"):
+        get("hlcgs")().setup(_scene(), EOGSConfig(device="cpu"), 0)
+
+
+def test_nadir_layer_diagnostics_of_two_planted_layers():
+    m = _method("hlcgs", _config())
+    res = m.export_dsm(GRID)
+    d = res.diagnostics
+    assert {"H_dom", "C_dom", "G_dom", "R_HLC", "opacity", "sigma_h"} <= set(d)
+    assert "R_HLC_pre" not in d  # HLC never started
+    # Layers: W = 0.5 (14 m) and 0.25 (10 m), footprint 0.5 each; S = W sqrt(0.5).
+    S1, S2 = 0.5 * math.sqrt(0.5), 0.25 * math.sqrt(0.5)
+    C, G = S1 / (S1 + S2), (S1 - S2) / S1
+    assert d["H_dom"][CELL] == pytest.approx(14.0, abs=1e-3)
+    assert d["C_dom"][CELL] == pytest.approx(C, abs=2e-3)
+    assert d["G_dom"][CELL] == pytest.approx(G, abs=2e-3)
+    # U_dom > 0 (Q_rel = C * 0.5 < tau_u), so the risk is positive wherever O >= 0.5.
+    assert d["R_HLC"][CELL] > 0
+    # EOGS's own readout composites the min_alt background: 0.5*14 + 0.25*10 + 0.25*2.
+    assert res.elevation[CELL] == pytest.approx(10.0, abs=0.02)
+
+
+def test_layer_rasters_are_nan_without_contributors():
+    m = _method("hlcgs", _config())
+    m.model.params["means"].data[:, 0] += 10.0  # move both Gaussians far out of every view
+    seen = {}
+    orig = type(m).nadir_statistics
+
+    def spy(self, nadir):
+        seen["stats"] = orig(self, nadir)
+        return seen["stats"]
+
+    m.nadir_statistics = spy.__get__(m)
+    res = m.export_dsm(GRID)
+    assert (seen["stats"].n_layers == 0).all()
+    for name in ("H_dom", "C_dom", "G_dom", "R_HLC"):
+        assert torch.isnan(layer_rasters(seen["stats"])[name]).all()
+        assert np.isnan(res.diagnostics[name]).all()
+
+
+class _Spy:
+    """Wraps extra_losses to keep the main-render pieces it saw."""
+
+    def __init__(self, m):
+        self.seen = []
+        inner = m.extra_losses
+
+        def extra(step, main):
+            out = inner(step, main)
+            self.seen.append((step, main, {k: v.detach() for k, v in out.items()}))
+            return out
+
+        m.extra_losses = extra
+
+
+def test_hlcgs_training_terms_are_eta_times_the_weighted_losses():
+    m = _method("hlcgs", _config(t_start=2, warmup=4))
+    spy = _Spy(m)
+    assert m.contributors_needed(1) == 0 and m.contributors_needed(2) == m.config.hlc.contributors
+    out1 = m.train_step(1)
+    assert not any(k.startswith("hlc") for k in out1)
+    out2 = m.train_step(2)
+    step, main, terms = spy.seen[-1]
+    assert step == 2 and set(terms) == {"hlc_dom", "hlc_sec", "hlc_far"}
+    hc = m.config.hlc
+    with torch.no_grad():
+        stats = contributor_statistics(main["result"], main["projection"], main["opacities"], main["gsd"], hc)
+        ref = hlc_losses(stats, hc)
+    e = eta(2, hc)
+    assert e == pytest.approx(1.5e-2 / 4)
+    assert terms["hlc_far"].item() == pytest.approx(e * 0.35 * ref.far.item(), rel=1e-5)
+    assert terms["hlc_sec"].item() == pytest.approx(e * 1.25 * ref.sec.item(), rel=1e-5)
+    assert terms["hlc_dom"].item() == pytest.approx(e * 0.75 * ref.dom.item(), rel=1e-5, abs=1e-12)
+    # The back layer (10 m, 4 m below the dominant one) is far: SLS is active.
+    assert ref.far.item() > 0.05 and out2["hlc_far"] > 0
+    info = m.info()["hlc_stats"]
+    assert info["steps"] == 1 and info["L_far"] == pytest.approx(ref.far.item(), rel=1e-5)
+    assert 0 < info["valid_share"] <= 1 and info["mean_risk"] > 0
+    assert info["listed_opacity_share"] == pytest.approx(1.0, abs=1e-4)  # 2 Gaussians, K = 32
+
+
+def test_pre_hlc_risk_is_captured_once_exported_and_checkpointed():
+    m = _method("hlcgs", _config(t_start=2))
+    m.train_step(1)
+    before = m.export_dsm(GRID).diagnostics["R_HLC"]
+    m.train_step(2)  # captures the risk of the model as it was after step 1
+    pre = m.export_dsm(GRID).diagnostics["R_HLC_pre"]
+    np.testing.assert_array_equal(pre, before)
+    m.train_step(3)
+    np.testing.assert_array_equal(m.export_dsm(GRID).diagnostics["R_HLC_pre"], before)
+    other = _method("hlcgs", _config(t_start=2))
+    other.load_state_dict(m.state_dict())
+    np.testing.assert_array_equal(other.export_dsm(GRID).diagnostics["R_HLC_pre"], before)
+    shifted = dataclasses.replace(GRID, transform=(0.5, 0.0, LEFT + 1.0, 0.0, -0.5, TOP))
+    assert "R_HLC_pre" not in other.export_dsm(shifted).diagnostics  # captured on another grid
+
+
+def test_dispersion_reg_term():
+    m = _method("dispersion-reg", _config(t_start=1, warmup=2))
+    spy = _Spy(m)
+    m.train_step(1)
+    step, main, terms = spy.seen[-1]
+    assert set(terms) == {"dispersion"}
+    res, proj = main["result"], main["projection"]
+    from methods.eogs.rasterizer import contributor_weights
+
+    with torch.no_grad():
+        _, _, omega, h = contributor_weights(res.contributors, proj.means2d, proj.conics,
+                                             main["opacities"], proj.altitude)
+        ref = dispersion_loss(omega, h, res.num_contributors.long(), m.config.hlc)
+    assert terms["dispersion"].item() == pytest.approx(eta(1, m.config.hlc) * ref.item(), rel=1e-5)
+    # Both Gaussians have pixel opacity a(u): omega = a, a (1 - a), so sigma_h = 4 sqrt(1 - a) /
+    # (2 - a), from 1.886 m at the centre (a = 0.5) to 1.970 m at the edge of Omega (O = 0.5).
+    sd = lambda a: 4 * math.sqrt(1 - a) / (2 - a)  # noqa: E731
+    assert sd(0.5) - 1e-4 < ref.item() < sd(1 - math.sqrt(0.5))
+
+
+def test_dispersion_loss_by_hand():
+    D = torch.float64
+    # Pixel 0: O = 0.75, sigma = 4 sqrt(0.5 * 0.25) / 0.75; pixel 1: O = 0.9, sigma = 0;
+    # pixel 2: O = 0.3 < 0.5, not valid.
+    omega = torch.tensor([[0.5, 0.25], [0.9, 0.0], [0.2, 0.1]], dtype=D)
+    h = torch.tensor([[14.0, 10.0], [5.0, 0.0], [30.0, 0.0]], dtype=D)
+    loss = dispersion_loss(omega, h, torch.tensor([2, 1, 2]), HLCConfig())
+    s0 = 4 * math.sqrt(0.5 * 0.25) / 0.75
+    assert loss.item() == pytest.approx(0.75 * s0 / (0.75 + 0.9), rel=1e-6)
+
+
+def test_dominant_readout_by_hand():
+    alt = torch.tensor([10.0, 10.0, 10.0, 10.0])
+    H = torch.tensor([14.0, 14.0, 14.0, 0.0])
+    C = torch.tensor([0.45, 0.44, 0.9, 0.0])
+    G = torch.tensor([0.15, 0.9, 0.1, 0.0])
+    n = torch.tensor([2, 2, 2, 0])
+    out, replaced = dominant_readout(alt, H, C, G, n, 0.45, 0.15)
+    assert replaced.tolist() == [True, False, False, False]  # thresholds are inclusive
+    assert out.tolist() == [14.0, 10.0, 10.0, 10.0]
+    with pytest.raises(ValueError, match="C_dom shape"):
+        dominant_readout(alt, H, C[:2], G, n, 0.45, 0.15)
+
+
+def test_replacement_reads_the_dominant_height_where_confident():
+    m = _method("eogs-replacement", _config())
+    res = m.export_dsm(GRID)
+    assert "_replaced_elevation" not in res.diagnostics
+    assert res.diagnostics["replaced"][CELL] == 1.0
+    assert res.elevation[CELL] == pytest.approx(14.0, abs=1e-3)  # H_dom instead of EOGS's 10.0
+    # G_dom = 0.5 < tau_g = 0.6: nothing replaced, the EOGS DSM exactly.
+    strict = _method("eogs-replacement", _config(tau_g=0.6))
+    base = EOGSMethod.export_dsm(strict, GRID).diagnostics["_replaced_elevation"]
+    out = strict.export_dsm(GRID)
+    assert np.nanmax(out.diagnostics["replaced"]) == 0.0
+    np.testing.assert_allclose(out.elevation, base, atol=1e-5)
+
+
+def test_replacement_loads_a_finished_eogs_state_dict():
+    eogs = EOGSMethod()
+    eogs.setup(_scene(), dataclasses.replace(EOGSConfig(device="cpu"),
+                                             init=dataclasses.replace(EOGSConfig().init, density=0.001)), 0)
+    _plant(eogs, TWO_LAYERS)
+    eogs.train_step(1)
+    eogs_dsm = eogs.export_dsm(GRID).elevation
+    rep = get("eogs-replacement")()
+    rep.setup(_scene(), _config(tau_g=0.6), 0)
+    rep.load_state_dict(eogs.state_dict())
+    np.testing.assert_allclose(rep.export_dsm(GRID).elevation, eogs_dsm, atol=1e-4)
+    rep_conf = get("eogs-replacement")()
+    rep_conf.setup(_scene(), _config(), 0)
+    rep_conf.load_state_dict(eogs.state_dict())
+    out = rep_conf.export_dsm(GRID)
+    assert out.diagnostics["replaced"][CELL] == 1.0
+    assert out.elevation[CELL] == pytest.approx(out.diagnostics["H_dom"][CELL], abs=1e-4)
+    assert abs(out.elevation[CELL] - eogs_dsm[CELL]) > 2.0
+
+
+def test_far_layer_loss_gradient_suppresses_the_back_layer():
+    """Through the real rasterizer and contributor weights: more opacity in the front (dominant)
+    layer or less in the far back layer lowers L_far and L_sec."""
+    m = _method("hlcgs", _config())
+    cam = m.cameras[0]
+    logit = m.model.params["opacity_logit"]
+    res, proj, opac = m._render(cam, m.model.colours(), 1, torch.zeros(3), 32)
+    stats = contributor_statistics(res, proj, opac, 0.5, m.config.hlc)
+    losses = hlc_losses(stats, m.config.hlc)
+    g_far, = torch.autograd.grad(losses.far, logit, retain_graph=True)
+    g_sec, = torch.autograd.grad(losses.sec, logit)
+    assert g_far[0] < 0 < g_far[1]  # Gaussian 0 at 14 m in front, Gaussian 1 at 10 m behind
+    assert g_sec[0] < 0 < g_sec[1]
