@@ -19,7 +19,8 @@ from methods.eogs.config import EOGSConfig
 from methods.eogs.export import nadir_camera
 from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, rgb_to_sh
-from methods.hlcgs.backbone import HLCGSConfig, contributor_statistics, layer_rasters
+from methods.hlcgs.backbone import HLCGSConfig
+from methods.hlcgs.diagnostics import contributor_statistics, layer_rasters
 from methods.hlcgs.config import HLCConfig
 from methods.hlcgs.layers import hlc_losses
 from methods.hlcgs.schedule import eta

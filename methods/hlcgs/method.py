@@ -27,7 +27,8 @@ import torch
 from bench.scene import DSMGrid
 from methods.base import register
 
-from .backbone import LayerBackbone, contributor_statistics
+from .backbone import LayerBackbone
+from .diagnostics import contributor_statistics
 from .layers import HLCLosses, LayerStats, hlc_losses
 from .schedule import eta, hlc_active
 

@@ -1,0 +1,48 @@
+"""DSM-level height-layer diagnostics of any Gaussian model's render (DESIGN.md: the statistics
+"rendered in the nadir DSM view and rasterised onto the DSM grid like the elevation").
+
+Imports only the rasterizer front-end and the layer statistics, so any EOGS-based method
+(``eogs`` itself included) can export them: render the nadir view with
+``num_contributors = HLCConfig().contributors``, then::
+
+    stats = contributor_statistics(nadir["result"], nadir["projection"], nadir["opacities"],
+                                   gsd, HLCConfig())
+    diagnostics.update(splat_layer_rasters(nadir["view"], stats))
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from methods.eogs.rasterizer import contributor_weights
+
+from .config import HLCConfig
+from .layers import LayerStats, layer_statistics
+
+LAYER_DIAGNOSTICS = ("H_dom", "C_dom", "G_dom", "R_HLC")
+
+
+def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: float,
+                           cfg: HLCConfig) -> LayerStats:
+    """Layer statistics of a render made with ``num_contributors > 0`` (``result`` a
+    RasterResult, ``projection`` its Projection, ``opacities`` [N] the activated opacities)."""
+    if result.contributors is None or result.num_contributors is None:
+        raise ValueError("contributor_statistics: the render has no contributor lists "
+                         "(rasterize with num_contributors > 0)")
+    alpha, _, omega, h = contributor_weights(result.contributors, projection.means2d,
+                                             projection.conics, opacities, projection.altitude)
+    return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg)
+
+
+@torch.no_grad()
+def layer_rasters(stats: LayerStats) -> dict[str, torch.Tensor]:
+    """H_dom (metres), C_dom, G_dom and R_HLC per pixel; NaN where a pixel has no contributor."""
+    nan = torch.tensor(float("nan"), dtype=stats.H_dom.dtype, device=stats.H_dom.device)
+    has = stats.n_layers > 0
+    return {name: torch.where(has, getattr(stats, attr).detach(), nan)
+            for name, attr in zip(LAYER_DIAGNOSTICS, ("H_dom", "C_dom", "G_dom", "R_hlc"))}
+
+
+def splat_layer_rasters(view, stats: LayerStats) -> dict[str, np.ndarray]:
+    """:func:`layer_rasters` on the DSM grid through a ``NadirView``'s ``splat_to_grid``."""
+    return {name: view.splat_to_grid(r) for name, r in layer_rasters(stats).items()}
