@@ -145,6 +145,72 @@ HD inline void conic_vjp(float a, float b, float c, float ga, float gb, float gc
   *gsxy = -2.0f * (m00 * b + m01 * c);  // both off-diagonal entries of dL/dSigma
 }
 
+// ---- projection (eogs-spec 3.2 item 3): 2-D covariance = top-left 2x2 of J A Sigma A^T J ----
+// M is that top-left 2 x 3 block of J A (row-major), Sigma = R S S^T R^T, S = diag(s).
+
+// Row-major rotation matrix of the quaternion q = (w, x, y, z) after normalisation; writes the
+// normalised quaternion to qn and returns the norm (clamped to 1e-12, as the torch projection).
+HD inline float quat_to_rotmat(const float* q, float* R, float* qn) {
+  float n = sqrtf(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+  n = n > 1e-12f ? n : 1e-12f;
+  const float w = q[0] / n, x = q[1] / n, y = q[2] / n, z = q[3] / n;
+  qn[0] = w, qn[1] = x, qn[2] = y, qn[3] = z;
+  R[0] = 1.f - 2.f * (y * y + z * z), R[1] = 2.f * (x * y - w * z), R[2] = 2.f * (x * z + w * y);
+  R[3] = 2.f * (x * y + w * z), R[4] = 1.f - 2.f * (x * x + z * z), R[5] = 2.f * (y * z - w * x);
+  R[6] = 2.f * (x * z - w * y), R[7] = 2.f * (y * z + w * x), R[8] = 1.f - 2.f * (x * x + y * y);
+  return n;
+}
+
+// L = M R S (2 x 3, row-major); the 2-D covariance is L L^T.
+HD inline void project_factor(const float* M, const float* R, const float* s, float* L) {
+  for (int i = 0; i < 2; ++i)
+    for (int k = 0; k < 3; ++k)
+      L[3 * i + k] = (M[3 * i] * R[k] + M[3 * i + 1] * R[3 + k] + M[3 * i + 2] * R[6 + k]) * s[k];
+}
+
+HD inline void cov2d_from_factor(const float* L, float* sxx, float* sxy, float* syy) {
+  *sxx = L[0] * L[0] + L[1] * L[1] + L[2] * L[2];
+  *sxy = L[0] * L[3] + L[1] * L[4] + L[2] * L[5];
+  *syy = L[3] * L[3] + L[4] * L[4] + L[5] * L[5];
+}
+
+// VJP of (q, s) -> (sxx, sxy, syy) through L = M R(q / |q|) S: given dL/d(sxx, sxy, syy), writes
+// dL/ds (3) and dL/dq (4, w.r.t. the raw quaternion).
+HD inline void cov2d_vjp(const float* M, const float* q, const float* s, float gsxx, float gsxy,
+                         float gsyy, float* gs, float* gq) {
+  float R[9], qn[4], L[6];
+  const float n = quat_to_rotmat(q, R, qn);
+  project_factor(M, R, s, L);
+  float gL[6];  // d/dL of (L L^T): dL0 = 2 gsxx L0 + gsxy L1, dL1 = 2 gsyy L1 + gsxy L0
+  for (int k = 0; k < 3; ++k) {
+    gL[k] = 2.f * gsxx * L[k] + gsxy * L[3 + k];
+    gL[3 + k] = 2.f * gsyy * L[3 + k] + gsxy * L[k];
+  }
+  float gR[9];
+  for (int k = 0; k < 3; ++k) {
+    // L_ik = (M R)_ik s_k
+    const float mr0 = M[0] * R[k] + M[1] * R[3 + k] + M[2] * R[6 + k];
+    const float mr1 = M[3] * R[k] + M[4] * R[3 + k] + M[5] * R[6 + k];
+    gs[k] = gL[k] * mr0 + gL[3 + k] * mr1;
+    const float g0 = gL[k] * s[k], g1 = gL[3 + k] * s[k];  // d/d(M R)_ik
+    for (int j = 0; j < 3; ++j) gR[3 * j + k] = M[j] * g0 + M[3 + j] * g1;
+  }
+  const float w = qn[0], x = qn[1], y = qn[2], z = qn[3];
+  const float gw = 2.f * (-z * gR[1] + y * gR[2] + z * gR[3] - x * gR[5] - y * gR[6] + x * gR[7]);
+  const float gx = 2.f * (y * gR[1] + z * gR[2] + y * gR[3] - 2.f * x * gR[4] - w * gR[5] +
+                          z * gR[6] + w * gR[7] - 2.f * x * gR[8]);
+  const float gy = 2.f * (-2.f * y * gR[0] + x * gR[1] + w * gR[2] + x * gR[3] + z * gR[5] -
+                          w * gR[6] + z * gR[7] - 2.f * y * gR[8]);
+  const float gz = 2.f * (-2.f * z * gR[0] - w * gR[1] + x * gR[2] + w * gR[3] -
+                          2.f * z * gR[4] + y * gR[5] + x * gR[6] + y * gR[7]);
+  // through qn = q / |q|: dq = (dqn - qn (qn . dqn)) / |q|
+  const float dot = w * gw + x * gx + y * gy + z * gz;
+  gq[0] = (gw - w * dot) / n;
+  gq[1] = (gx - x * dot) / n;
+  gq[2] = (gy - y * dot) / n;
+  gq[3] = (gz - z * dot) / n;
+}
+
 // Conservative half-extents (pixels) of the region where a pair can contribute: power <=
 // min(POWER_MAX, ln(o / ALPHA_MIN)) is an ellipse whose axis-aligned half-widths are
 // sqrt(2 P) sqrt(Sigma_xx), sqrt(2 P) sqrt(Sigma_yy) with Sigma = conic^-1. Double precision,

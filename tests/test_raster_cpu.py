@@ -196,7 +196,7 @@ def test_auto_backend_choice_and_fallback_warning(monkeypatch):
     assert torch.equal(r_auto.features, r_cpu.features)
     # no native build: one warning naming the reason, then the torch backend
     monkeypatch.setattr(raster_native, "cpu_available", lambda: False)
-    monkeypatch.setattr(raster_native, "build_error", lambda: "no C++ compiler found")
+    monkeypatch.setattr(raster_native, "build_error", lambda backend="cpu": "no C++ compiler found")
     monkeypatch.setattr(rasterizer, "_warned", set())
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler found"):
         r1 = rasterize(m, c, o, f, alt, 16, 16)
@@ -209,4 +209,4 @@ def test_auto_backend_choice_and_fallback_warning(monkeypatch):
 def test_missing_compiler_is_a_clear_build_error(monkeypatch):
     monkeypatch.setenv("CXX", "no-such-compiler-hlcbench")
     with pytest.raises(raster_native.NativeBuildError, match="no C\\+\\+ compiler"):
-        raster_native._build()
+        raster_native._build(raster_native._CPU)

@@ -1,10 +1,14 @@
-"""JIT build of the C++/OpenMP rasterizer (csrc/raster_cpu.cpp) and its autograd glue.
+"""JIT builds of the native rasterizers and their autograd glue.
 
-The extension is built on first use with ``torch.utils.cpp_extension.load`` (light ATen headers,
-``TORCH_LIBRARY`` ops, no pybind module) and cached in ``<repo>/.cache/torch_ext`` (git-ignored),
-or in ``$HLCBENCH_CACHE/torch_ext`` when that variable is set. A rebuild happens when the
-sources, the flags, torch, Python or the CPU model change. Sources are found with
-``importlib.resources.files("csrc")``.
+* CPU: csrc/raster_cpu.cpp (C++/OpenMP), ops ``torch.ops.hlc_raster.*``;
+* CUDA: csrc/raster_cuda.cu (torch-free kernels) + csrc/raster_cuda_glue.cpp, ops
+  ``torch.ops.hlc_raster_cuda.*``; built only where torch sees a CUDA device.
+
+Both are built on first use with ``torch.utils.cpp_extension.load`` (light ATen headers,
+``TORCH_LIBRARY`` ops, no pybind module, ``is_python_module=False``) and cached in
+``<repo>/.cache/torch_ext`` (git-ignored), or in ``$HLCBENCH_CACHE/torch_ext`` when that variable
+is set. A rebuild happens when the sources, the flags, torch, Python or the CPU model change.
+Sources are found with ``importlib.resources.files("csrc")``.
 """
 from __future__ import annotations
 
@@ -15,23 +19,35 @@ import platform
 import shutil
 import sys
 import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
-_NAME = "hlc_raster_cpu"
-_SOURCES = ("raster_cpu.cpp", "gauss_math.h")
-# -fno-trapping-math lets g++ if-convert (vectorise) the per-row loops; no code relies on FP traps.
-_CFLAGS = ["-O3", "-march=native", "-fno-trapping-math", "-fopenmp"]
-_LDFLAGS = ["-fopenmp"]
-
-_lock = threading.Lock()
-_state: dict = {"loaded": False, "error": None}
-
 
 class NativeBuildError(RuntimeError):
     """The native backend could not be built or loaded (no compiler, compile error, ...)."""
+
+
+@dataclass
+class _Extension:
+    name: str
+    sources: tuple[str, ...]  # compiled ones first; headers only enter the cache key
+    compiled: int
+    cflags: list[str]
+    ldflags: list[str] = field(default_factory=list)
+    cuda_cflags: list[str] = field(default_factory=list)
+    loaded: bool = False
+    error: str | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+# -fno-trapping-math lets g++ if-convert (vectorise) the per-row loops; no code relies on FP traps.
+_CPU = _Extension("hlc_raster_cpu", ("raster_cpu.cpp", "gauss_math.h"), 1,
+                  ["-O3", "-march=native", "-fno-trapping-math", "-fopenmp"], ["-fopenmp"])
+_CUDA = _Extension("hlc_raster_cuda", ("raster_cuda_glue.cpp", "raster_cuda.cu", "raster_cuda.h",
+                                       "gauss_math.h"), 2, ["-O3"], [], ["-O3"])
 
 
 def cache_root() -> Path:
@@ -51,56 +67,70 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def _build_tag(source_dir: Path) -> str:
+def _build_tag(ext: _Extension, source_dir: Path) -> str:
     h = hashlib.sha256()
-    for part in (torch.__version__, sys.version, _cpu_model(), " ".join(_CFLAGS + _LDFLAGS)):
+    for part in (torch.__version__, str(torch.version.cuda), sys.version, _cpu_model(),
+                 " ".join(ext.cflags + ext.ldflags + ext.cuda_cflags)):
         h.update(part.encode())
-    for name in _SOURCES:
+    for name in ext.sources:
         h.update((source_dir / name).read_bytes())
     return h.hexdigest()[:16]
 
 
-def load_cpu() -> None:
-    """Build (first call, ~15 s) or load the cached CPU extension; raise NativeBuildError."""
-    with _lock:
-        if _state["loaded"]:
+def _load(ext: _Extension) -> None:
+    with ext.lock:
+        if ext.loaded:
             return
-        if _state["error"] is not None:
-            raise NativeBuildError(_state["error"])
+        if ext.error is not None:
+            raise NativeBuildError(ext.error)
         try:
-            _build()
+            _build(ext)
         except Exception as exc:  # noqa: BLE001 - any build failure means "no native backend"
-            msg = str(exc).strip().splitlines()
-            _state["error"] = msg[-1] if msg else type(exc).__name__
+            lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
+            ext.error = lines[-1] if lines else type(exc).__name__
             if isinstance(exc, NativeBuildError):
                 raise
-            raise NativeBuildError(_state["error"]) from exc
-        _state["loaded"] = True
+            raise NativeBuildError(ext.error) from exc
+        ext.loaded = True
 
 
-def _build() -> None:
+def _build(ext: _Extension) -> None:
     from torch.utils import cpp_extension
 
     cxx = os.environ.get("CXX", "c++")
     if shutil.which(cxx) is None:
         raise NativeBuildError(f"no C++ compiler found (looked for {cxx!r} on PATH)")
+    if ext.cuda_cflags and not torch.cuda.is_available():
+        raise NativeBuildError("torch sees no CUDA device")
     with importlib.resources.as_file(importlib.resources.files("csrc")) as src:
         src = Path(src)
-        missing = [n for n in _SOURCES if not (src / n).is_file()]
+        missing = [n for n in ext.sources if not (src / n).is_file()]
         if missing:
             raise NativeBuildError(f"csrc is missing {', '.join(missing)} (looked in {src})")
-        build_dir = cache_root() / f"{_NAME}-{_build_tag(src)}"
+        build_dir = cache_root() / f"{ext.name}-{_build_tag(ext, src)}"
         build_dir.mkdir(parents=True, exist_ok=True)
+        kw = {"extra_cuda_cflags": ext.cuda_cflags} if ext.cuda_cflags else {}
         cpp_extension.load(
-            name=_NAME,
-            sources=[str(src / "raster_cpu.cpp")],
-            extra_cflags=_CFLAGS,
-            extra_ldflags=_LDFLAGS,
+            name=ext.name,
+            sources=[str(src / n) for n in ext.sources[:ext.compiled]],
+            extra_cflags=ext.cflags,
+            extra_ldflags=ext.ldflags,
             extra_include_paths=[str(src)],
             build_directory=str(build_dir),
             is_python_module=False,
             verbose=False,
+            **kw,
         )
+
+
+def load_cpu() -> None:
+    """Build (first call, ~15-30 s) or load the cached CPU extension; raise NativeBuildError."""
+    _load(_CPU)
+
+
+def load_cuda() -> None:
+    """Build or load the CUDA extension (needs a CUDA torch and nvcc); raise NativeBuildError."""
+    _load(_CUDA)
 
 
 def cpu_available() -> bool:
@@ -112,9 +142,30 @@ def cpu_available() -> bool:
     return True
 
 
-def build_error() -> str | None:
-    """The reason of the last failed build, or None."""
-    return _state["error"]
+def cuda_available() -> bool:
+    """True when the CUDA extension is (or can be) loaded; builds it on first call."""
+    try:
+        load_cuda()
+    except NativeBuildError:
+        return False
+    return True
+
+
+def build_error(backend: str = "cpu") -> str | None:
+    """The reason of the last failed build of ``backend`` ("cpu" or "cuda"), or None."""
+    return (_CPU if backend == "cpu" else _CUDA).error
+
+
+def _clean_errors(fn, *args):
+    """Run an op; its input checks ("rasterize: ...") become one-line ValueErrors."""
+    try:
+        return fn(*args)
+    except RuntimeError as exc:
+        text = str(exc).strip()
+        first = text.splitlines()[0] if text else ""
+        if first.startswith("rasterize: "):
+            raise ValueError(first) from None
+        raise
 
 
 class _RasterizeCPU(torch.autograd.Function):
@@ -128,7 +179,7 @@ class _RasterizeCPU(torch.autograd.Function):
         ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background)
         ctx.num_gaussians = means2d.shape[0]
         ctx.mark_non_differentiable(contrib, ncontrib, stats)
-        return out, opacity, contrib, ncontrib, stats
+        return out, opacity, contrib, ncontrib, stats[0]
 
     @staticmethod
     @torch.autograd.function.once_differentiable
@@ -148,6 +199,68 @@ class _RasterizeCPU(torch.autograd.Function):
         return (*grads, g_bg, None, None, None, None)
 
 
+class _RasterizeCUDA(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
+                num_contributors):
+        (out, opacity, T_final, last, contrib, ncontrib, taken, records, ranges,
+         pair_ids) = torch.ops.hlc_raster_cuda.forward(means2d, conics, opacities, features,
+                                                       altitude, background, width, height,
+                                                       num_contributors)
+        ctx.save_for_backward(records, ranges, pair_ids, features, background, T_final, last)
+        ctx.num_gaussians = means2d.shape[0]
+        ctx.mark_non_differentiable(contrib, ncontrib, taken)
+        return out, opacity, contrib, ncontrib, taken[0]
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_out, g_opacity, *_):
+        records, ranges, pair_ids, features, background, T_final, last = ctx.saved_tensors
+        g_out = g_out.to(torch.float32).contiguous()
+        g_opacity = g_opacity.to(torch.float32).contiguous()
+        grads = [None] * 4
+        if any(ctx.needs_input_grad[:4]):
+            grads = list(torch.ops.hlc_raster_cuda.backward(
+                records, ranges, pair_ids, features, background, T_final, last, g_out,
+                g_opacity, ctx.num_gaussians))
+            grads = [g if need else None for g, need in zip(grads, ctx.needs_input_grad[:4])]
+        g_bg = None
+        if ctx.needs_input_grad[4]:
+            g_bg = (T_final.unsqueeze(-1) * g_out).sum((0, 1))
+        return (*grads, g_bg, None, None, None, None)
+
+
+class _ProjectCUDA(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, log_scales, quats, A, b, width, height):
+        means2d, conics, altitude, radii = torch.ops.hlc_raster_cuda.project(
+            means, log_scales, quats, A, b, width, height)
+        ctx.save_for_backward(means, log_scales, quats, A, b)
+        ctx.size = (width, height)
+        ctx.mark_non_differentiable(radii)
+        return means2d, conics, altitude, radii
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_means2d, g_conics, g_altitude, _):
+        means, log_scales, quats, A, b = ctx.saved_tensors
+        g = torch.ops.hlc_raster_cuda.project_backward(
+            means, log_scales, quats, A, b, *ctx.size, g_means2d.float().contiguous(),
+            g_conics.float().contiguous(), g_altitude.float().contiguous())
+        return g[0], g[1], g[2], None, None, None, None
+
+
+def _rasterize_native(fn, means2d, conics, opacities, features, altitude, width, height,
+                      background, num_contributors):
+    out, opacity, contrib, ncontrib, pairs = _clean_errors(
+        fn.apply, means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
+        features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
+        int(height), int(num_contributors))
+    if num_contributors <= 0:
+        contrib = ncontrib = None
+    return out, opacity, contrib, ncontrib, pairs
+
+
 def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
                   altitude: Tensor, width: int, height: int, background: Tensor,
                   num_contributors: int = 0):
@@ -156,16 +269,23 @@ def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: 
     Inputs must be float32 CPU tensors (the front-end in rasterizer.py checks and converts).
     """
     load_cpu()
-    try:
-        out, opacity, contrib, ncontrib, stats = _RasterizeCPU.apply(
-            means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
-            features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
-            int(height), int(num_contributors))
-    except RuntimeError as exc:  # the kernel's input checks: one clean line
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        if first.startswith("rasterize: "):
-            raise ValueError(first) from None
-        raise
-    if num_contributors <= 0:
-        contrib = ncontrib = None
-    return out, opacity, contrib, ncontrib, stats[0]
+    return _rasterize_native(_RasterizeCPU, means2d, conics, opacities, features, altitude,
+                             width, height, background, num_contributors)
+
+
+def rasterize_cuda(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
+                   altitude: Tensor, width: int, height: int, background: Tensor,
+                   num_contributors: int = 0):
+    """Native CUDA rasterisation (float32 CUDA tensors, at most 64 channels); same returns."""
+    load_cuda()
+    return _rasterize_native(_RasterizeCUDA, means2d, conics, opacities, features, altitude,
+                             width, height, background, num_contributors)
+
+
+def project_cuda(means: Tensor, log_scales: Tensor, quats: Tensor, A: Tensor, b: Tensor,
+                 width: int, height: int):
+    """CUDA projection kernel: (means2d, conics, altitude, radii); gradients to means,
+    log_scales and quats (not to the camera)."""
+    load_cuda()
+    return _ProjectCUDA.apply(means.contiguous(), log_scales.contiguous(), quats.contiguous(),
+                              A.contiguous(), b.contiguous(), int(width), int(height))

@@ -12,9 +12,9 @@ EOGS's renderer is vanilla 3DGS with an affine projection (eogs-spec.md section 
 The compositing rule (power <= 4.5 ellipse test, alpha = min(0.99, o exp(-power)) >= 1/255,
 stop before T < 1e-4) is stated once in ``raster_torch``'s docstring and implemented once per
 language (raster_torch.py, csrc/gauss_math.h). Backends: ``"torch"`` (pure PyTorch reference,
-any device and dtype), ``"cpu"`` (C++/OpenMP, float32), ``"auto"`` (cpu for float32 CPU
-tensors when the extension builds, else torch with one warning; torch for CUDA tensors until a
-CUDA backend exists; torch for float64).
+any device and dtype), ``"cpu"`` (C++/OpenMP, float32), ``"cuda"`` (CUDA kernels, float32),
+``"auto"`` (the native backend of the tensors' device when its extension builds, else torch
+with one warning; torch for float64).
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from .raster_torch import contributor_weights, rasterize_torch
 __all__ = ["Projection", "RasterResult", "project_gaussians", "rasterize", "render",
            "contributor_weights", "BACKENDS"]
 
-BACKENDS = ("auto", "torch", "cpu")
+BACKENDS = ("auto", "torch", "cpu", "cuda")
 COV2D_DILATION = 0.3  # eogs-spec 3.2 item 3 (vanilla 3DGS low-pass filter)
 
 _warned: set[str] = set()
@@ -84,8 +84,8 @@ def _quat_to_rotmat(quats: Tensor) -> Tensor:
 
 
 def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | None, A: Tensor,
-                      b: Tensor, width: int, height: int,
-                      covariances: Tensor | None = None) -> Projection:
+                      b: Tensor, width: int, height: int, covariances: Tensor | None = None,
+                      backend: str = "auto") -> Projection:
     """Project 3-D Gaussians through the affine camera (u, v, a) = A x + b (eogs-spec 3.2).
 
     means [N, 3] world; log_scales [N, 3]; quats [N, 4] (w, x, y, z); A [3, 3], b [3]. The
@@ -95,6 +95,10 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     (pixel k's centre at k + 0.5, bench/scene.py). A Gaussian is culled (radius 0, zero conic)
     when its 2-D covariance is not positive definite or its radius square misses the image.
     Everything but the radii is differentiable.
+
+    ``backend``: "auto" uses the CUDA projection kernel for float32 CUDA inputs given as
+    log_scales/quats when the CUDA extension is available and the camera needs no gradient,
+    else this PyTorch code (``"torch"`` forces it; ``"cuda"`` insists on the kernel).
     """
     fn = "project_gaussians"
     width, height = _check_size(width, height, fn)
@@ -102,8 +106,24 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     N = means.shape[0]
     _check_shape(A, "A", (3, 3), fn)
     _check_shape(b, "b", (3,), fn)
+    if backend not in ("auto", "torch", "cuda"):
+        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'cuda', got {backend!r}")
     A = A.to(means)
     b = b.to(means)
+    kernel_ok = (means.is_cuda and means.dtype == torch.float32 and covariances is None
+                 and not (A.requires_grad or b.requires_grad))
+    if backend == "cuda" and not kernel_ok:
+        raise ValueError(f"{fn}: backend 'cuda' needs float32 CUDA means with log_scales/quats "
+                         "and a camera without gradient")
+    if kernel_ok and backend != "torch" and (backend == "cuda" or
+                                             raster_native.cuda_available()):
+        if log_scales is None or quats is None:
+            raise ValueError(f"{fn}: give log_scales and quats, or covariances")
+        _check_shape(log_scales, "log_scales", (N, 3), fn)
+        _check_shape(quats, "quats", (N, 4), fn)
+        m2, conics, alt, radii = raster_native.project_cuda(
+            means, log_scales.to(means), quats.to(means), A, b, width, height)
+        return Projection(m2, conics, alt, radii)
     uva = means @ A.T + b
     x = (uva[:, 0] + 1.0) * (width / 2.0)
     y = (uva[:, 1] + 1.0) * (height / 2.0)
@@ -138,26 +158,33 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     return Projection(torch.stack([x, y], -1), conics, uva[:, 2], radii)
 
 
+def _warn_once(key: str, msg: str) -> None:
+    if key not in _warned:
+        _warned.add(key)
+        warnings.warn(msg, RuntimeWarning, stacklevel=4)
+
+
 def _resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"rasterize: backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "torch":
         return "torch"
-    if backend == "cpu":
-        if device.type != "cpu" or dtype != torch.float32:
-            raise ValueError(f"rasterize: backend 'cpu' needs float32 CPU tensors, got {dtype} "
-                             f"on {device}")
-        raster_native.load_cpu()  # raises NativeBuildError with the reason
-        return "cpu"
-    if device.type != "cpu" or dtype != torch.float32:
-        return "torch"  # CUDA backend: later issue; float64: the exact reference
-    if raster_native.cpu_available():
-        return "cpu"
-    if "cpu" not in _warned:
-        _warned.add("cpu")
-        warnings.warn("rasterize: native CPU backend unavailable "
-                      f"({raster_native.build_error()}); using the slow pure-PyTorch backend",
-                      RuntimeWarning, stacklevel=3)
+    native = "cuda" if device.type == "cuda" else "cpu"
+    if backend in ("cpu", "cuda"):
+        if device.type != backend or dtype != torch.float32:
+            raise ValueError(f"rasterize: backend {backend!r} needs float32 {backend.upper()} "
+                             f"tensors, got {dtype} on {device}")
+        (raster_native.load_cpu if backend == "cpu" else raster_native.load_cuda)()
+        return backend  # (the load above raised NativeBuildError with the reason otherwise)
+    if device.type not in ("cpu", "cuda") or dtype != torch.float32:
+        return "torch"  # float64 (gradcheck) or another device: the exact reference
+    available = (raster_native.cpu_available if native == "cpu"
+                 else raster_native.cuda_available)()
+    if available:
+        return native
+    _warn_once(native, f"rasterize: native {native.upper()} backend unavailable "
+                       f"({raster_native.build_error(native)}); using the slow pure-PyTorch "
+                       "backend")
     return "torch"
 
 
@@ -202,9 +229,10 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
     if not bool(torch.isfinite(background).all()):
         raise ValueError(f"{fn}: background has non-finite values")
     chosen = _resolve_backend(backend, device, dtype)
-    if chosen == "cpu":  # checks finiteness in its binning pass (ValueError naming the input)
-        out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
-                                          height, background, num_contributors)
+    if chosen in ("cpu", "cuda"):  # they check finiteness while binning (ValueError naming it)
+        fn = raster_native.rasterize_cpu if chosen == "cpu" else raster_native.rasterize_cuda
+        out = fn(means2d, conics, opacities, features, altitude, width, height, background,
+                 num_contributors)
     else:
         with torch.no_grad():
             for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities),
