@@ -169,6 +169,7 @@ def test_export_diagnostics_hook_and_splat_helper():
 
 def test_splat_to_grid_rejects_a_raster_of_another_shape():
     cam = nadir_camera(FRAME, GRID)
-    view = NadirView(cam, GRID, np.zeros((cam.height, cam.width)), np.zeros((cam.height, cam.width)))
+    zeros = np.zeros((cam.height, cam.width))
+    view = NadirView(cam, GRID, zeros, zeros)
     with pytest.raises(ValueError, match="nadir view"):
         view.splat_to_grid(np.zeros((3, 3)))

@@ -67,7 +67,8 @@ def test_eogs_is_faithful_and_eogs_fixed_turns_every_fix_on():
     g = EOGSFixedMethod.default_config("cpu").fixes
     assert g.normalised_altitude and g.bounded_ambient and g.altitude_variance
     assert g.half_initial_scale
-    assert EOGSFixedMethod.default_config("cpu").schedule == EOGSMethod.default_config("cpu").schedule
+    assert EOGSFixedMethod.default_config("cpu").schedule == \
+        EOGSMethod.default_config("cpu").schedule
 
 
 def test_scale_schedule_scales_every_point():
@@ -231,7 +232,8 @@ def test_a_short_run_lowers_the_dsm_error(scene):
 
     def scores():
         dsm = m.export_dsm(scene.grid).elevation
-        return float(np.abs(dsm - truth).mean()), float(np.corrcoef(dsm.ravel(), truth.ravel())[0, 1])
+        corr = np.corrcoef(dsm.ravel(), truth.ravel())[0, 1]
+        return float(np.abs(dsm - truth).mean()), float(corr)
 
     mae0, corr0 = scores()
     for s in range(1, m.num_steps + 1):

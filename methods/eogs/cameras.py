@@ -77,7 +77,7 @@ def sun_view_map(A: torch.Tensor, sun_dir: torch.Tensor, pivot: float,
 
 
 def shear_map(delta: torch.Tensor, pivot: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The random-view map ``M_r`` of spec 2.4 for shear ``delta`` (2,), about altitude ``pivot``."""
+    """The random-view map ``M_r`` of spec 2.4 for shear ``delta`` (2,) about altitude ``pivot``."""
     L = torch.eye(3, dtype=delta.dtype, device=delta.device)
     L[0, 2] = delta[0]
     L[1, 2] = delta[1]

@@ -107,7 +107,7 @@ class RadiometryConfig:
 class FixesConfig:
     """Named fixes from DESIGN.md "Measured here"; all off in the faithful ``eogs``."""
 
-    normalised_altitude: bool = False  # divide altitude by accumulated opacity (shadow + consistency)
+    normalised_altitude: bool = False  # altitude / accumulated opacity in shadows and consistency
     bounded_ambient: bool = False  # gamma = lo + (hi - lo) sigmoid(theta), init at the midpoint
     ambient_bounds: tuple[float, float] = (0.2, 0.6)
     altitude_variance: bool = False  # penalise the weighted altitude variance of the main view
@@ -123,7 +123,6 @@ class ExportConfig:
     margin_cells: int = 1  # nadir view extends this many grid cells beyond the grid
     splat_radius: int = 1  # plyflatten radius: each point feeds its (2r+1)^2 cell block
     normalise_altitude: bool = False  # EOGS composites the min_alt background, no division
-    opacity_eps: float = 1e-6  # epsilon of normalised altitude and sigma_h
 
 
 @dataclass
@@ -136,6 +135,7 @@ class EOGSConfig:
     radiometry: RadiometryConfig = field(default_factory=RadiometryConfig)
     fixes: FixesConfig = field(default_factory=FixesConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    opacity_eps: float = 1e-6  # epsilon of every division by accumulated opacity (altitude.py)
     device: str = "auto"  # "auto" = cuda when available, else cpu
     backend: str = "auto"  # rasterizer backend
 

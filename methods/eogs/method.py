@@ -67,7 +67,8 @@ class EOGSMethod(Method):
     # ------------------------------------------------------------------ setup
     def setup(self, scene, config, seed: int) -> None:
         if not isinstance(config, EOGSConfig):
-            raise TypeError(f"{self.name}: config must be an EOGSConfig, got {type(config).__name__}")
+            raise TypeError(f"{self.name}: config must be an EOGSConfig, got "
+                            f"{type(config).__name__}")
         scene = scene.for_training()  # nothing derived from the truth reaches training
         views = scene.train_views
         if not views:
@@ -100,7 +101,7 @@ class EOGSMethod(Method):
             self.uv.append(pixel_uv(cam.width, cam.height, vc.eogs_linspace_grid, self.device))
             self.gsd.append(image_gsd(cam, scene.frame.scale))
 
-        ic = config.init
+        ic = config.init  # the box spans every view's footprint (EOGS: every image's corners)
         lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
                                      scene.max_alt), ic.box_margin, ic.box_about_centre)
         params = initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
@@ -176,7 +177,7 @@ class EOGSMethod(Method):
 
     def _altitude(self, m1: torch.Tensor, opacity: torch.Tensor, normalised: bool) -> torch.Tensor:
         return composite_altitude(m1, opacity, self.min_alt, self.pivot, normalised,
-                                  self.config.export.opacity_eps)
+                                  self.config.opacity_eps)
 
     @contextmanager
     def _timed(self, key: str):
@@ -254,7 +255,7 @@ class EOGSMethod(Method):
                 terms["sparsity"] = L.sparsity(opac, self.n_initial)
                 weights["sparsity"] = lc.sparsity
             if variance_on:
-                var = altitude_variance(m1, res.features[..., 4], acc, cfg.export.opacity_eps)
+                var = altitude_variance(m1, res.features[..., 4], acc, cfg.opacity_eps)
                 terms["altitude_variance"] = L.altitude_variance_penalty(var)
                 weights["altitude_variance"] = fx.altitude_variance_weight
             main = {"result": res, "projection": proj, "opacities": opac, "view": i,
@@ -316,8 +317,9 @@ class EOGSMethod(Method):
                            alt.double().cpu().numpy())
         view = NadirView(cam_np, grid, enh[..., 0], enh[..., 1], ec.splat_radius)
         nadir = {"result": res, "projection": proj, "opacities": opac, "camera": cam,
-                 "altitude": alt, "opacity": acc, "sigma_h": sigma_h(m1, m2, acc, ec.opacity_eps),
-                 "pivot": self.pivot, "view": view}
+                 "altitude": alt, "opacity": acc,
+                 "sigma_h": sigma_h(m1, m2, acc, self.config.opacity_eps), "pivot": self.pivot,
+                 "view": view}
         return DSMResult(elevation=view.splat_to_grid(enh[..., 2]),
                          diagnostics=self.export_diagnostics(nadir))
 
