@@ -218,13 +218,20 @@ def _check_grouping(grouping: str) -> None:
         raise ValueError(f"unknown layer grouping {grouping!r}")
 
 
+# Pixels per pass of the row loops: below ATen's parallel grain (32768 elements), so that every
+# row op runs inline on one thread. With two threads on two shared cores, each parallel row op
+# waited milliseconds for the second thread here (layer statistics 0.1 s -> 0.4-13 s).
+_CHUNK = 16384
+
+
 class _Walk:
     """Candidate layers (sec. 3.2) and their statistics (eqs. 4, 5, 9, 10, 12) from entry-major
-    rows [K, P], in two passes over the entries; detached.
+    rows [K, P], in two passes over the entries, chunk of pixels by chunk; detached.
 
-    Row-by-row float arithmetic only: each step works on P contiguous values that stay in cache,
-    where the same maths on whole [K, P] tensors, bool masks or ``where`` ran several times
-    slower on CPU here. Per-layer values are stored at the entry that closes the layer.
+    Row-by-row float arithmetic only: each step works on one chunk's contiguous values, which
+    stay in cache, where the same maths on whole [K, P] tensors, bool masks or ``where`` ran
+    several times slower on CPU here. Per-layer values are stored at the entry that closes the
+    layer.
 
     Forward (front to back): entry k opens a layer when it is valid and lies more than tau_h from
     the current layer's reference altitude (its running omega-weighted mean, or the previous
@@ -238,13 +245,23 @@ class _Walk:
     def __init__(self, h: Tensor, w: Tensor, wh: Tensor, wfoot: Tensor, mf: Tensor, tau_h: float,
                  grouping: str, eps: float, sec_rel_scale: float = 0.5, statistics: bool = True):
         K, P = h.shape
-        row = lambda: torch.empty(P, dtype=h.dtype, device=h.device)  # noqa: E731
-        self.through = torch.empty_like(h)
-        self.end = torch.empty_like(h)
+        self.through, self.end = torch.empty_like(h), torch.empty_like(h)
+        self.statistics = statistics
         if statistics:
-            self.W, self.h_bar, self.q_foot, self.S = (torch.empty_like(h) for _ in range(4))
+            (self.W, self.h_bar, self.q_foot, self.S, self.M_far, self.q_rel_k, self.coef_far,
+             self.coef_sec) = (torch.empty_like(h) for _ in range(8))
             self.best, self.second, self.sum_S, self.H_dom, self.dom_entry = (
                 torch.zeros(P, dtype=h.dtype, device=h.device) for _ in range(5))
+        for start in range(0, P, _CHUNK):
+            c = slice(start, min(start + _CHUNK, P))
+            self._forward(c, h[:, c], w[:, c], wh[:, c], wfoot[:, c], mf[:, c], tau_h, grouping, eps)
+            if statistics:
+                self._far(c, tau_h, sec_rel_scale)
+
+    def _forward(self, c: slice, h: Tensor, w: Tensor, wh: Tensor, wfoot: Tensor, mf: Tensor,
+                 tau_h: float, grouping: str, eps: float) -> None:
+        K, P = h.shape
+        row = lambda: torch.empty(P, dtype=h.dtype, device=h.device)  # noqa: E731
         self._inv, self._tmp = row(), row()
         ref = torch.full((P,), 1e30, dtype=h.dtype, device=h.device)  # entry 0 always opens
         zero = torch.zeros(P, dtype=h.dtype, device=h.device)
@@ -255,15 +272,15 @@ class _Walk:
             torch.gt(torch.sub(h[k], ref, out=d).abs_(), tau_h, out=new)
             new.mul_(mf[k])  # padding never opens a layer
             if k:
-                torch.maximum(new, torch.sub(mf[k - 1], mf[k], out=d), out=self.end[k - 1])
-                if statistics:
-                    self._close(k - 1, prev_w, prev_wh, prev_wf, eps)
+                torch.maximum(new, torch.sub(mf[k - 1], mf[k], out=d), out=self.end[k - 1, c])
+                if self.statistics:
+                    self._close(k - 1, c, prev_w, prev_wh, prev_wf, eps)
             torch.neg(new, out=keep).add_(1.0)
             torch.addcmul(w[k], prev_w, keep, out=cur_w)
             torch.addcmul(wh[k], prev_wh, keep, out=cur_wh)
             torch.addcmul(wfoot[k], prev_wf, keep, out=cur_wf)
-            torch.add(prev_n, new, out=self.through[k])
-            prev_n = self.through[k]
+            torch.add(prev_n, new, out=self.through[k, c])
+            prev_n = self.through[k, c]
             if grouping == "running_mean":
                 # The 1e-30 terms make a zero-weight opener's mean its own altitude; padding
                 # (w = 0, h = 0) leaves the mean unchanged.
@@ -275,42 +292,41 @@ class _Walk:
             prev_w, cur_w = cur_w, prev_w
             prev_wh, cur_wh = cur_wh, prev_wh
             prev_wf, cur_wf = cur_wf, prev_wf
-        self.end[K - 1] = mf[K - 1]
-        if statistics:
-            self._close(K - 1, prev_w, prev_wh, prev_wf, eps)
-            self._far(tau_h, sec_rel_scale)
+        self.end[K - 1, c] = mf[K - 1]
+        if self.statistics:
+            self._close(K - 1, c, prev_w, prev_wh, prev_wf, eps)
 
-    def _close(self, j: int, sw: Tensor, swh: Tensor, swf: Tensor, eps: float) -> None:
-        e, inv, tmp = self.end[j], self._inv, self._tmp
-        Wj, hj, qj, Sj = self.W[j], self.h_bar[j], self.q_foot[j], self.S[j]
+    def _close(self, j: int, c: slice, sw: Tensor, swh: Tensor, swf: Tensor, eps: float) -> None:
+        e, inv, tmp = self.end[j, c], self._inv, self._tmp
+        Wj, hj, qj, Sj = self.W[j, c], self.h_bar[j, c], self.q_foot[j, c], self.S[j, c]
+        best, second, dom = self.best[c], self.second[c], self.dom_entry[c]
         torch.mul(sw, e, out=Wj)
         torch.add(Wj, eps, out=inv).reciprocal_()
         torch.mul(swh, e, out=hj).mul_(inv)
         torch.mul(swf, e, out=qj).mul_(inv)
         torch.add(qj, eps, out=Sj).sqrt_().mul_(Wj)
-        better = torch.gt(Sj, self.best, out=tmp)
-        self.H_dom.lerp_(hj, better)
-        self.dom_entry.add_(better * (j - self.dom_entry))
-        torch.maximum(self.second, torch.minimum(Sj, self.best, out=inv), out=self.second)
-        torch.maximum(self.best, Sj, out=self.best)
-        self.sum_S.add_(Sj)
+        better = torch.gt(Sj, best, out=tmp)
+        self.H_dom[c].lerp_(hj, better)
+        dom.add_(better * (j - dom))
+        torch.maximum(second, torch.minimum(Sj, best, out=inv), out=second)
+        torch.maximum(best, Sj, out=best)
+        self.sum_S[c].add_(Sj)
 
-    def _far(self, tau_h: float, sec_rel_scale: float) -> None:
+    def _far(self, c: slice, tau_h: float, sec_rel_scale: float) -> None:
         K = self.end.shape[0]
-        self.M_far, self.q_rel_k, self.coef_far, self.coef_sec = (
-            torch.empty_like(self.end) for _ in range(4))
-        nxt_far = torch.zeros_like(self.best)
-        nxt_sec = torch.zeros_like(self.best)
+        H_dom = self.H_dom[c]
+        nxt_far = torch.zeros_like(H_dom)
+        nxt_sec = torch.zeros_like(H_dom)
         d = self._tmp
         for k in range(K - 1, -1, -1):
-            e, far, q = self.end[k], self.M_far[k], self.q_rel_k[k]
+            e, far, q = self.end[k, c], self.M_far[k, c], self.q_rel_k[k, c]
             # The dominant layer has |h_bar - H_dom| = 0 <= tau_h: never far (k != m in eq. 9).
-            torch.gt(torch.sub(self.h_bar[k], self.H_dom, out=d).abs_(), tau_h, out=far).mul_(e)
+            torch.gt(torch.sub(self.h_bar[k, c], H_dom, out=d).abs_(), tau_h, out=far).mul_(e)
             # sqrt(0) ran 20x slower than sqrt(x > 0) on this CPU: clamp, then zero off the ends.
-            torch.mul(self.q_foot[k], sec_rel_scale, out=q).clamp_min_(1e-30).sqrt_().mul_(e)
-            nxt_far = torch.lerp(nxt_far, far, e, out=self.coef_far[k])
+            torch.mul(self.q_foot[k, c], sec_rel_scale, out=q).clamp_min_(1e-30).sqrt_().mul_(e)
+            nxt_far = torch.lerp(nxt_far, far, e, out=self.coef_far[k, c])
             torch.neg(q, out=d).add_(1.0).mul_(far)
-            nxt_sec = torch.lerp(nxt_sec, d, e, out=self.coef_sec[k])
+            nxt_sec = torch.lerp(nxt_sec, d, e, out=self.coef_sec[k, c])
 
 
 def assign_layers(h: Tensor, omega: Tensor, valid: Tensor, tau_h: float,
