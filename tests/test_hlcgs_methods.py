@@ -90,8 +90,9 @@ def test_registry_and_presets():
     rep = _method("eogs-replacement", _config(t_start=1))
     disp = _method("dispersion-reg", _config(t_start=3))
     assert rep.contributors_needed(5) == 0  # trains exactly as EOGS
-    assert (disp.contributors_needed(2), disp.contributors_needed(3)) == (0, 32)
-    assert rep.export_contributors_needed() == disp.export_contributors_needed() == 32
+    K = HLCConfig().contributors
+    assert (disp.contributors_needed(2), disp.contributors_needed(3)) == (0, K)
+    assert rep.export_contributors_needed() == disp.export_contributors_needed() == K
     with pytest.raises(TypeError, match="HLCGSConfig"):
         get("hlcgs")().setup(_scene(), EOGSConfig(device="cpu"), 0)
 
@@ -170,7 +171,7 @@ def test_hlcgs_training_terms_are_eta_times_the_weighted_losses():
     info = m.info()["hlc_stats"]
     assert info["steps"] == 1 and info["L_far"] == pytest.approx(ref.far.item(), rel=1e-5)
     assert 0 < info["valid_share"] <= 1 and info["mean_risk"] > 0
-    assert info["listed_opacity_share"] == pytest.approx(1.0, abs=1e-4)  # 2 Gaussians, K = 32
+    assert info["listed_opacity_share"] == pytest.approx(1.0, abs=1e-4)  # 2 Gaussians, K >= 2
 
 
 def test_pre_hlc_risk_is_captured_once_exported_and_checkpointed():

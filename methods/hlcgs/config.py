@@ -56,8 +56,11 @@ class HLCConfig:
     t_start: int = 3000
     warmup: int = 1000
 
-    # Contributors kept per pixel for the statistics (the rasterizer's K).
-    contributors: int = 32
+    # Contributors listed per pixel for the statistics (the rasterizer's K): the paper's sums run
+    # over all contributors. Measured at T_start of the `cpu` preset (SYN_DOWNTOWN, tiny data),
+    # the first K held 36 % (K = 32), 79 % (64) and 99.8 % (128) of the rendered opacity, and
+    # O(u) >= 0.5 held on 3.5 %, 85 % and 99.8 % of the pixels; cost grows linearly with K.
+    contributors: int = 64
     eps: float = 1e-8
 
     def __post_init__(self) -> None:
