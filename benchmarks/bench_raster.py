@@ -109,8 +109,9 @@ def _status_kb(key: str) -> int:
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(),
                     reason="needs Linux /proc/self/clear_refs to reset the peak RSS")
 def test_cpu_peak_memory_512(benchmark):
+    """Peak RSS of forward + backward (the first call included) over the RSS with the inputs
+    allocated and the extension loaded."""
     ins, alt, gf, go = _scene(512, 150_000)
-    _step(ins, alt, gf, go, 512, "cpu")  # grads allocated, extension loaded
     Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS
     base = _status_kb("VmRSS")
     benchmark.pedantic(_step, args=(ins, alt, gf, go, 512, "cpu"), rounds=3, iterations=1)
@@ -144,20 +145,49 @@ def prototype():
 
 @pytest.mark.parametrize("size, n, target_ms", SIZES, ids=IDS)
 def test_prototype_same_inputs(benchmark, prototype, size, n, target_ms):
-    """The prototype's forward + backward (its own ops) on our inputs, for the ratio."""
+    """The prototype's forward + backward (its own ops) on our inputs, interleaved with ours so
+    that both see the same machine load; also their single-thread CPU times (min over rounds),
+    a proxy that a loaded machine disturbs much less than wall-clock time."""
     ins, alt, gf, go = _scene(size, n)
     m, c, o, f = (t.detach() for t in ins)
     depth = -alt  # the prototype sorts by increasing depth
 
-    def run():
+    def proto():
         bb = prototype.compute_bbox(m, c, size, size)
         out = torch.ops.rast_light.forward(m, c, o, f, depth, bb, size, size)
         torch.ops.rast_light.backward(m, c, o, f, bb, out[2], out[3], out[4], out[5], gf, go)
 
-    cpu_ms = _median_ms(lambda: _step(ins, alt, gf, go, size, "cpu"), rounds=10)
-    benchmark.pedantic(run, rounds=max(10, 400_000 // n), warmup_rounds=2, iterations=1)
-    proto_ms = 1e3 * benchmark.stats.stats.median
-    benchmark.extra_info.update({"cpu_ms": cpu_ms, "prototype_ms": proto_ms,
-                                 "speedup": proto_ms / cpu_ms})
-    print(f"\n{size}x{size}/{n}: prototype {proto_ms:.2f} ms, cpu {cpu_ms:.2f} ms, "
-          f"speedup {proto_ms / cpu_ms:.2f}x")
+    def ours():
+        _step(ins, alt, gf, go, size, "cpu")
+
+    rounds = max(10, 400_000 // n)
+    wall = {"ours": [], "proto": []}
+    cpu1 = {"ours": float("inf"), "proto": float("inf")}
+    for fn in (ours, proto):
+        fn()
+    for _ in range(rounds):
+        for key, fn in (("ours", ours), ("proto", proto)):
+            t0 = time.perf_counter()
+            fn()
+            wall[key].append(1e3 * (time.perf_counter() - t0))
+    n_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for _ in range(rounds):
+            for key, fn in (("ours", ours), ("proto", proto)):
+                t0 = time.process_time()
+                fn()
+                cpu1[key] = min(cpu1[key], 1e3 * (time.process_time() - t0))
+    finally:
+        torch.set_num_threads(n_threads)
+    benchmark.pedantic(proto, rounds=1, iterations=1)
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    benchmark.extra_info.update({
+        "ours_median_ms": med["ours"], "proto_median_ms": med["proto"],
+        "ours_min_ms": min(wall["ours"]), "proto_min_ms": min(wall["proto"]),
+        "ours_cpu1_ms": cpu1["ours"], "proto_cpu1_ms": cpu1["proto"],
+        "speedup_median": med["proto"] / med["ours"], "speedup_cpu1": cpu1["proto"] / cpu1["ours"]})
+    print(f"\n{size}x{size}/{n}: wall median ours {med['ours']:.2f} / prototype "
+          f"{med['proto']:.2f} ms ({med['proto'] / med['ours']:.2f}x); min {min(wall['ours']):.2f}"
+          f" / {min(wall['proto']):.2f} ms; 1-thread CPU {cpu1['ours']:.2f} / "
+          f"{cpu1['proto']:.2f} ms ({cpu1['proto'] / cpu1['ours']:.2f}x)")

@@ -117,6 +117,19 @@ HD inline void power_vjp(float a, float b, float c, float dx, float dy, float dL
   *gc = 0.5f * dy * dy * dLdp;
 }
 
+// power_vjp summed over a set of pixels, from the moments of dL/dpower: Sx = sum dLdp dx,
+// Sy = sum dLdp dy, Sxx = sum dLdp dx^2, Sxy = sum dLdp dx dy, Syy = sum dLdp dy^2 (the CPU
+// backward accumulates these per lane: 7 operations per pixel instead of 15).
+HD inline void power_vjp_moments(float a, float b, float c, float Sx, float Sy, float Sxx,
+                                 float Sxy, float Syy, float* gmx, float* gmy, float* ga,
+                                 float* gb, float* gc) {
+  *gmx = -(a * Sx + b * Sy);
+  *gmy = -(b * Sx + c * Sy);
+  *ga = 0.5f * Sxx;
+  *gb = Sxy;
+  *gc = 0.5f * Syy;
+}
+
 // Inverse of the 2-D covariance [[sxx, sxy], [sxy, syy]] as a conic (a, b, c). Returns false (and
 // zeros) for a covariance that is not positive definite.
 HD inline bool conic_from_cov(float sxx, float sxy, float syy, float* a, float* b, float* c) {
@@ -219,7 +232,8 @@ HD inline void cov2d_vjp(const float* M, const float* q, const float* s, float g
 HD inline bool support_extent(double a, double b, double c, double o, double* rx, double* ry) {
   const double det = a * c - b * b;
   if (!(a > 0.0) || !(c > 0.0) || !(det > 0.0) || !(o >= (double)ALPHA_MIN)) return false;
-  double P = log(o / (double)ALPHA_MIN);
+  const double lo = o / (double)ALPHA_MIN;  // ln(lo) >= 4.5 <=> lo >= e^4.5: skip the log
+  double P = lo >= 90.01713130052181 ? (double)POWER_MAX : log(lo);
   P = (P < (double)POWER_MAX ? P : (double)POWER_MAX) * 1.0001 + 1e-4;
   const double k = sqrt(2.0 * P / det);
   *rx = k * sqrt(c) + 1e-3;

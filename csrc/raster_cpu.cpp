@@ -450,8 +450,9 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
     const Rec R = recs[r];
     const Span s = clip(R, X0, Y0, nx, ny);
     const float* f = fs + static_cast<int64_t>(r) * C;
-    alignas(64) float smx[TILE] = {}, smy[TILE] = {}, sa[TILE] = {}, sb[TILE] = {},
-                      sc[TILE] = {}, so[TILE] = {};
+    // per-lane moments of dL/dpower (gm::power_vjp_moments) and dL/dopacity
+    alignas(64) float mx_[TILE] = {}, my_[TILE] = {}, mxx[TILE] = {}, mxy[TILE] = {},
+                      myy[TILE] = {}, so[TILE] = {};
     std::fill(accf, accf + C * TILE, 0.0f);
     int any = 0;
     for (int ly = s.ya; ly <= s.yb; ++ly) {
@@ -480,18 +481,18 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
         const float Ti = Tr[lx] * inv;  // transmittance in front of this Gaussian
         const float dLda = gm::dl_dalpha(Ti, fd[lx], Sr[lx], inv);
         float dLdo;
-        const float dLdp = gm::alpha_vjp(R.o, G, dLda, &dLdo);
-        float gmx, gmy, ga, gb, gc;
-        gm::power_vjp(R.a, R.b, R.c, dx, dy, dLdp, &gmx, &gmy, &ga, &gb, &gc);
+        float dLdp = gm::alpha_vjp(R.o, G, dLda, &dLdo);
+        dLdp = in ? dLdp : 0.0f;  // masked once: every sum below is then unconditional
         const float w = alpha * Ti;
         Tr[lx] = in ? Ti : Tr[lx];
         Sr[lx] = in ? Sr[lx] + w * fd[lx] : Sr[lx];
         wv[lx] = in ? w : 0.0f;
-        smx[lx] += in ? gmx : 0.0f;
-        smy[lx] += in ? gmy : 0.0f;
-        sa[lx] += in ? ga : 0.0f;
-        sb[lx] += in ? gb : 0.0f;
-        sc[lx] += in ? gc : 0.0f;
+        const float t1 = dLdp * dx, t2 = dLdp * dy;
+        mx_[lx] += t1;
+        my_[lx] += t2;
+        mxx[lx] += t1 * dx;
+        mxy[lx] += t1 * dy;
+        myy[lx] += t2 * dy;
         so[lx] += in ? dLdo : 0.0f;
         nin += in;
       }
@@ -508,14 +509,18 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
     float* Gr = G + static_cast<int64_t>(r) * KG;
     float v[6] = {0, 0, 0, 0, 0, 0};
     for (int lx = 0; lx < TILE; ++lx) {
-      v[0] += smx[lx];
-      v[1] += smy[lx];
-      v[2] += sa[lx];
-      v[3] += sb[lx];
-      v[4] += sc[lx];
+      v[0] += mx_[lx];
+      v[1] += my_[lx];
+      v[2] += mxx[lx];
+      v[3] += mxy[lx];
+      v[4] += myy[lx];
       v[5] += so[lx];
     }
-    for (int j = 0; j < 6; ++j) Gr[j] += v[j];
+    float g5[5];
+    gm::power_vjp_moments(R.a, R.b, R.c, v[0], v[1], v[2], v[3], v[4], &g5[0], &g5[1], &g5[2],
+                          &g5[3], &g5[4]);
+    for (int j = 0; j < 5; ++j) Gr[j] += g5[j];
+    Gr[5] += v[5];
     for (int ch = 0; ch < C; ++ch) {
       float sum = 0.0f;
       for (int lx = 0; lx < TILE; ++lx) sum += accf[ch * TILE + lx];

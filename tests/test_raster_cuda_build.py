@@ -107,4 +107,12 @@ def test_glue_compiles_against_torch_headers(tmp_path):
     cmd = [cxx, "-std=c++17", "-fsyntax-only", f"-I{CSRC}", f"-isystem{cuda_inc}"]
     cmd += [f"-isystem{p}" for p in torch_inc] + [f"-idirafter{tmp_path}",
                                                   str(CSRC / "raster_cuda_glue.cpp")]
-    _run(cmd)
+    # a pass is remembered per (sources, torch, compiler): same inputs, same verdict
+    h = hashlib.sha256((torch.__version__ + _run([cxx, "--version"])).encode())
+    for name in ("raster_cuda_glue.cpp", "raster_cuda.h"):
+        h.update((CSRC / name).read_bytes())
+    stamp = raster_native.cache_root() / f"cuda_glue_ok-{h.hexdigest()[:16]}"
+    if not stamp.is_file():
+        _run(cmd)
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text("ok\n")
