@@ -241,7 +241,8 @@ template <bool CONTRIB>
 int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
-                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* acc) {
+                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* acc,
+                     int64_t* cbuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   alignas(64) float T[TP];
@@ -305,8 +306,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         for (int lx = s.xa; lx <= s.xb; ++lx) {
           if (!tk[lx]) continue;
           const int p = ly * TILE + lx;
-          if (cnt[p] < K)
-            contrib[(static_cast<int64_t>(Y0 + ly) * W + X0 + lx) * K + cnt[p]] = id;
+          if (cnt[p] < K) cbuf[p * K + cnt[p]] = id;  // tile-local: no scattered writes
           ++cnt[p];
         }
       }
@@ -325,7 +325,12 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       opacity[q] = 1.0f - T[p];
       Tf[q] = T[p];
       last_out[q] = last[p];
-      if (CONTRIB) ncontrib[q] = std::min(cnt[p], K);
+      if (CONTRIB) {
+        const int n = std::min(cnt[p], K);
+        ncontrib[q] = n;
+        std::copy(cbuf + p * K, cbuf + p * K + n, contrib + q * K);
+        std::fill(contrib + q * K + n, contrib + (q + 1) * K, int64_t{-1});
+      }
     }
   return taken;
 }
@@ -366,7 +371,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto opacity = at::empty({H, W}, at::kFloat);
   auto Tf = at::empty({H, W}, at::kFloat);
   auto last = at::empty({H, W}, at::kInt);
-  auto contrib = K > 0 ? at::full({H, W, K}, -1, at::kLong) : at::empty({0}, at::kLong);
+  auto contrib = K > 0 ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   const Rec* recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
   const float* fs = bn.feats.data_ptr<float>();
@@ -385,12 +390,13 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   {
     DenormalsOff ftz;
     std::vector<float> acc(static_cast<size_t>(C) * TP);
+    std::vector<int64_t> cbuf(static_cast<size_t>(K) * TP);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
-                                          pop, pT, plast, pc, pnc, acc.data())
+                                          pop, pT, plast, pc, pnc, acc.data(), cbuf.data())
                      : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
-                                           pout, pop, pT, plast, pc, pnc, acc.data());
+                                           pout, pop, pT, plast, pc, pnc, acc.data(), nullptr);
     }
   }
   g_phase_ms[1] = now_ms() - t0;
