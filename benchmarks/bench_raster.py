@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -106,16 +107,38 @@ def _status_kb(key: str) -> int:
     raise KeyError(key)
 
 
+_MEMORY_PROBE = """
+import sys, torch
+from pathlib import Path
+sys.path.insert(0, {root!r})
+torch.set_num_threads(2)
+from benchmarks.bench_raster import _scene, _status_kb, _step
+from methods.eogs import raster_native
+raster_native.load_cpu()
+ins, alt, gf, go = _scene(512, 150_000)
+Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS
+base = _status_kb("VmRSS")
+for _ in range(3):
+    _step(ins, alt, gf, go, 512, "cpu")
+print((_status_kb("VmHWM") - base) / 1024)
+"""
+
+
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(),
                     reason="needs Linux /proc/self/clear_refs to reset the peak RSS")
 def test_cpu_peak_memory_512(benchmark):
-    """Peak RSS of forward + backward (the first call included) over the RSS with the inputs
-    allocated and the extension loaded."""
-    ins, alt, gf, go = _scene(512, 150_000)
-    Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS
-    base = _status_kb("VmRSS")
-    benchmark.pedantic(_step, args=(ins, alt, gf, go, 512, "cpu"), rounds=3, iterations=1)
-    extra_mb = (_status_kb("VmHWM") - base) / 1024
+    """Peak RSS of three forward + backward calls (the first one included) over the RSS with
+    the inputs allocated and the extension loaded, in a fresh process (memory that earlier
+    benchmarks freed would otherwise hide the growth)."""
+    root = str(Path(__file__).resolve().parents[1])
+
+    def probe():
+        out = subprocess.run([sys.executable, "-c", _MEMORY_PROBE.format(root=root)],
+                             capture_output=True, text=True, cwd=root)
+        assert out.returncode == 0, out.stderr
+        return float(out.stdout.split()[-1])
+
+    extra_mb = benchmark.pedantic(probe, rounds=1, iterations=1)
     benchmark.extra_info["peak_over_baseline_mb"] = extra_mb
     print(f"\npeak memory over baseline at 512x512/150k: {extra_mb:.1f} MB")
     assert extra_mb <= 100.0
