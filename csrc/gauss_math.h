@@ -130,6 +130,20 @@ HD inline void power_vjp_moments(float a, float b, float c, float Sx, float Sy, 
   *gc = 0.5f * Syy;
 }
 
+// ---- per-contributor weights (HLC-GS section 3.2; methods/eogs/raster_torch.contributor_weights)
+// A pixel's listed contributors i = 0..K-1 front to back: alpha_i, T_i = prod_{j<i} (1 - alpha_j),
+// omega_i = alpha_i T_i. With upstream gradients (ga_i, gT_i, gw_i) of (alpha, T, omega), the
+// total derivative w.r.t. alpha_i is
+//   dL/dalpha_i = ga_i + gw_i T_i - S_i / (1 - alpha_i),  S_i = sum_{k>i} (gT_k + gw_k alpha_k) T_k
+// (dT_k/dalpha_i = -T_k / (1 - alpha_i) for k > i). The backward walks back to front, taking
+// S_i before adding entry i's own term with contrib_suffix_term.
+HD inline float contrib_dl_dalpha(float ga, float gw, float Ti, float S, float inv_one_minus_alpha) {
+  return ga + gw * Ti - S * inv_one_minus_alpha;
+}
+HD inline float contrib_suffix_term(float gT, float gw, float alpha, float Ti) {
+  return (gT + gw * alpha) * Ti;
+}
+
 // Inverse of the 2-D covariance [[sxx, sxy], [sxy, syy]] as a conic (a, b, c). Returns false (and
 // zeros) for a covariance that is not positive definite.
 HD inline bool conic_from_cov(float sxx, float sxy, float syy, float* a, float* b, float* c) {

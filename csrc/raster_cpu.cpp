@@ -8,6 +8,8 @@
 // Ops (namespace hlc_raster, loaded with torch.ops.load_library by methods/eogs/raster_native.py):
 //   forward(means2d, conics, opacities, features, altitude, background, width, height, K)
 //   backward(<saved forward state>, grad_features, grad_opacity, background, N)
+//   contrib_weights_forward / contrib_weights_backward: per-contributor alpha, T, omega, h
+//     (HLC-GS section 3.2) from the contributor lists, and their gradients
 // Inputs are float32, contiguous, on the CPU; the Python glue checks shapes for the user.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
@@ -604,6 +606,239 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   return {gm_, gc_, go_, gf_};
 }
 
+// ---- contributor weights (HLC-GS section 3.2): alpha, T, omega, h of each listed contributor ----
+// The native twin of raster_torch.contributor_weights (float32). Pixels are taken 16 at a time in
+// row-major order, one SIMD lane each, and the entries k = 0..K-1 walked front to back, so the
+// cumulative product along K runs per lane. Outputs are entry-major [K, H, W] (contiguous rows of
+// pixels per entry; the Python glue returns them as [H, W, K] views), which is also the layout of
+// the layer statistics' rows. Padding (id < 0) gives zeros and takes no gradient.
+constexpr int CW_LANES = 16;
+// Per-Gaussian record [mx, my, a, b, c, o, altitude, 0] (32 bytes): one cache line per entry's
+// gather instead of four arrays.
+constexpr int CW_REC = 8;
+
+template <typename I>
+void cw_forward_block(int64_t q0, int n, int W, int64_t HW, int K, int64_t N, const I* ids,
+                      const float* pk, float* A, float* T, float* Om, float* Hh, int* bad) {
+  alignas(64) float px[CW_LANES], py[CW_LANES], Tc[CW_LANES];
+  for (int l = 0; l < n; ++l) {
+    px[l] = static_cast<float>((q0 + l) % W) + 0.5f;
+    py[l] = static_cast<float>((q0 + l) / W) + 0.5f;
+    Tc[l] = 1.0f;
+  }
+  int flag = 0;
+  for (int k = 0; k < K; ++k) {
+    const int64_t o0 = k * HW + q0;
+#pragma omp simd reduction(| : flag)
+    for (int l = 0; l < n; ++l) {
+      const int64_t id = static_cast<int64_t>(ids[(q0 + l) * K + k]);
+      const int valid = (id >= 0 ? 1 : 0) & (id < N ? 1 : 0);
+      flag |= id >= N ? 1 : 0;
+      const float* R = pk + (valid ? id : 0) * CW_REC;
+      const float dx = px[l] - R[0], dy = py[l] - R[1];
+      const float pw = gm::power(R[2], R[3], R[4], dx, dy);
+      const float a = valid ? gm::alpha_clamp(gm::alpha_raw(R[5], gm::fast_exp(-pw))) : 0.0f;
+      const float t = Tc[l];
+      A[o0 + l] = a;
+      T[o0 + l] = valid ? t : 0.0f;
+      Om[o0 + l] = a * t;
+      Hh[o0 + l] = valid ? R[6] : 0.0f;
+      Tc[l] = t * (1.0f - a);
+    }
+  }
+  *bad |= flag;
+}
+
+void check_cw(const at::Tensor& x, const char* name, int64_t dim) {
+  TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == at::kFloat && x.is_contiguous() &&
+                  x.dim() == dim,
+              "contributor_weights(cpu): ", name, " must be a contiguous float32 CPU tensor with ",
+              dim, " dimensions");
+}
+
+// Returns [alpha, T, omega, h], each [K, H, W] float32, and the packed records [N, 8] that the
+// backward takes back.
+std::vector<at::Tensor> contrib_weights_forward(const at::Tensor& ids_t, const at::Tensor& means,
+                                                const at::Tensor& conics, const at::Tensor& opac,
+                                                const at::Tensor& alt) {
+  TORCH_CHECK(ids_t.device().is_cpu() && ids_t.is_contiguous() && ids_t.dim() == 3 &&
+                  (ids_t.scalar_type() == at::kLong || ids_t.scalar_type() == at::kInt),
+              "contributor_weights(cpu): contributors must be a contiguous int64/int32 [H, W, K] "
+              "CPU tensor");
+  check_cw(means, "means2d", 2);
+  check_cw(conics, "conics", 2);
+  check_cw(opac, "opacities", 1);
+  check_cw(alt, "altitude", 1);
+  const int H = static_cast<int>(ids_t.size(0)), W = static_cast<int>(ids_t.size(1));
+  const int K = static_cast<int>(ids_t.size(2));
+  const int64_t HW = static_cast<int64_t>(H) * W, N = means.size(0);
+  auto A = at::empty({K, H, W}, at::kFloat), T = at::empty({K, H, W}, at::kFloat);
+  auto Om = at::empty({K, H, W}, at::kFloat), Hh = at::empty({K, H, W}, at::kFloat);
+  const float *m = means.data_ptr<float>(), *cn = conics.data_ptr<float>();
+  const float *op = opac.data_ptr<float>(), *al = alt.data_ptr<float>();
+  auto pk_t = at::empty({N, CW_REC}, at::kFloat);
+  float* pk = pk_t.data_ptr<float>();
+#pragma omp parallel for num_threads(threads()) schedule(static)
+  for (int64_t g = 0; g < N; ++g) {
+    const float r[CW_REC] = {m[2 * g], m[2 * g + 1], cn[3 * g], cn[3 * g + 1], cn[3 * g + 2],
+                             op[g], al[g], 0.0f};
+    std::memcpy(pk + g * CW_REC, r, sizeof r);
+  }
+  float *pa = A.data_ptr<float>(), *pt = T.data_ptr<float>();
+  float *pw = Om.data_ptr<float>(), *ph = Hh.data_ptr<float>();
+  const int64_t nb = (HW + CW_LANES - 1) / CW_LANES;
+  const bool i64 = ids_t.scalar_type() == at::kLong;
+  const int64_t* id64 = i64 ? ids_t.data_ptr<int64_t>() : nullptr;
+  const int32_t* id32 = i64 ? nullptr : ids_t.data_ptr<int32_t>();
+  int bad = 0;
+#pragma omp parallel for num_threads(threads()) schedule(static) reduction(| : bad)
+  for (int64_t b = 0; b < nb; ++b) {
+    DenormalsOff ftz;
+    const int64_t q0 = b * CW_LANES;
+    const int n = static_cast<int>(std::min<int64_t>(CW_LANES, HW - q0));
+    if (i64)
+      cw_forward_block(q0, n, W, HW, K, N, id64, pk, pa, pt, pw, ph, &bad);
+    else
+      cw_forward_block(q0, n, W, HW, K, N, id32, pk, pa, pt, pw, ph, &bad);
+  }
+  TORCH_CHECK(!bad, "contributor_weights: contributors holds ids >= N = ", N);
+  return {A, T, Om, Hh, pk_t};
+}
+
+// Strided view of one upstream gradient [H, W, K] (stride 0 everywhere for an absent one).
+struct GradView {
+  const float* p;
+  int64_t sy, sx, sk;
+};
+
+// Backward of one block of lanes, back to front along K (gm::contrib_dl_dalpha), then through
+// alpha = min(0.99, o exp(-power)) and the power to the mean and conic; each entry's gradient
+// record [mx, my, a, b, c, o, altitude, -] goes into this thread's buffer G [N, 8].
+template <typename I>
+void cw_backward_block(int64_t q0, int n, int W, int64_t HW, int K, const I* ids,
+                       const float* pk, const float* A, const float* T, const GradView* gv,
+                       float* G) {
+  alignas(64) float px[CW_LANES], py[CW_LANES], S[CW_LANES];
+  alignas(64) int64_t base[4][CW_LANES];
+  for (int l = 0; l < n; ++l) {
+    const int64_t x = (q0 + l) % W, y = (q0 + l) / W;
+    px[l] = static_cast<float>(x) + 0.5f;
+    py[l] = static_cast<float>(y) + 0.5f;
+    S[l] = 0.0f;
+    for (int j = 0; j < 4; ++j) base[j][l] = y * gv[j].sy + x * gv[j].sx;
+  }
+  const float *ga = gv[0].p, *gT = gv[1].p, *gw = gv[2].p, *gh = gv[3].p;
+  alignas(64) float v[7][CW_LANES];
+  alignas(64) int64_t gid[CW_LANES];
+  for (int k = K - 1; k >= 0; --k) {
+    const int64_t o0 = k * HW + q0;
+    const int64_t ka = k * gv[0].sk, kT = k * gv[1].sk, kw = k * gv[2].sk, kh = k * gv[3].sk;
+    int any = 0;
+#pragma omp simd reduction(| : any)
+    for (int l = 0; l < n; ++l) {
+      const int64_t id = static_cast<int64_t>(ids[(q0 + l) * K + k]);
+      const int valid = id >= 0 ? 1 : 0;  // ids < N: checked by the forward
+      const int64_t g = valid ? id : 0;
+      const float* R = pk + g * CW_REC;
+      const float a = A[o0 + l], t = T[o0 + l];
+      const float gwl = gw[base[2][l] + kw];
+      const float inv = 1.0f / (1.0f - a);
+      const float dLda = gm::contrib_dl_dalpha(ga[base[0][l] + ka], gwl, t, S[l], inv);
+      S[l] += gm::contrib_suffix_term(gT[base[1][l] + kT], gwl, a, t);  // 0 at padding (t = 0)
+      const float dx = px[l] - R[0], dy = py[l] - R[1];
+      const float ca = R[2], cb = R[3], cc = R[4];
+      const float Gf = gm::fast_exp(-gm::power(ca, cb, cc, dx, dy));
+      float dLdo, gmx, gmy, gca, gcb, gcc;
+      const float dLdp = gm::alpha_vjp(R[5], Gf, dLda, &dLdo);
+      gm::power_vjp(ca, cb, cc, dx, dy, dLdp, &gmx, &gmy, &gca, &gcb, &gcc);
+      v[0][l] = gmx;
+      v[1][l] = gmy;
+      v[2][l] = gca;
+      v[3][l] = gcb;
+      v[4][l] = gcc;
+      v[5][l] = dLdo;
+      v[6][l] = gh[base[3][l] + kh];
+      gid[l] = valid ? g : -1;
+      any |= valid;
+    }
+    if (!any) continue;
+    for (int l = 0; l < n; ++l) {  // scatter (ids repeat across lanes: scalar)
+      if (gid[l] < 0) continue;
+      float* Gr = G + gid[l] * 8;
+      for (int j = 0; j < 7; ++j) Gr[j] += v[j][l];
+    }
+  }
+}
+
+// Returns [grad_means2d [N,2], grad_conics [N,3], grad_opacities [N], grad_altitude [N]].
+std::vector<at::Tensor> contrib_weights_backward(const at::Tensor& ids_t, const at::Tensor& pk_t,
+                                                 const at::Tensor& A_t,
+                                                 const at::Tensor& T_t, const at::Tensor& g_alpha,
+                                                 const at::Tensor& g_T, const at::Tensor& g_omega,
+                                                 const at::Tensor& g_h) {
+  const int H = static_cast<int>(ids_t.size(0)), W = static_cast<int>(ids_t.size(1));
+  const int K = static_cast<int>(ids_t.size(2));
+  const int64_t HW = static_cast<int64_t>(H) * W, N = pk_t.size(0);
+  check_cw(pk_t, "saved records", 2);
+  check_cw(A_t, "saved alpha", 3);
+  check_cw(T_t, "saved T", 3);
+  GradView gv[4];
+  const at::Tensor* gs[4] = {&g_alpha, &g_T, &g_omega, &g_h};
+  for (int j = 0; j < 4; ++j) {
+    const at::Tensor& g = *gs[j];
+    TORCH_CHECK(g.device().is_cpu() && g.scalar_type() == at::kFloat && g.dim() == 3 &&
+                    g.size(0) == H && g.size(1) == W && g.size(2) == K,
+                "contributor_weights(cpu): gradient ", j, " must be float32 [H, W, K]");
+    gv[j] = GradView{g.data_ptr<float>(), g.stride(0), g.stride(1), g.stride(2)};
+  }
+  auto gm_ = at::empty({N, 2}, at::kFloat), gc_ = at::empty({N, 3}, at::kFloat);
+  auto go_ = at::empty({N}, at::kFloat), gh_ = at::empty({N}, at::kFloat);
+  const float *pk = pk_t.data_ptr<float>(), *pa = A_t.data_ptr<float>();
+  const float* pt = T_t.data_ptr<float>();
+  const bool i64 = ids_t.scalar_type() == at::kLong;
+  const int64_t* id64 = i64 ? ids_t.data_ptr<int64_t>() : nullptr;
+  const int32_t* id32 = i64 ? nullptr : ids_t.data_ptr<int32_t>();
+  const int64_t nb = (HW + CW_LANES - 1) / CW_LANES;
+  const int nth = threads();
+  std::unique_ptr<float[]> buf(new float[static_cast<size_t>(nth) * std::max<int64_t>(N, 1) * 8]);
+  float* pbuf = buf.get();
+  float *pgm = gm_.data_ptr<float>(), *pgc = gc_.data_ptr<float>();
+  float *pgo = go_.data_ptr<float>(), *pgh = gh_.data_ptr<float>();
+#pragma omp parallel num_threads(nth)
+  {
+    DenormalsOff ftz;
+    const int tid = omp_get_thread_num(), nthr = omp_get_num_threads();
+    float* G = pbuf + static_cast<int64_t>(tid) * N * 8;
+    std::fill(G, G + N * 8, 0.0f);
+#pragma omp barrier
+#pragma omp for schedule(static)
+    for (int64_t b = 0; b < nb; ++b) {
+      const int64_t q0 = b * CW_LANES;
+      const int n = static_cast<int>(std::min<int64_t>(CW_LANES, HW - q0));
+      if (i64)
+        cw_backward_block(q0, n, W, HW, K, id64, pk, pa, pt, gv, G);
+      else
+        cw_backward_block(q0, n, W, HW, K, id32, pk, pa, pt, gv, G);
+    }
+#pragma omp for schedule(static)
+    for (int64_t g = 0; g < N; ++g) {
+      float r[7] = {0, 0, 0, 0, 0, 0, 0};
+      for (int u = 0; u < nthr; ++u) {
+        const float* Gr = pbuf + (static_cast<int64_t>(u) * N + g) * 8;
+        for (int j = 0; j < 7; ++j) r[j] += Gr[j];
+      }
+      pgm[2 * g] = r[0];
+      pgm[2 * g + 1] = r[1];
+      pgc[3 * g] = r[2];
+      pgc[3 * g + 1] = r[3];
+      pgc[3 * g + 2] = r[4];
+      pgo[g] = r[5];
+      pgh[g] = r[6];
+    }
+  }
+  return {gm_, gc_, go_, gh_};
+}
+
 at::Tensor phase_ms() {
   auto t = at::empty({3}, at::kDouble);
   std::copy(g_phase_ms, g_phase_ms + 3, t.data_ptr<double>());
@@ -623,4 +858,13 @@ TORCH_LIBRARY(hlc_raster, m) {
       "int n) -> Tensor[]",
       &backward);
   m.def("phase_ms() -> Tensor", &phase_ms);
+  m.def(
+      "contrib_weights_forward(Tensor contributors, Tensor means2d, Tensor conics, "
+      "Tensor opacities, Tensor altitude) -> Tensor[]",
+      &contrib_weights_forward);
+  m.def(
+      "contrib_weights_backward(Tensor contributors, Tensor records, Tensor alpha, Tensor T, "
+      "Tensor grad_alpha, Tensor grad_T, "
+      "Tensor grad_omega, Tensor grad_h) -> Tensor[]",
+      &contrib_weights_backward);
 }

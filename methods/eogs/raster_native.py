@@ -250,6 +250,56 @@ class _ProjectCUDA(torch.autograd.Function):
         return g[0], g[1], g[2], None, None, None, None
 
 
+class _ContributorWeightsCPU(torch.autograd.Function):
+    """alpha, T, omega, h [H, W, K] of listed contributors (HLC-GS section 3.2), native CPU.
+
+    The op computes them entry-major [K, H, W]; they are returned as [H, W, K] views of that
+    storage (strides (W, 1, H W)), so entry-major consumers (the layer statistics) copy nothing.
+    """
+
+    @staticmethod
+    def forward(ctx, contributors, means2d, conics, opacities, altitude):
+        alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_forward(
+            contributors, means2d, conics, opacities, altitude)
+        alpha, T, omega, h = (t.permute(1, 2, 0) for t in (alpha, T, omega, h))
+        ctx.save_for_backward(contributors, records, alpha, T)
+        ctx.set_materialize_grads(False)
+        return alpha, T, omega, h
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_alpha, g_T, g_omega, g_h):
+        contributors, records, alpha, T = ctx.saved_tensors
+        if not any(ctx.needs_input_grad[1:5]) or all(
+                g is None for g in (g_alpha, g_T, g_omega, g_h)):
+            return None, None, None, None, None
+        shape = contributors.shape
+        zero = torch.zeros((), dtype=torch.float32).expand(shape)  # strides 0: an absent gradient
+        grads = [zero if g is None else g.to(torch.float32)
+                 for g in (g_alpha, g_T, g_omega, g_h)]
+        g_m, g_c, g_o, g_a = torch.ops.hlc_raster.contrib_weights_backward(
+            contributors, records, alpha.permute(2, 0, 1), T.permute(2, 0, 1), *grads)
+        return (None, *(g if need else None for g, need in zip((g_m, g_c, g_o, g_a),
+                                                              ctx.needs_input_grad[1:5])))
+
+
+def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tensor,
+                            opacities: Tensor, altitude: Tensor):
+    """Native CPU ``raster_torch.contributor_weights`` (float32 inputs, contributors int64 or
+    int32 [H, W, K]); same values (up to float32 rounding of exp) and gradients. The outputs are
+    [H, W, K] views of entry-major storage."""
+    load_cpu()
+    try:
+        return _ContributorWeightsCPU.apply(contributors.contiguous(), means2d.contiguous(),
+                                            conics.contiguous(), opacities.contiguous(),
+                                            altitude.contiguous())
+    except RuntimeError as exc:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        if first.startswith("contributor_weights"):
+            raise ValueError(first) from None
+        raise
+
+
 def _rasterize_native(fn, means2d, conics, opacities, features, altitude, width, height,
                       background, num_contributors):
     out, opacity, contrib, ncontrib, pairs = _clean_errors(

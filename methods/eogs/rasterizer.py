@@ -7,7 +7,8 @@ EOGS's renderer is vanilla 3DGS with an affine projection (eogs-spec.md section 
   accumulated opacity and, optionally, each pixel's first K contributors (HLC-GS section 3.2);
 * ``render``: both in one call;
 * ``contributor_weights``: per-contributor alpha, transmittance, weight and altitude recomputed
-  in PyTorch from the contributor ids, so height-layer statistics are plain autograd code.
+  from the contributor ids as a differentiable op (native CPU for float32, else PyTorch), so
+  height-layer statistics are plain autograd code.
 
 The compositing rule (power <= 4.5 ellipse test, alpha = min(0.99, o exp(-power)) >= 1/255,
 stop before T < 1e-4) is stated once in ``raster_torch``'s docstring and implemented once per
@@ -25,7 +26,8 @@ import torch
 from torch import Tensor
 
 from . import raster_native
-from .raster_torch import contributor_weights, rasterize_torch
+from .raster_torch import contributor_weights as contributor_weights_torch
+from .raster_torch import rasterize_torch
 
 __all__ = ["Projection", "RasterResult", "project_gaussians", "rasterize", "render",
            "contributor_weights", "BACKENDS"]
@@ -242,6 +244,47 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
         out = rasterize_torch(means2d, conics, opacities, features, altitude, width, height,
                               background, num_contributors)
     return RasterResult(*out)
+
+
+def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
+                        opacities: Tensor, altitude: Tensor, backend: str = "auto"):
+    """Per-contributor alpha_i(u), T_i(u), omega_i(u) = alpha_i T_i and altitude h_i, [H, W, K]
+    (HLC-GS section 3.2; the rule and semantics of ``raster_torch.contributor_weights``: ids in
+    compositing order, -1 padding gives zeros, gradients to means2d, conics, opacities and
+    altitude).
+
+    ``contributors`` [H, W, K] int64 (or int32) as returned by ``rasterize(...,
+    num_contributors=K)``. ``backend``: "auto" takes the native CPU op for float32 CPU inputs when
+    the extension builds (its outputs are [H, W, K] views of entry-major storage), else the
+    PyTorch reference (float64, other devices); "torch" or "cpu" force one.
+    """
+    fn = "contributor_weights"
+    if not isinstance(contributors, Tensor) or contributors.dim() != 3 or \
+            contributors.dtype not in (torch.int64, torch.int32):
+        raise ValueError(f"{fn}: contributors must be an int64/int32 [H, W, K] tensor, got "
+                         f"{getattr(contributors, 'dtype', type(contributors).__name__)} "
+                         f"{tuple(getattr(contributors, 'shape', ()))}")
+    _check_shape(means2d, "means2d", (None, 2), fn)
+    N = means2d.shape[0]
+    _check_shape(conics, "conics", (N, 3), fn)
+    _check_shape(opacities, "opacities", (N,), fn)
+    _check_shape(altitude, "altitude", (N,), fn)
+    if backend not in ("auto", "torch", "cpu"):
+        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'cpu', got {backend!r}")
+    tensors = (means2d, conics, opacities, altitude)
+    native_ok = all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors) \
+        and contributors.device.type == "cpu"
+    if backend == "cpu" and not native_ok:
+        raise ValueError(f"{fn}: backend 'cpu' needs float32 CPU tensors, got "
+                         f"{means2d.dtype} on {means2d.device}")
+    if backend == "cpu" or (backend == "auto" and native_ok and raster_native.cpu_available()):
+        return raster_native.contributor_weights_cpu(contributors, *tensors)
+    if backend == "auto" and native_ok:
+        _warn_once("cpu", f"{fn}: native CPU backend unavailable "
+                          f"({raster_native.build_error('cpu')}); using PyTorch")
+    if contributors.dtype != torch.int64:
+        contributors = contributors.long()
+    return contributor_weights_torch(contributors, *tensors)
 
 
 def render(means: Tensor, log_scales: Tensor, quats: Tensor, opacities: Tensor, features: Tensor,
