@@ -248,7 +248,14 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
     ev = evaluate(folder / DSM_NAME, truth, job.protocol, use_forest_mask=True)
     write_raster(folder / ERROR_NAME, ev.error, truth.transform, truth.crs)
     out = {"metrics": ev.metrics, "evaluation": ev.to_dict(), "protocol": ev.protocol,
-           "dominant": None}
+           "dominant": None, "class_breakdown": None}
+    if truth.cls is not None:  # per-class bias over every class, trees included
+        from metrics.analyses import class_breakdown
+
+        ev_all = ev if not truth.forest.any() else evaluate(
+            folder / DSM_NAME, truth, job.protocol, use_forest_mask=False)
+        out["class_breakdown"] = class_breakdown(ev_all.error, truth.cls,
+                                                 ev_all.valid).to_dict(orient="records")
     if DOMINANT in diagnostics:
         try:
             evd = evaluate(folder / f"diag_{DOMINANT}.tif", truth, job.protocol,

@@ -192,3 +192,24 @@ def roi_metrics(error, valid, window=None, utm_box=None, transform=None,
 
 
 __all__ = ["confidence_bins", "error_quartiles", "risk_localisation", "roi_metrics"]
+
+
+CLASS_NAMES = {2: "ground", 6: "building", 5: "tree", 9: "water"}
+
+
+def class_breakdown(error, cls, valid, classes: dict[int, str] = CLASS_NAMES) -> pd.DataFrame:
+    """Signed bias, MAE and cell count of the error per class raster code (DESIGN.md: the overall
+    MAE hides a flattened relief, roofs and crowns too low and ground too high). Classes with no
+    valid cell get a count of 0 and NaN statistics."""
+    valid = np.asarray(valid)
+    cls = np.asarray(cls)
+    error = np.asarray(error, dtype=np.float64)
+    if cls.shape != valid.shape or error.shape != valid.shape:
+        raise EvaluationError(f"class raster {cls.shape} / error {error.shape} differ from "
+                              f"valid's {valid.shape}")
+    rows = []
+    for code, name in classes.items():
+        e = error[valid & (cls == code) & np.isfinite(error)]
+        rows.append({"class": name, "code": code, "cells": int(e.size),
+                     "bias": float(e.mean()) if e.size else float("nan"), "mae": _mae(e)})
+    return pd.DataFrame(rows)

@@ -76,6 +76,13 @@ def test_run_writes_complete_records(base_run, tiny_root):
     err = read_raster(folder / "error.tif").data
     assert np.nanmean(np.abs(err)) == pytest.approx(rec["metrics"]["mae"], rel=1e-5)
     assert rec["dominant"]["metrics"]["mae"] > 0
+    # per-class bias: every class of the truth raster, trees included despite the forest mask
+    by_class = {c["class"]: c for c in rec["class_breakdown"]}
+    assert by_class["building"]["cells"] > 0 and by_class["tree"]["cells"] > 0
+    # (the unmasked evaluation registers on its own, so its border cells may differ slightly)
+    n_gb = by_class["ground"]["cells"] + by_class["building"]["cells"]
+    assert abs(n_gb - rec["metrics"]["n_eval"]) < 0.05 * rec["metrics"]["n_eval"]
+    assert np.isfinite(by_class["building"]["bias"])
     # no method ever saw the truth
     assert test_cli_fakemethod._FakeBase.seen_truth and all(
         t is None for t in test_cli_fakemethod._FakeBase.seen_truth)

@@ -114,3 +114,17 @@ def test_roi_bad_input():
         roi_metrics(err, valid, utm_box=(0, 0, 1, 1), transform=Affine(1, 0, 100, 0, -1, 100))
     with pytest.raises(EvaluationError, match="no valid cell"):
         roi_metrics(err, np.zeros((4, 4), bool), window=(0, 0, 2, 2))
+
+
+def test_class_breakdown_hand_values():
+    from metrics.analyses import class_breakdown
+
+    cls = np.array([[2, 2, 6], [6, 5, 9]])
+    err = np.array([[1.0, -3.0, -2.0], [-4.0, np.nan, 0.5]])
+    valid = np.array([[True, True, True], [True, True, False]])
+    df = class_breakdown(err, cls, valid).set_index("class")
+    assert df.loc["ground", "cells"] == 2 and df.loc["ground", "bias"] == -1.0
+    assert df.loc["ground", "mae"] == 2.0
+    assert df.loc["building", "bias"] == -3.0 and df.loc["building", "mae"] == 3.0
+    assert df.loc["tree", "cells"] == 0 and np.isnan(df.loc["tree", "bias"])  # NaN error
+    assert df.loc["water", "cells"] == 0  # not valid
