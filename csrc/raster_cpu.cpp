@@ -244,7 +244,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
                      int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* acc,
-                     int64_t* cbuf) {
+                     int32_t* cbuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   alignas(64) float T[TP];
@@ -304,12 +304,16 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         for (int lx = 0; lx < TILE; ++lx) A[lx] += wv[lx] * fc;
       }
       if (CONTRIB) {
-        const int64_t id = order[r];
-        for (int lx = s.xa; lx <= s.xb; ++lx) {
-          if (!tk[lx]) continue;
-          const int p = ly * TILE + lx;
-          if (cnt[p] < K) cbuf[p * K + cnt[p]] = id;  // tile-local: no scattered writes
-          ++cnt[p];
+        // Branch-free (a masked scatter into the tile-local int32 lists; lanes outside the span
+        // have take = 0): the former per-lane branchy loop cost more than the whole forward.
+        const int32_t id = order[r];
+        int32_t* cr = cnt + ly * TILE;
+        int32_t* cb = cbuf + ly * TILE * K;
+#pragma omp simd
+        for (int lx = 0; lx < TILE; ++lx) {
+          const int32_t c = cr[lx];
+          if (tk[lx] & (c < K ? 1 : 0)) cb[lx * K + c] = id;
+          cr[lx] = c + tk[lx];
         }
       }
     }
@@ -330,8 +334,10 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       if (CONTRIB) {
         const int n = std::min(cnt[p], K);
         ncontrib[q] = n;
-        std::copy(cbuf + p * K, cbuf + p * K + n, contrib + q * K);
-        std::fill(contrib + q * K + n, contrib + (q + 1) * K, int64_t{-1});
+        int64_t* dst = contrib + q * K;
+        const int32_t* src = cbuf + p * K;
+#pragma omp simd
+        for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(src[j]) : int64_t{-1};
       }
     }
   return taken;
@@ -392,7 +398,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   {
     DenormalsOff ftz;
     std::vector<float> acc(static_cast<size_t>(C) * TP);
-    std::vector<int64_t> cbuf(static_cast<size_t>(K) * TP);
+    std::vector<int32_t> cbuf(static_cast<size_t>(K) * TP);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,

@@ -173,3 +173,17 @@ def test_bad_input():
         contributor_weights(r.contributors, params[0], params[1][:5], *params[2:])
     with pytest.raises(ValueError, match="backend 'cpu' needs float32"):
         contributor_weights(r.contributors, *(p.double() for p in params), backend="cpu")
+
+
+@pytest.mark.parametrize("seed,K", [(0, 3), (1, 17), (2, 200)])
+def test_listing_matches_torch(seed, K):
+    # the CPU forward's branch-free int32 tile lists (written out as int64) against the reference
+    W, H = 45, 37
+    m, c, o, f, alt = random_scene(W, H, 900, seed=seed, radius=(2.0, 10.0),
+                                   opacity=(0.05, 0.99), margin=5.0)
+    a = rasterize(m, c, o, f, alt, W, H, num_contributors=K, backend="cpu")
+    b = rasterize(m, c, o, f, alt, W, H, num_contributors=K, backend="torch")
+    assert a.contributors.dtype == torch.int64 and a.contributors.shape == (H, W, K)
+    assert torch.equal(a.contributors, b.contributors)
+    assert torch.equal(a.num_contributors, b.num_contributors)
+    assert (int(b.num_contributors.max()) == K) == (K < 50)  # truncating and covering cases
