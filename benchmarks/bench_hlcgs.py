@@ -4,6 +4,8 @@ of the height-layer statistics alone.
 
     python -m pytest benchmarks/bench_hlcgs.py --benchmark-only -s
 
+Also: the native contributor_weights against the torch reference (forward + backward).
+
 Environment: HLCBENCH_BENCH_AOI (default SYN_DOWNTOWN), HLCBENCH_BENCH_PRESET (synthetic data
 preset, default small), HLCBENCH_BENCH_STEPS (timed steps per method, default 6).
 """
@@ -18,6 +20,8 @@ import torch
 
 import methods.hlcgs.method  # noqa: F401  (registers hlcgs)
 from methods.base import get
+from methods.eogs.raster_torch import random_scene
+from methods.eogs.rasterizer import contributor_weights, rasterize
 from methods.hlcgs import HLCConfig, hlc_losses, layer_statistics
 
 torch.set_num_threads(2)
@@ -46,6 +50,25 @@ def test_layer_statistics_forward_backward(benchmark, K):
     def run():
         losses = hlc_losses(layer_statistics(alpha, omega, h, count, 0.5, cfg), cfg)
         losses.total.backward()
+
+    benchmark.pedantic(run, rounds=5, iterations=1, warmup_rounds=1)
+
+
+@pytest.mark.parametrize("backend", ["cpu", "torch"])
+def test_contributor_weights_forward_backward(benchmark, backend):
+    """contributor_weights forward + backward (omega and h carry the loss, as in HLC-GS) on a
+    184 x 184 view with K = 64 listed contributors per pixel: the native op against the torch
+    reference."""
+    W = H = 184
+    m, c, o, f, alt = random_scene(W, H, 40000, channels=1, radius=(4.0, 14.0),
+                                   opacity=(0.02, 0.3), seed=0)
+    contrib = rasterize(m, c, o, f, alt, W, H, num_contributors=64, backend="cpu").contributors
+    ins = [t.clone().requires_grad_(True) for t in (m, c, o, alt)]
+    benchmark.extra_info["listed"] = int((contrib >= 0).sum())
+
+    def run():
+        _, _, omega, h = contributor_weights(contrib, *ins, backend=backend)
+        (omega.sum() + 1e-3 * (omega * h).sum()).backward()
 
     benchmark.pedantic(run, rounds=5, iterations=1, warmup_rounds=1)
 
