@@ -7,11 +7,16 @@ of the height-layer statistics alone.
 Also: the native contributor_weights against the torch reference (forward + backward).
 
 Environment: HLCBENCH_BENCH_AOI (default SYN_DOWNTOWN), HLCBENCH_BENCH_PRESET (synthetic data
-preset, default small), HLCBENCH_BENCH_STEPS (timed steps per method, default 6).
+preset, default small), HLCBENCH_BENCH_STEPS (timed steps per method, default 6),
+HLCBENCH_BENCH_OPACITY (unset: the models as initialised; else every Gaussian's initial opacity,
+the same for both). As initialised (cpu preset), no pixel reaches O(u) >= 0.5 in the timed steps,
+so the HLC losses and their gradients are exactly zero there (everything is still computed);
+e.g. HLCBENCH_BENCH_OPACITY=0.3 times steps with valid pixels and non-zero HLC gradients.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 
@@ -84,6 +89,11 @@ def _method(name, scene):
         cfg = dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, t_start=1))
     m = cls()
     m.setup(scene, cfg, seed=0)
+    opacity = os.environ.get("HLCBENCH_BENCH_OPACITY")
+    if opacity:  # same initial opacity for both methods
+        p = float(opacity)
+        with torch.no_grad():
+            m.model.params["opacity_logit"].fill_(math.log(p / (1.0 - p)))
     return m
 
 
@@ -110,7 +120,9 @@ def test_hlcgs_step_over_eogs_step(benchmark):
     benchmark.extra_info.update(eogs_step_s=times["eogs"] / steps, hlcgs_step_s=times["hlcgs"] / steps,
                                 ratio=ratio, gaussians=len(eogs.model),
                                 view=f"{eogs.cameras[0].width}x{eogs.cameras[0].height}",
-                                contributors=hlcgs.config.hlc.contributors)
+                                contributors=hlcgs.config.hlc.contributors,
+                                hlc_stats=hlcgs.info().get("hlc_stats"))
     print(f"\nEOGS {times['eogs'] / steps:.3f} s/step, HLC-GS {times['hlcgs'] / steps:.3f} s/step, "
-          f"ratio {ratio:.3f} (target <= {TARGET_RATIO})")
+          f"ratio {ratio:.3f} (target <= {TARGET_RATIO}); HLC valid-pixel share "
+          f"{hlcgs.info().get('hlc_stats', {}).get('valid_share', float('nan')):.3f}")
     assert ratio <= TARGET_RATIO
