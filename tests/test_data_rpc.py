@@ -56,7 +56,7 @@ def test_localize_inverts_project():
 
 def test_rpc_dict_round_trip_and_errors():
     d = make_rpc_dict()
-    assert rpcmod.rpc_to_dict(rpcmod.rpc_from_dict(d)) == pytest.approx(d)
+    assert rpcmod.rpc_to_dict(rpcmod.rpc_from_dict(d)) == d
     bad = dict(d)
     del bad["row_num"]
     with pytest.raises(rpcmod.RPCError, match="row_num"):
