@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from contextlib import contextmanager
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,11 +45,20 @@ def read_raster(path, dtype=np.float32) -> Raster:
     return Raster(data=data, transform=transform, crs=crs, path=path)
 
 
-def _atomic_target(path: Path):
+@contextmanager
+def _atomic(path: Path):
+    """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds,
+    delete it when the block fails (nothing half-written stays on disk)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
-    return tmp
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def write_raster(path, data: np.ndarray, transform, crs, nodata=None) -> Path:
@@ -63,17 +73,10 @@ def write_raster(path, data: np.ndarray, transform, crs, nodata=None) -> Path:
         nodata = np.nan if nodata is None else nodata
     if not isinstance(transform, Affine):
         transform = Affine(*transform[:6])
-    tmp = _atomic_target(path)
-    try:
-        with rasterio.open(tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1],
-                           count=1, dtype=data.dtype, crs=crs, transform=transform,
-                           nodata=nodata) as ds:
-            ds.write(data, 1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with _atomic(path) as tmp, rasterio.open(
+            tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1], count=1,
+            dtype=data.dtype, crs=crs, transform=transform, nodata=nodata) as ds:
+        ds.write(data, 1)
     return path
 
 
@@ -81,34 +84,21 @@ def write_rgb(path, image: np.ndarray, tags: dict | None = None) -> Path:
     """Write an (H, W, 3) uint8 image as an ungeoreferenced 3-band GeoTIFF, atomically."""
     path = Path(path)
     image = np.asarray(image)
-    tmp = _atomic_target(path)
-    try:
+    with _atomic(path) as tmp:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
-            ds = rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0], width=image.shape[1],
-                               count=image.shape[2], dtype=image.dtype)
+            ds = rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0],
+                               width=image.shape[1], count=image.shape[2], dtype=image.dtype)
         with ds:
             ds.write(np.moveaxis(image, -1, 0))
             if tags:
                 ds.update_tags(**tags)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
 def atomic_write_text(path, text: str) -> Path:
     """Write a text file atomically."""
     path = Path(path)
-    tmp = _atomic_target(path)
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with _atomic(path) as tmp, open(tmp, "w") as fh:
+        fh.write(text)
     return path
