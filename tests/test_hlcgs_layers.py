@@ -16,6 +16,12 @@ GSD = 0.5  # tau_h = clip(2 * 0.5, 0.5, 1.5) = 1.0 m
 EPS = HLCConfig().eps
 
 
+@pytest.fixture(params=["torch", "cpu"])
+def backend(request):
+    """Every statistics test runs on the PyTorch reference and on the native CPU walk."""
+    return request.param
+
+
 def composite(alpha_rows):
     """(alpha, omega) [P, K] from per-pixel alpha lists (zero-padded), front to back."""
     K = max(len(r) for r in alpha_rows)
@@ -47,9 +53,9 @@ def two_pixel_view():
     return alpha, omega, h, count
 
 
-def test_clean_single_layer_pixel_has_zero_risk_and_no_far_layer():
+def test_clean_single_layer_pixel_has_zero_risk_and_no_far_layer(backend):
     alpha, omega, h, count = two_pixel_view()
-    s = layer_statistics(alpha, omega, h, count, GSD, HLCConfig())
+    s = layer_statistics(alpha, omega, h, count, GSD, HLCConfig(), backend=backend)
     assert s.n_layers[0] == 1
     assert s.C_dom[0].item() == pytest.approx(1.0, abs=1e-6)
     assert s.G_dom[0].item() == pytest.approx(1.0, abs=1e-6)
@@ -64,10 +70,10 @@ def test_clean_single_layer_pixel_has_zero_risk_and_no_far_layer():
     assert s.B_sec[0].item() == 0.0 and s.F_far[0].item() == 0.0
 
 
-def test_two_separated_layers_match_hand_computation():
+def test_two_separated_layers_match_hand_computation(backend):
     alpha, omega, h, count = two_pixel_view()
     cfg = HLCConfig()
-    s = layer_statistics(alpha, omega, h, count, GSD, cfg)
+    s = layer_statistics(alpha, omega, h, count, GSD, cfg, backend=backend)
     # omega = alpha * T: 0.6, 0.5*0.4 = 0.2, 0.8*0.2 = 0.16, 0.5*0.04 = 0.02.
     w = [0.6, 0.2, 0.16, 0.02]
     assert s.layer_id[1].tolist() == [0, 0, 1, 1]
@@ -121,11 +127,11 @@ def test_two_separated_layers_match_hand_computation():
                                                 + 0.35 * losses.far.item(), abs=1e-12)
 
 
-def test_padding_is_ignored_and_count_equals_mask():
+def test_padding_is_ignored_and_count_equals_mask(backend):
     alpha, omega, h, count = two_pixel_view()
     cfg = HLCConfig()
-    a = layer_statistics(alpha, omega, h, count, GSD, cfg)
-    b = layer_statistics(alpha, omega, h, entry_mask(count, 4), GSD, cfg)
+    a = layer_statistics(alpha, omega, h, count, GSD, cfg, backend=backend)
+    b = layer_statistics(alpha, omega, h, entry_mask(count, 4), GSD, cfg, backend=backend)
     assert a.layer_id[0].tolist() == [0, 0, 0, -1]
     assert a.opacity[0].item() == pytest.approx(0.9 + 0.09 + 0.009, abs=1e-12)
     for f in ("sigma_h", "W", "S", "C_dom", "U_dom", "R_hlc", "B_sec", "F_far", "layers_through"):
@@ -198,10 +204,10 @@ def random_view(P=60, K=12, seed=0):
     return alpha, alpha * T, h, counts
 
 
-def test_vectorised_statistics_match_per_pixel_reference():
+def test_vectorised_statistics_match_per_pixel_reference(backend):
     alpha, omega, h, counts = random_view()
     P = h.shape[0]
-    s = layer_statistics(alpha, omega, h, counts, GSD, HLCConfig())
+    s = layer_statistics(alpha, omega, h, counts, GSD, HLCConfig(), backend=backend)
     for p in range(P):
         n = int(counts[p])
         ref = _reference_pixel(alpha[p, :n].tolist(), omega[p, :n].tolist(), h[p, :n].tolist(), 1.0)
@@ -212,13 +218,13 @@ def test_vectorised_statistics_match_per_pixel_reference():
     assert (s.n_layers > 1).sum() > P // 3  # the data exercises multi-layer pixels
 
 
-def test_quantiles_use_only_valid_pixels():
+def test_quantiles_use_only_valid_pixels(backend):
     # Six one-contributor-pair pixels with known sigma_h; the last has O < 0.5 and is excluded.
     sig = [0.0, 0.5, 1.0, 2.0, 4.0, 8.0]
     h = torch.tensor([[10.0 + s, 10.0 - s] for s in sig], dtype=D)
     omega = torch.tensor([[0.5, 0.5]] * 5 + [[0.2, 0.2]], dtype=D)
     alpha = omega.clone()
-    s = layer_statistics(alpha, omega, h, torch.full((6,), 2), GSD, HLCConfig())
+    s = layer_statistics(alpha, omega, h, torch.full((6,), 2), GSD, HLCConfig(), backend=backend)
     assert s.valid.tolist() == [1.0] * 5 + [0.0]
     np.testing.assert_allclose(s.sigma_h.detach().numpy(), np.array(sig) * 1.0 / (1 + EPS) ** 0.5, rtol=1e-7)
     vals = s.sigma_h.detach().numpy()[:5]
@@ -232,17 +238,17 @@ def test_quantiles_use_only_valid_pixels():
     assert hlc_losses(s, HLCConfig()).weight[5].item() == 0.0
 
 
-def test_flat_dispersion_uses_the_quantile_floor_and_no_valid_pixel_gives_zero_losses():
+def test_flat_dispersion_uses_the_quantile_floor_and_no_valid_pixel_gives_zero_losses(backend):
     h = torch.tensor([[10.0, 9.9]] * 3, dtype=D)
     omega = torch.tensor([[0.5, 0.5]] * 3, dtype=D)
-    s = layer_statistics(omega, omega, h, torch.full((3,), 2), GSD, HLCConfig())
+    s = layer_statistics(omega, omega, h, torch.full((3,), 2), GSD, HLCConfig(), backend=backend)
     assert torch.all(s.rho_sigma == 0)
-    s = layer_statistics(omega * 0.1, omega * 0.1, h, torch.full((3,), 2), GSD, HLCConfig())
+    s = layer_statistics(omega * 0.1, omega * 0.1, h, torch.full((3,), 2), GSD, HLCConfig(), backend=backend)
     assert not s.valid.any()
     losses = hlc_losses(s, HLCConfig())
     assert losses.total.item() == 0.0
     # A view without any contributor.
-    s = layer_statistics(omega, omega, h, torch.zeros(3, dtype=torch.int64), GSD, HLCConfig())
+    s = layer_statistics(omega, omega, h, torch.zeros(3, dtype=torch.int64), GSD, HLCConfig(), backend=backend)
     assert s.n_layers.tolist() == [0, 0, 0] and s.layer_id.tolist() == [[-1]] * 3
     assert torch.all(s.C_dom == 0) and torch.all(s.R_hlc == 0) and torch.all(s.F_far == 0)
 
@@ -252,10 +258,10 @@ def _leaves():
     return alpha.requires_grad_(True), omega.requires_grad_(True), h.requires_grad_(True), count
 
 
-def test_gradients_reach_only_the_intended_inputs():
+def test_gradients_reach_only_the_intended_inputs(backend):
     cfg = HLCConfig()
     alpha, omega, h, count = _leaves()
-    s = layer_statistics(alpha, omega, h, count, GSD, cfg)
+    s = layer_statistics(alpha, omega, h, count, GSD, cfg, backend=backend)
     for name in ("rho_tail", "W", "h_bar", "q_foot", "S", "dominant_entry", "H_dom", "C_dom", "G_dom",
                  "q_foot_bar", "q_rel", "U_dom", "R_hlc", "M_far", "q_rel_k", "quantiles", "valid"):
         assert not getattr(s, name).requires_grad, name
@@ -266,7 +272,8 @@ def test_gradients_reach_only_the_intended_inputs():
     # L_sec and L_far: only through W_k and O(u), i.e. omega; alpha and h get nothing.
     for term in (losses.sec, losses.far):
         ga, gw, gh = torch.autograd.grad(term, (alpha, omega, h), allow_unused=True, retain_graph=True)
-        assert ga is None and gh is None
+        # (the native op returns an exact zero gradient for h where PyTorch returns none)
+        assert ga is None and (gh is None or not gh.any())
         assert gw.abs().sum() > 0
     # L_dom: only through sigma_h, i.e. omega and h; alpha (footprint) gets nothing.
     ga, gw, gh = torch.autograd.grad(losses.dom, (alpha, omega, h), allow_unused=True, retain_graph=True)
@@ -290,7 +297,7 @@ def test_gradients_reach_only_the_intended_inputs():
         torch.testing.assert_close(torch.autograd.grad(term, omega, retain_graph=True)[0], expected)
 
 
-def test_each_ablation_flag_changes_exactly_its_terms():
+def test_each_ablation_flag_changes_exactly_its_terms(backend):
     alpha, omega, h, count = _leaves()
     base_cfg = HLCConfig()
     variants = {
@@ -298,11 +305,11 @@ def test_each_ablation_flag_changes_exactly_its_terms():
         "no_drc": dataclasses.replace(base_cfg, lambda_dom=0.0),
         "no_sls": dataclasses.replace(base_cfg, lambda_sec=0.0, lambda_far=0.0),
     }
-    base_s = layer_statistics(alpha, omega, h, count, GSD, base_cfg)
+    base_s = layer_statistics(alpha, omega, h, count, GSD, base_cfg, backend=backend)
     base = hlc_losses(base_s, base_cfg)
     assert min(base.dom.item(), base.sec.item(), base.far.item()) > 0
     for name, cfg in variants.items():
-        s = layer_statistics(alpha, omega, h, count, GSD, cfg)
+        s = layer_statistics(alpha, omega, h, count, GSD, cfg, backend=backend)
         for f in ("sigma_h", "rho_sigma", "U_dom", "R_hlc", "B_sec", "F_far", "C_dom", "G_dom"):
             torch.testing.assert_close(getattr(s, f), getattr(base_s, f))
         got = hlc_losses(s, cfg)
@@ -319,28 +326,28 @@ def test_each_ablation_flag_changes_exactly_its_terms():
             assert got.total.item() == pytest.approx(0.75 * base.dom.item(), abs=1e-12)
 
 
-def test_float32_agrees_with_float64():
+def test_float32_agrees_with_float64(backend):
     alpha, omega, h, count = _leaves()
-    a = layer_statistics(alpha.detach(), omega.detach(), h.detach(), count, GSD, HLCConfig())
-    b = layer_statistics(alpha.detach().float(), omega.detach().float(), h.detach().float(), count, GSD, HLCConfig())
+    a = layer_statistics(alpha.detach(), omega.detach(), h.detach(), count, GSD, HLCConfig(), backend=backend)
+    b = layer_statistics(alpha.detach().float(), omega.detach().float(), h.detach().float(), count, GSD, HLCConfig(), backend=backend)
     for f in ("sigma_h", "C_dom", "G_dom", "U_dom", "R_hlc", "B_sec", "F_far", "H_dom"):
         np.testing.assert_allclose(getattr(b, f).numpy(), getattr(a, f).numpy(), atol=2e-5, err_msg=f)
 
 
-def test_bad_inputs_raise_one_line_errors():
+def test_bad_inputs_raise_one_line_errors(backend):
     alpha, omega, h, count = two_pixel_view()
     with pytest.raises(ValueError, match="shapes differ"):
-        layer_statistics(alpha[:, :3], omega, h, count, GSD, HLCConfig())
+        layer_statistics(alpha[:, :3], omega, h, count, GSD, HLCConfig(), backend=backend)
     with pytest.raises(ValueError, match="integer"):
-        layer_statistics(alpha, omega, h, count.to(D), GSD, HLCConfig())
+        layer_statistics(alpha, omega, h, count.to(D), GSD, HLCConfig(), backend=backend)
     with pytest.raises(ValueError, match="prefix"):
-        layer_statistics(alpha, omega, h, torch.tensor([[True, False, True, False]] * 2), GSD, HLCConfig())
+        layer_statistics(alpha, omega, h, torch.tensor([[True, False, True, False]] * 2), GSD, HLCConfig(), backend=backend)
     with pytest.raises(ValueError, match=r"\[0, 4\]"):
-        layer_statistics(alpha, omega, h, torch.tensor([3, 5]), GSD, HLCConfig())
+        layer_statistics(alpha, omega, h, torch.tensor([3, 5]), GSD, HLCConfig(), backend=backend)
     with pytest.raises(ValueError, match="GSD"):
-        layer_statistics(alpha, omega, h, count, 0.0, HLCConfig())
+        layer_statistics(alpha, omega, h, count, 0.0, HLCConfig(), backend=backend)
     with pytest.raises(ValueError, match="pixel_mask"):
-        layer_statistics(alpha, omega, h, count, GSD, HLCConfig(), pixel_mask=torch.ones(3, dtype=torch.bool))
+        layer_statistics(alpha, omega, h, count, GSD, HLCConfig(), pixel_mask=torch.ones(3, dtype=torch.bool), backend=backend)
     with pytest.raises(ValueError, match="tau_c"):
         HLCConfig(tau_c=1.0)
     with pytest.raises(ValueError, match="layer_grouping"):

@@ -1,6 +1,7 @@
 """JIT builds of the native rasterizers and their autograd glue.
 
-* CPU: csrc/raster_cpu.cpp (C++/OpenMP), ops ``torch.ops.hlc_raster.*``;
+* CPU: csrc/raster_cpu.cpp (C++/OpenMP), ops ``torch.ops.hlc_raster.*``, and
+  csrc/layers_cpu.cpp (HLC-GS layer statistics), ops ``torch.ops.hlc_layers.*``;
 * CUDA: csrc/raster_cuda.cu (torch-free kernels) + csrc/raster_cuda_glue.cpp, ops
   ``torch.ops.hlc_raster_cuda.*``; built only where torch sees a CUDA device.
 
@@ -44,8 +45,10 @@ class _Extension:
 
 
 # -fno-trapping-math lets g++ if-convert (vectorise) the per-row loops; no code relies on FP traps.
-_CPU = _Extension("hlc_raster_cpu", ("raster_cpu.cpp", "gauss_math.h"), 1,
-                  ["-O3", "-march=native", "-fno-trapping-math", "-fopenmp"], ["-fopenmp"])
+# -fno-math-errno lets it vectorise sqrt (the lane loops of layers_cpu.cpp); no code reads errno.
+_CPU = _Extension("hlc_raster_cpu", ("raster_cpu.cpp", "layers_cpu.cpp", "gauss_math.h"), 2,
+                  ["-O3", "-march=native", "-fno-trapping-math", "-fno-math-errno", "-fopenmp"],
+                  ["-fopenmp"])
 _CUDA = _Extension("hlc_raster_cuda", ("raster_cuda_glue.cpp", "raster_cuda.cu", "raster_cuda.h",
                                        "gauss_math.h"), 2, ["-O3"], [], ["-O3"])
 

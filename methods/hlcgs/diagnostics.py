@@ -24,14 +24,16 @@ LAYER_DIAGNOSTICS = ("H_dom", "C_dom", "G_dom", "R_HLC")
 
 def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: float,
                            cfg: HLCConfig) -> LayerStats:
-    """Layer statistics of a render made with ``num_contributors > 0`` (``result`` a
-    RasterResult, ``projection`` its Projection, ``opacities`` [N] the activated opacities)."""
+    """Per-pixel layer statistics (no per-entry fields) of a render made with
+    ``num_contributors > 0`` (``result`` a RasterResult, ``projection`` its Projection,
+    ``opacities`` [N] the activated opacities)."""
     if result.contributors is None or result.num_contributors is None:
         raise ValueError("contributor_statistics: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
     alpha, _, omega, h = contributor_weights(result.contributors, projection.means2d,
                                              projection.conics, opacities, projection.altitude)
-    return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg)
+    return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg,
+                            per_entry=False)
 
 
 @torch.no_grad()

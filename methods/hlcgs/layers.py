@@ -35,12 +35,16 @@ Readings where the paper is silent (DESIGN.md; the thresholds and choices are fi
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from methods.eogs import raster_native
+
+from . import layers_native
 from .config import HLCConfig
 
 
@@ -50,7 +54,8 @@ class LayerStats:
     """Per-pixel statistics of one view. Tensors have the view's leading shape [...] unless marked
     [..., K']: per contributor entry (K' <= K, up to the last entry valid in some pixel). Per-layer
     quantities are stored at the entry that CLOSES the layer (its back-most contributor; marked by
-    ``layer_end``) and are zero at other entries; :meth:`by_layer` lists them in layer order."""
+    ``layer_end``) and are zero at other entries; :meth:`by_layer` lists them in layer order.
+    The per-entry fields are None when :func:`layer_statistics` ran with ``per_entry=False``."""
 
     tau_h: float
     valid: Tensor  # float 0/1, the pixel set Omega
@@ -59,13 +64,9 @@ class LayerStats:
     rho_sigma: Tensor  # eq. 3, differentiable through sigma_h
     rho_tail: Tensor  # eq. 3
     quantiles: Tensor  # (4,) Q at q_sigma_lo, q_sigma_hi, q_tail_lo, q_tail_hi (zeros: no valid pixel)
-    layers_through: Tensor  # [..., K'] float: layers opened up to and including each entry
-    layer_end: Tensor  # [..., K'] float 0/1
-    W: Tensor  # [..., K'] eq. 4 at layer ends (detached: B_sec, F_far differentiate via omega)
-    h_bar: Tensor  # [..., K'] eq. 4
-    q_foot: Tensor  # [..., K'] Q_foot,k
-    S: Tensor  # [..., K'] eq. 4
-    dominant_entry: Tensor  # float index of the entry closing the dominant layer m(u) (eq. 5)
+    n_layers: Tensor  # int64, candidate layers per pixel
+    m: Tensor  # int64, dominant layer index m(u) (eq. 5; 0 where no layer)
+    dominant_entry: Tensor  # float index of the entry closing the dominant layer
     H_dom: Tensor  # eq. 5 (0 where no layer)
     C_dom: Tensor  # eq. 5
     G_dom: Tensor  # eq. 5
@@ -73,19 +74,25 @@ class LayerStats:
     q_rel: Tensor  # eq. 6
     U_dom: Tensor  # eq. 6
     R_hlc: Tensor  # eq. 7 (always the risk map, also when the loss uses O(u) instead)
-    M_far: Tensor  # [..., K'] float 0/1 eq. 9
-    q_rel_k: Tensor  # [..., K'] eq. 10's Q_rel,k
     B_sec: Tensor  # eq. 10, differentiable
     F_far: Tensor  # eq. 12, differentiable
+    layers_through: Tensor | None = None  # [..., K'] float: layers opened up to and including each entry
+    layer_end: Tensor | None = None  # [..., K'] float 0/1
+    W: Tensor | None = None  # [..., K'] eq. 4 at layer ends (detached: B_sec, F_far differentiate via omega)
+    h_bar: Tensor | None = None  # [..., K'] eq. 4
+    q_foot: Tensor | None = None  # [..., K'] Q_foot,k
+    S: Tensor | None = None  # [..., K'] eq. 4
+    M_far: Tensor | None = None  # [..., K'] float 0/1 eq. 9
+    q_rel_k: Tensor | None = None  # [..., K'] eq. 10's Q_rel,k
 
-    @property
-    def n_layers(self) -> Tensor:
-        """Number of candidate layers per pixel (int64)."""
-        return self.layers_through[..., -1].to(torch.int64)
+    def _entries(self, what: str) -> None:
+        if self.layer_end is None:
+            raise ValueError(f"LayerStats.{what} needs the per-entry fields (layer_statistics(..., per_entry=True))")
 
     @property
     def layer_id(self) -> Tensor:
         """[..., K'] int64 layer index of each entry (0 = front-most layer), -1 at padding."""
+        self._entries("layer_id")
         ids = self.layers_through.to(torch.int64) - 1
         entry = torch.arange(ids.shape[-1], device=ids.device)
         last = self._last_valid_entry()
@@ -95,14 +102,9 @@ class LayerStats:
         entry = torch.arange(self.layer_end.shape[-1], device=self.layer_end.device, dtype=self.layer_end.dtype)
         return (self.layer_end * (entry + 1)).amax(-1).to(torch.int64) - 1
 
-    @property
-    def m(self) -> Tensor:
-        """Dominant layer index m(u) (int64; 0 where no layer)."""
-        at = self.layers_through.gather(-1, self.dominant_entry.to(torch.int64).unsqueeze(-1))
-        return (at.squeeze(-1) - 1).clamp_min(0).to(torch.int64)
-
     def by_layer(self, name: str) -> Tensor:
         """A per-layer field as [..., L] in layer order (L = most layers of any pixel; zeros pad)."""
+        self._entries(f"by_layer({name!r})")
         x = getattr(self, name).detach()
         L = max(int(self.n_layers.max()), 1) if self.n_layers.numel() else 1
         slot = (self.layers_through.to(torch.int64) - 1).clamp_min(0)
@@ -163,10 +165,19 @@ def _dispersion(w: Tensor, hz: Tensor, eps: float, dim: int) -> tuple[Tensor, Te
     return sigma, O, wh
 
 
-def height_dispersion(omega: Tensor, h: Tensor, valid: Tensor, eps: float) -> tuple[Tensor, Tensor]:
+def height_dispersion(omega: Tensor, h: Tensor, valid: Tensor, eps: float,
+                      backend: str = "auto") -> tuple[Tensor, Tensor]:
     """sigma_h(u) of eq. 2 (centred form, see module docstring) and O(u), both differentiable,
-    from [..., K] contributors and their valid entries (count [...] or bool prefix mask)."""
-    mf = entry_mask(contributor_count(valid, h.shape[-1]), h.shape[-1]).to(omega.dtype)
+    from [..., K] contributors and their valid entries (count [...] or bool prefix mask);
+    ``backend`` as for :func:`layer_statistics`."""
+    K = h.shape[-1]
+    count = contributor_count(valid, K)
+    if resolve_backend(backend, omega) == "cpu":
+        cfg = HLCConfig(eps=eps)
+        pixel, _ = layers_native.walk_rows(_rows(omega, K), _rows(h, K), _rows(omega, K).detach(),
+                                           count.reshape(-1), cfg.tau_h_min, cfg, layers=False)
+        return pixel["sigma_h"].reshape(count.shape), pixel["opacity"].reshape(count.shape)
+    mf = entry_mask(count, K).to(omega.dtype)
     sigma, O, _ = _dispersion(omega * mf, h * mf, eps, -1)
     return sigma, O
 
@@ -349,14 +360,68 @@ def _phi(x: Tensor, tau: float) -> Tensor:
     return torch.clamp(x - tau, min=0.0) / (1.0 - tau)
 
 
+BACKENDS = ("auto", "torch", "cpu")
+_warned: set[str] = set()
+
+
+def resolve_backend(backend: str, x: Tensor) -> str:
+    """"cpu" (the native walk, csrc/layers_cpu.cpp) or "torch" for contributor tensor ``x``:
+    "auto" takes the native one for float32/float64 CPU tensors when the extension builds (with a
+    one-time warning when it does not), "torch" and "cpu" force one."""
+    if backend not in BACKENDS:
+        raise ValueError(f"layer_statistics: backend must be one of {BACKENDS}, got {backend!r}")
+    native_ok = x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
+    if backend == "cpu" and not native_ok:
+        raise ValueError(f"layer_statistics: backend 'cpu' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
+    if backend == "torch" or not native_ok:
+        return "torch"
+    if backend == "cpu" or layers_native.available():
+        return "cpu"
+    if "cpu" not in _warned:
+        _warned.add("cpu")
+        warnings.warn("layer_statistics: native CPU backend unavailable "
+                      f"({raster_native.build_error('cpu')}); using PyTorch", RuntimeWarning, stacklevel=3)
+    return "torch"
+
+
+def _walk_torch(alpha: Tensor, omega: Tensor, h: Tensor, count: Tensor, k_end: int, tau_h: float,
+                cfg: HLCConfig) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+    """The PyTorch reference of :func:`layers_native.walk_rows`: per-pixel fields [P] and
+    per-entry rows [k_end, P] from [..., K] contributors (see :class:`_Walk`)."""
+    eps, dt = cfg.eps, omega.dtype
+    entry = torch.arange(k_end, device=h.device, dtype=dt).unsqueeze(1)
+    mf = torch.empty(k_end, count.numel(), dtype=dt, device=h.device)
+    torch.lt(entry, count.to(dt).unsqueeze(0), out=mf)  # 1 at valid entries
+    w = _rows(omega, k_end) * mf  # differentiable
+    hz = _rows(h, k_end) * mf  # differentiable
+    sigma_h, O, wh = _dispersion(w, hz, eps, 0)
+    with torch.no_grad():
+        wd, Od = w.detach(), O.detach()
+        wfoot = wd * _rows(alpha.detach(), k_end) * mf if cfg.footprint == "alpha" else wd
+        walk = _Walk(hz.detach(), wd, wh.detach(), wfoot, mf, tau_h, cfg.layer_grouping, eps,
+                     cfg.sec_rel_scale)
+        at_dom = walk.through.gather(0, walk.dom_entry.to(torch.int64).unsqueeze(0)).squeeze(0)
+        pixel = {"H_dom": walk.H_dom, "C_dom": walk.best / (walk.sum_S + eps),
+                 "G_dom": (walk.best - walk.second) / (walk.best + eps),
+                 "q_foot_bar": wfoot.sum(0) / (Od + eps), "n_layers": walk.through[-1],
+                 "m": (at_dom - 1).clamp_min(0), "dominant_entry": walk.dom_entry}
+    pixel.update(opacity=O, sigma_h=sigma_h, B_sec=(w * walk.coef_sec).sum(0) / (O + eps),
+                 F_far=(w * walk.coef_far).sum(0) / (O + eps))
+    entries = {"layers_through": walk.through, "layer_end": walk.end, "W": walk.W, "h_bar": walk.h_bar,
+               "q_foot": walk.q_foot, "S": walk.S, "M_far": walk.M_far, "q_rel_k": walk.q_rel_k}
+    return pixel, entries
+
+
 def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd: float,
-                     cfg: HLCConfig, pixel_mask: Tensor | None = None) -> LayerStats:
+                     cfg: HLCConfig, pixel_mask: Tensor | None = None, per_entry: bool = True,
+                     backend: str = "auto") -> LayerStats:
     """All per-pixel statistics of eqs. 2-7 and 9-12 for one rendered view.
 
     ``alpha``, ``omega``, ``h``: [..., K] front to back; ``valid``: count [...] or bool prefix
     mask [..., K]; ``gsd``: metres per pixel (sets tau_h); ``pixel_mask``: optional bool [...]
-    restricting Omega. Internally entry-major [K, P] rows (see :class:`_Walk`); entries past
-    every pixel's last contributor cost nothing.
+    restricting Omega; ``per_entry=False`` leaves the per-entry fields None (training and export
+    need only the per-pixel ones); ``backend``: see :func:`resolve_backend`. Entries past every
+    pixel's last contributor cost nothing.
     """
     _check_inputs(alpha, omega, h)
     _check_grouping(cfg.layer_grouping)
@@ -367,46 +432,31 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     count = contributor_count(valid, K).reshape(-1)
     # At least one (possibly all-padding) entry row, so that a view without contributors works.
     k_end = max(int(count.max()) if count.numel() else 0, 1)
-    dt = omega.dtype
-    entry = torch.arange(k_end, device=h.device, dtype=dt).unsqueeze(1)
-    mf = torch.empty(k_end, count.numel(), dtype=dt, device=h.device)
-    torch.lt(entry, count.to(dt).unsqueeze(0), out=mf)  # 1 at valid entries
-    w = _rows(omega, k_end) * mf  # differentiable
-    hz = _rows(h, k_end) * mf  # differentiable
+    if resolve_backend(backend, omega) == "cpu":
+        pixel, entries = layers_native.walk_rows(_rows(omega, K), _rows(h, K), _rows(alpha, K), count,
+                                                 tau_h, cfg, per_entry=per_entry)
+        entries = entries and {name: x[:k_end] for name, x in entries.items()}
+    else:
+        pixel, entries = _walk_torch(alpha, omega, h, count, k_end, tau_h, cfg)
 
-    sigma_h, O, wh = _dispersion(w, hz, eps, 0)
-    pix_valid = valid_pixels(O, cfg, None if pixel_mask is None else pixel_mask.reshape(-1))
-    rho_sigma, rho_tail, quant = dispersion_responses(sigma_h, pix_valid, cfg)
-
+    pix_valid = valid_pixels(pixel["opacity"], cfg, None if pixel_mask is None else pixel_mask.reshape(-1))
+    rho_sigma, rho_tail, quant = dispersion_responses(pixel["sigma_h"], pix_valid, cfg)
     with torch.no_grad():
-        wd, Od = w.detach(), O.detach()
-        wfoot = wd * _rows(alpha.detach(), k_end) * mf if cfg.footprint == "alpha" else wd
-        walk = _Walk(hz.detach(), wd, wh.detach(), wfoot, mf, tau_h, cfg.layer_grouping, eps,
-                     cfg.sec_rel_scale)
-        C_dom = walk.best / (walk.sum_S + eps)
-        G_dom = (walk.best - walk.second) / (walk.best + eps)
-        q_foot_bar = wfoot.sum(0) / (Od + eps)
-        q_rel = C_dom * q_foot_bar
-        U_dom = _phi(C_dom, cfg.tau_c) * _phi(G_dom, cfg.tau_g) * torch.clamp(cfg.tau_u - q_rel, min=0.0)
-        R_hlc = (rho_sigma.detach() + U_dom) * Od * (1.0 + cfg.tail_gain * rho_tail)
-
-    B_sec = (w * walk.coef_sec).sum(0) / (O + eps)
-    F_far = (w * walk.coef_far).sum(0) / (O + eps)
+        C_dom = pixel["C_dom"]
+        q_rel = C_dom * pixel["q_foot_bar"]
+        U_dom = _phi(C_dom, cfg.tau_c) * _phi(pixel["G_dom"], cfg.tau_g) * torch.clamp(cfg.tau_u - q_rel, min=0.0)
+        R_hlc = (rho_sigma.detach() + U_dom) * pixel["opacity"].detach() * (1.0 + cfg.tail_gain * rho_tail)
 
     def px(x: Tensor) -> Tensor:
         return x.reshape(lead)
 
-    def per_entry(x: Tensor) -> Tensor:
-        return x.t().reshape(*lead, x.shape[0])
-
-    return LayerStats(tau_h=tau_h, valid=px(pix_valid), opacity=px(O), sigma_h=px(sigma_h),
-                      rho_sigma=px(rho_sigma), rho_tail=px(rho_tail), quantiles=quant,
-                      layers_through=per_entry(walk.through), layer_end=per_entry(walk.end),
-                      W=per_entry(walk.W), h_bar=per_entry(walk.h_bar), q_foot=per_entry(walk.q_foot),
-                      S=per_entry(walk.S), dominant_entry=px(walk.dom_entry), H_dom=px(walk.H_dom),
-                      C_dom=px(C_dom), G_dom=px(G_dom), q_foot_bar=px(q_foot_bar), q_rel=px(q_rel),
-                      U_dom=px(U_dom), R_hlc=px(R_hlc), M_far=per_entry(walk.M_far),
-                      q_rel_k=per_entry(walk.q_rel_k), B_sec=px(B_sec), F_far=px(F_far))
+    fields = {name: px(x) for name, x in pixel.items() if name not in ("mu", "var")}
+    fields["n_layers"] = fields["n_layers"].to(torch.int64)
+    fields["m"] = fields["m"].to(torch.int64)
+    if per_entry:
+        fields.update({name: x.t().reshape(*lead, x.shape[0]) for name, x in entries.items()})
+    return LayerStats(tau_h=tau_h, valid=px(pix_valid), rho_sigma=px(rho_sigma), rho_tail=px(rho_tail),
+                      quantiles=quant, q_rel=px(q_rel), U_dom=px(U_dom), R_hlc=px(R_hlc), **fields)
 
 
 def hlc_losses(stats: LayerStats, cfg: HLCConfig) -> HLCLosses:

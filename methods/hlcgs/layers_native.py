@@ -1,0 +1,81 @@
+"""Native CPU height-layer statistics (csrc/layers_cpu.cpp, ops ``torch.ops.hlc_layers.*``).
+
+The same values and gradients as the PyTorch walk in :mod:`methods.hlcgs.layers` (its module
+docstring states the readings), in one pass per pixel: built with the rasterizer's CPU extension
+(:func:`methods.eogs.raster_native.load_cpu`). Inputs are entry-major rows [K, P]; the
+contributor tensors of the native ``contributor_weights`` already are, so nothing is copied.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from methods.eogs import raster_native
+
+from .config import HLCConfig
+
+# Rows of the op's per-pixel output, in csrc/layers_cpu.cpp's order (``Pixel``).
+PIXEL_FIELDS = ("opacity", "sigma_h", "B_sec", "F_far", "mu", "var", "H_dom", "C_dom", "G_dom",
+                "q_foot_bar", "n_layers", "m", "dominant_entry")
+DIFFERENTIABLE = PIXEL_FIELDS[:4]
+# Rows of the per-entry output (``Entry``), as LayerStats names them.
+ENTRY_FIELDS = ("layers_through", "layer_end", "W", "h_bar", "q_foot", "S", "M_far", "q_rel_k")
+
+
+def available() -> bool:
+    """True when the CPU extension builds (or is built) here."""
+    return raster_native.cpu_available()
+
+
+class _LayerWalkCPU(torch.autograd.Function):
+    """(pixel [13, P], entries [8, K, P] or empty) from omega, h, alpha rows [K, P] and the
+    valid count [P]. Only the first four pixel rows (O, sigma_h, B_sec, F_far) carry gradients,
+    to omega and h."""
+
+    @staticmethod
+    def forward(ctx, omega, h, alpha, count, tau_h, running_mean, footprint_alpha, eps,
+                sec_rel_scale, layers, full):
+        settings = (tau_h, running_mean, footprint_alpha, eps, sec_rel_scale, layers)
+        pixel, entries = torch.ops.hlc_layers.forward(omega, h, alpha, count, *settings, full)
+        ctx.save_for_backward(omega, h, alpha, count)
+        ctx.settings = settings
+        ctx.mark_non_differentiable(entries)
+        return pixel, entries
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_pixel, _):
+        none = (None,) * 9
+        if g_pixel is None or not any(ctx.needs_input_grad[:2]):
+            return (None, None, *none)
+        omega, h, alpha, count = ctx.saved_tensors
+        g_omega, g_h = torch.ops.hlc_layers.backward(
+            g_pixel[:len(DIFFERENTIABLE)].contiguous(), omega, h, alpha, count, *ctx.settings)
+        return (g_omega if ctx.needs_input_grad[0] else None,
+                g_h if ctx.needs_input_grad[1] else None, *none)
+
+
+def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
+              cfg: HLCConfig, layers: bool = True, per_entry: bool = False
+              ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None]:
+    """Per-pixel fields (:data:`PIXEL_FIELDS`; the :data:`DIFFERENTIABLE` ones keep their graph,
+    the rest are detached) and, with ``per_entry``, the per-entry rows [K, P]
+    (:data:`ENTRY_FIELDS`), from contributor rows [K, P] of one dtype (float32 or float64) and
+    count [P] int64. ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
+    raster_native.load_cpu()
+    rows = [x.contiguous() for x in (omega, h)]
+    try:
+        pixel, entries = _LayerWalkCPU.apply(
+            *rows, alpha.detach().to(omega.dtype).contiguous(), count.to(torch.int64).contiguous(),
+            float(tau_h), cfg.layer_grouping == "running_mean", cfg.footprint == "alpha",
+            float(cfg.eps), float(cfg.sec_rel_scale), layers, per_entry)
+    except RuntimeError as exc:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        if first.startswith("layer_statistics"):
+            raise ValueError(first) from None
+        raise
+    out = {name: pixel[i] if name in DIFFERENTIABLE else pixel[i].detach()
+           for i, name in enumerate(PIXEL_FIELDS)}
+    if not per_entry:
+        return out, None
+    return out, {name: entries[i] for i, name in enumerate(ENTRY_FIELDS)}
