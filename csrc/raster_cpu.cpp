@@ -734,44 +734,45 @@ void cw_backward_block(int64_t q0, int n, int W, int64_t HW, int K, const I* ids
     for (int j = 0; j < 4; ++j) base[j][l] = y * gv[j].sy + x * gv[j].sx;
   }
   const float *ga = gv[0].p, *gT = gv[1].p, *gw = gv[2].p, *gh = gv[3].p;
-  alignas(64) float v[7][CW_LANES];
-  alignas(64) int64_t gid[CW_LANES];
+  // Lanes whose upstream gradient is zero at every entry take no gradient (S stays 0 and every
+  // term vanishes): skip them. HLC-GS's loss weights are exactly 0 at most pixels (R_HLC = 0
+  // wherever rho_sigma = U_dom = 0), so this skips most of the work there.
+  int act[CW_LANES], na = 0;
+  for (int l = 0; l < n; ++l) {
+    bool any = false;
+    for (int k = 0; k < K && !any; ++k)
+      any = ga[base[0][l] + k * gv[0].sk] != 0.0f || gT[base[1][l] + k * gv[1].sk] != 0.0f ||
+            gw[base[2][l] + k * gv[2].sk] != 0.0f || gh[base[3][l] + k * gv[3].sk] != 0.0f;
+    if (any) act[na++] = l;
+  }
+  if (!na) return;
   for (int k = K - 1; k >= 0; --k) {
     const int64_t o0 = k * HW + q0;
     const int64_t ka = k * gv[0].sk, kT = k * gv[1].sk, kw = k * gv[2].sk, kh = k * gv[3].sk;
-    int any = 0;
-#pragma omp simd reduction(| : any)
-    for (int l = 0; l < n; ++l) {
+    for (int j = 0; j < na; ++j) {
+      const int l = act[j];
       const int64_t id = static_cast<int64_t>(ids[(q0 + l) * K + k]);
-      const int valid = id >= 0 ? 1 : 0;  // ids < N: checked by the forward
-      const int64_t g = valid ? id : 0;
-      const float* R = pk + g * CW_REC;
+      if (id < 0) continue;  // padding; ids < N: checked by the forward
+      const float* R = pk + id * CW_REC;
       const float a = A[o0 + l], t = T[o0 + l];
       const float gwl = gw[base[2][l] + kw];
       const float inv = 1.0f / (1.0f - a);
       const float dLda = gm::contrib_dl_dalpha(ga[base[0][l] + ka], gwl, t, S[l], inv);
-      S[l] += gm::contrib_suffix_term(gT[base[1][l] + kT], gwl, a, t);  // 0 at padding (t = 0)
+      S[l] += gm::contrib_suffix_term(gT[base[1][l] + kT], gwl, a, t);
       const float dx = px[l] - R[0], dy = py[l] - R[1];
       const float ca = R[2], cb = R[3], cc = R[4];
       const float Gf = gm::fast_exp(-gm::power(ca, cb, cc, dx, dy));
       float dLdo, gmx, gmy, gca, gcb, gcc;
       const float dLdp = gm::alpha_vjp(R[5], Gf, dLda, &dLdo);
       gm::power_vjp(ca, cb, cc, dx, dy, dLdp, &gmx, &gmy, &gca, &gcb, &gcc);
-      v[0][l] = gmx;
-      v[1][l] = gmy;
-      v[2][l] = gca;
-      v[3][l] = gcb;
-      v[4][l] = gcc;
-      v[5][l] = dLdo;
-      v[6][l] = gh[base[3][l] + kh];
-      gid[l] = valid ? g : -1;
-      any |= valid;
-    }
-    if (!any) continue;
-    for (int l = 0; l < n; ++l) {  // scatter (ids repeat across lanes: scalar)
-      if (gid[l] < 0) continue;
-      float* Gr = G + gid[l] * 8;
-      for (int j = 0; j < 7; ++j) Gr[j] += v[j][l];
+      float* Gr = G + id * 8;  // ids repeat across lanes: a scalar scatter
+      Gr[0] += gmx;
+      Gr[1] += gmy;
+      Gr[2] += gca;
+      Gr[3] += gcb;
+      Gr[4] += gcc;
+      Gr[5] += dLdo;
+      Gr[6] += gh[base[3][l] + kh];
     }
   }
 }

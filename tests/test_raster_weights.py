@@ -102,6 +102,24 @@ def test_absent_and_expanded_gradients():
         assert torch.allclose(a.double(), b, rtol=1e-4, atol=1e-5 * float(b.abs().max()))
 
 
+def test_pixels_without_upstream_gradient_are_skipped_exactly():
+    """Most pixels of an HLC-GS view carry an exactly zero loss weight; the native backward skips
+    them. Zero the upstream gradient on a pattern of whole pixels (isolated ones, full 16-lane
+    runs and partial ones) and compare with the reference."""
+    params, r = _lists(37, 11, 150, 12, 4)
+    w = _weights(r.contributors.shape, 5, absent=("alpha", "T"))
+    keep = torch.zeros(11, 37, 1)
+    keep[::3, :] = 1.0  # rows 0, 3, 6, 9 keep theirs; every other 16-lane block has none
+    keep[1, 5] = keep[4, 20] = 1.0  # isolated pixels with a gradient
+    w = [None if x is None else x * keep for x in w]
+    (nat, gn), (ref, gr) = _run(r.contributors, params, "cpu", w), \
+        _run(r.contributors, params, "torch", w, torch.float64)
+    for name, a, b in zip(("means2d", "conics", "opacities", "altitude"), gn, gr):
+        scale = float(b.abs().max())
+        assert scale > 0, name
+        assert torch.allclose(a.double(), b, rtol=1e-4, atol=2e-5 * scale), name
+
+
 def test_omega_sums_to_the_rendered_opacity():
     W, H = 40, 33
     m, c, o, f, alt = random_scene(W, H, 500, seed=6)
