@@ -4,6 +4,12 @@ of the height-layer statistics alone.
 
     python -m pytest benchmarks/bench_hlcgs.py --benchmark-only -s
 
+Two step ratios: ``test_hlcgs_step_over_eogs_step_after_t_start`` (the target) trains EOGS to
+HLC's T_start on the scene (cpu preset: 180 iterations), loads that state into an EOGS and an
+HLC-GS model and times the next steps of both, interleaved: the regime in which HLC-GS pays for
+its objective. ``test_hlcgs_step_over_eogs_step`` times steps from the initial model with every
+stage on (a worst case of full contributor lists under HLCBENCH_BENCH_OPACITY).
+
 Also: the native contributor_weights against the torch reference (forward + backward).
 
 Environment: HLCBENCH_BENCH_AOI (default SYN_DOWNTOWN), HLCBENCH_BENCH_PRESET (synthetic data
@@ -95,6 +101,59 @@ def _method(name, scene):
         with torch.no_grad():
             m.model.params["opacity_logit"].fill_(math.log(p / (1.0 - p)))
     return m
+
+
+def _interleaved(models: dict, first_step: int, steps: int) -> dict[str, float]:
+    """Seconds per step of each model over ``steps`` steps after two warm-up steps, interleaved
+    so that both see the same machine load."""
+    times = dict.fromkeys(models, 0.0)
+    for step in range(first_step, first_step + steps + 2):
+        for name, m in models.items():
+            t0 = time.perf_counter()
+            m.train_step(step)
+            if step >= first_step + 2:
+                times[name] += time.perf_counter() - t0
+    return {name: t / steps for name, t in times.items()}
+
+
+def test_hlcgs_step_over_eogs_step_after_t_start(benchmark):
+    from bench.synthetic import synthetic_scene
+
+    scene = synthetic_scene(os.environ.get("HLCBENCH_BENCH_AOI", "SYN_DOWNTOWN"),
+                            os.environ.get("HLCBENCH_BENCH_PRESET", "small"), 0)
+    steps = int(os.environ.get("HLCBENCH_BENCH_STEPS", "10"))
+    hlc_cls, eogs_cls = get("hlcgs"), get("eogs")
+    hcfg = hlc_cls.default_config("cpu")
+    t_start = hcfg.hlc.t_start
+    warm = eogs_cls()
+    warm.setup(scene, eogs_cls.default_config("cpu"), seed=0)
+    for step in range(1, t_start):
+        warm.train_step(step)
+    state = warm.state_dict()
+    models = {"eogs": eogs_cls(), "hlcgs": hlc_cls()}
+    models["eogs"].setup(scene, eogs_cls.default_config("cpu"), seed=0)
+    models["hlcgs"].setup(scene, hcfg, seed=0)
+    for m in models.values():
+        m.load_state_dict(state)
+    per_step = {}
+
+    def run():
+        per_step.update(_interleaved(models, t_start, steps))
+
+    benchmark.pedantic(run, rounds=1, iterations=1)
+    h = models["hlcgs"]
+    ratio = per_step["hlcgs"] / per_step["eogs"]
+    stats = h.info().get("hlc_stats", {})
+    benchmark.extra_info.update(eogs_step_s=per_step["eogs"], hlcgs_step_s=per_step["hlcgs"],
+                                ratio=ratio, first_step=t_start, gaussians=len(h.model),
+                                view=f"{h.cameras[0].width}x{h.cameras[0].height}",
+                                contributors=h.config.hlc.contributors, hlc_stats=stats)
+    print(f"\nfrom T_start = {t_start}: EOGS {per_step['eogs']:.3f} s/step, HLC-GS "
+          f"{per_step['hlcgs']:.3f} s/step, ratio {ratio:.3f} (target <= {TARGET_RATIO}); "
+          f"{len(h.model)} Gaussians, valid-pixel share {stats.get('valid_share', float('nan')):.3f}, "
+          f"listed opacity share {stats.get('listed_opacity_share', float('nan')):.3f}")
+    assert stats.get("steps", 0) >= steps  # HLC was on in every timed step
+    assert ratio <= TARGET_RATIO
 
 
 def test_hlcgs_step_over_eogs_step(benchmark):

@@ -243,8 +243,8 @@ template <bool CONTRIB>
 int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
-                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* acc,
-                     int32_t* cbuf) {
+                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* calpha,
+                     float* cT, float* acc, int32_t* cbuf, float* abuf, float* tbuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   alignas(64) float T[TP];
@@ -275,7 +275,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       float* Tr = T + ly * TILE;
       int32_t* dn = done + ly * TILE;
       int32_t* ls = last + ly * TILE;
-      alignas(64) float wv[TILE];
+      alignas(64) float wv[TILE], av[TILE], t0v[TILE];
       alignas(64) int32_t tk[TILE];
 #pragma omp simd
       for (int lx = 0; lx < TILE; ++lx) {
@@ -290,6 +290,8 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         const int stop = in & (tT < gm::T_EPS ? 1 : 0);
         const int take = in & (tT < gm::T_EPS ? 0 : 1);
         wv[lx] = take ? alpha * T0 : 0.0f;
+        av[lx] = alpha;
+        t0v[lx] = T0;
         Tr[lx] = take ? tT : T0;
         ls[lx] = take ? kk : ls[lx];
         dn[lx] = dn[lx] | stop;
@@ -306,13 +308,21 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       if (CONTRIB) {
         // Branch-free (a masked scatter into the tile-local int32 lists; lanes outside the span
         // have take = 0): the former per-lane branchy loop cost more than the whole forward.
+        // Each listed contributor's alpha and transmittance are kept as well, so that
+        // contributor_weights need not recompute them (HLC-GS's statistics).
         const int32_t id = order[r];
         int32_t* cr = cnt + ly * TILE;
         int32_t* cb = cbuf + ly * TILE * K;
+        float* ab = abuf + ly * TILE * K;
+        float* tb = tbuf + ly * TILE * K;
 #pragma omp simd
         for (int lx = 0; lx < TILE; ++lx) {
           const int32_t c = cr[lx];
-          if (tk[lx] & (c < K ? 1 : 0)) cb[lx * K + c] = id;
+          if (tk[lx] & (c < K ? 1 : 0)) {
+            cb[lx * K + c] = id;
+            ab[lx * K + c] = av[lx];
+            tb[lx * K + c] = t0v[lx];
+          }
           cr[lx] = c + tk[lx];
         }
       }
@@ -338,6 +348,12 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         const int32_t* src = cbuf + p * K;
 #pragma omp simd
         for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(src[j]) : int64_t{-1};
+        const int64_t HW = static_cast<int64_t>(W) * H;
+        const float *as = abuf + p * K, *ts = tbuf + p * K;
+        for (int j = 0; j < K; ++j) {  // entry-major [K, H, W], zeros at padding
+          calpha[j * HW + q] = j < n ? as[j] : 0.0f;
+          cT[j * HW + q] = j < n ? ts[j] : 0.0f;
+        }
       }
     }
   return taken;
@@ -351,7 +367,8 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
 }
 
 // Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
-// [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0),
+// [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0), the listed
+// contributors' alpha and transmittance [K,H,W] (entry-major, 0 at padding; empty when K = 0),
 // stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
 // back: recs, order, sorted features, offsets, ids].
 std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
@@ -381,6 +398,8 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto last = at::empty({H, W}, at::kInt);
   auto contrib = K > 0 ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
+  auto calpha = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
+  auto cT = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   const Rec* recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
   const float* fs = bn.feats.data_ptr<float>();
   const int32_t* order = bn.order.data_ptr<int32_t>();
@@ -393,25 +412,30 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   int32_t* plast = last.data_ptr<int32_t>();
   int64_t* pc = K > 0 ? contrib.data_ptr<int64_t>() : nullptr;
   int32_t* pnc = K > 0 ? ncontrib.data_ptr<int32_t>() : nullptr;
+  float* pca = K > 0 ? calpha.data_ptr<float>() : nullptr;
+  float* pcT = K > 0 ? cT.data_ptr<float>() : nullptr;
   int64_t taken = 0;
 #pragma omp parallel num_threads(nth) reduction(+ : taken)
   {
     DenormalsOff ftz;
     std::vector<float> acc(static_cast<size_t>(C) * TP);
     std::vector<int32_t> cbuf(static_cast<size_t>(K) * TP);
+    std::vector<float> abuf(static_cast<size_t>(K) * TP), tbuf(static_cast<size_t>(K) * TP);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
-                                          pop, pT, plast, pc, pnc, acc.data(), cbuf.data())
+                                          pop, pT, plast, pc, pnc, pca, pcT, acc.data(),
+                                          cbuf.data(), abuf.data(), tbuf.data())
                      : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
-                                           pout, pop, pT, plast, pc, pnc, acc.data(), nullptr);
+                                           pout, pop, pT, plast, pc, pnc, nullptr, nullptr,
+                                           acc.data(), nullptr, nullptr, nullptr);
     }
   }
   g_phase_ms[1] = now_ms() - t0;
   auto stats = at::empty({2}, at::kLong);
   stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
-  return {out, opacity, Tf, last, contrib, ncontrib, stats,
+  return {out, opacity, Tf, last, contrib, ncontrib, calpha, cT, stats,
           bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
 }
 
@@ -711,6 +735,57 @@ std::vector<at::Tensor> contrib_weights_forward(const at::Tensor& ids_t, const a
   return {A, T, Om, Hh, pk_t};
 }
 
+// contrib_weights_forward for listed contributors whose alpha and transmittance the rasterizer
+// already computed (its forward with num_contributors = K returns them, [K, H, W]): only omega =
+// alpha T, h and the records for the backward are made here. Same returns.
+std::vector<at::Tensor> contrib_weights_listed(const at::Tensor& ids_t, const at::Tensor& means,
+                                               const at::Tensor& conics, const at::Tensor& opac,
+                                               const at::Tensor& alt, const at::Tensor& A,
+                                               const at::Tensor& T) {
+  TORCH_CHECK(ids_t.device().is_cpu() && ids_t.is_contiguous() && ids_t.dim() == 3 &&
+                  ids_t.scalar_type() == at::kLong,
+              "contributor_weights(cpu): contributors must be a contiguous int64 [H, W, K] CPU "
+              "tensor");
+  check_cw(means, "means2d", 2);
+  check_cw(conics, "conics", 2);
+  check_cw(opac, "opacities", 1);
+  check_cw(alt, "altitude", 1);
+  check_cw(A, "listed alpha", 3);
+  check_cw(T, "listed T", 3);
+  const int H = static_cast<int>(ids_t.size(0)), W = static_cast<int>(ids_t.size(1));
+  const int K = static_cast<int>(ids_t.size(2));
+  TORCH_CHECK(A.size(0) == K && A.size(1) == H && A.size(2) == W && T.sizes() == A.sizes(),
+              "contributor_weights(cpu): listed alpha and T must be [K, H, W] like the lists");
+  const int64_t HW = static_cast<int64_t>(H) * W, N = means.size(0);
+  auto Om = at::empty({K, H, W}, at::kFloat), Hh = at::empty({K, H, W}, at::kFloat);
+  const float *m = means.data_ptr<float>(), *cn = conics.data_ptr<float>();
+  const float *op = opac.data_ptr<float>(), *al = alt.data_ptr<float>();
+  auto pk_t = at::empty({N, CW_REC}, at::kFloat);
+  float* pk = pk_t.data_ptr<float>();
+#pragma omp parallel for num_threads(threads()) schedule(static)
+  for (int64_t g = 0; g < N; ++g) {
+    const float r[CW_REC] = {m[2 * g], m[2 * g + 1], cn[3 * g], cn[3 * g + 1], cn[3 * g + 2],
+                             op[g], al[g], 0.0f};
+    std::memcpy(pk + g * CW_REC, r, sizeof r);
+  }
+  const float *pa = A.data_ptr<float>(), *pt = T.data_ptr<float>();
+  float *pw = Om.data_ptr<float>(), *ph = Hh.data_ptr<float>();
+  const int64_t* ids = ids_t.data_ptr<int64_t>();
+  int bad = 0;
+#pragma omp parallel for num_threads(threads()) schedule(static) reduction(| : bad)
+  for (int64_t q = 0; q < HW; ++q) {
+    for (int k = 0; k < K; ++k) {
+      const int64_t id = ids[q * K + k], o = k * HW + q;
+      bad |= id >= N ? 1 : 0;
+      const bool valid = id >= 0 && id < N;
+      pw[o] = pa[o] * pt[o];
+      ph[o] = valid ? al[id] : 0.0f;
+    }
+  }
+  TORCH_CHECK(!bad, "contributor_weights: contributors holds ids >= N = ", N);
+  return {A, T, Om, Hh, pk_t};
+}
+
 // Strided view of one upstream gradient [H, W, K] (stride 0 everywhere for an absent one).
 struct GradView {
   const float* p;
@@ -869,6 +944,10 @@ TORCH_LIBRARY(hlc_raster, m) {
       "contrib_weights_forward(Tensor contributors, Tensor means2d, Tensor conics, "
       "Tensor opacities, Tensor altitude) -> Tensor[]",
       &contrib_weights_forward);
+  m.def(
+      "contrib_weights_listed(Tensor contributors, Tensor means2d, Tensor conics, "
+      "Tensor opacities, Tensor altitude, Tensor alpha, Tensor T) -> Tensor[]",
+      &contrib_weights_listed);
   m.def(
       "contrib_weights_backward(Tensor contributors, Tensor records, Tensor alpha, Tensor T, "
       "Tensor grad_alpha, Tensor grad_T, "

@@ -120,6 +120,29 @@ def test_pixels_without_upstream_gradient_are_skipped_exactly():
         assert torch.allclose(a.double(), b, rtol=1e-4, atol=2e-5 * scale), name
 
 
+@pytest.mark.parametrize("K", [4, 40])
+def test_rasterizer_listed_alpha_and_T_are_reused_exactly(K):
+    """The native render keeps each listed contributor's alpha and T; contributor_weights reuses
+    them (listed=...) with the same values and gradients as recomputing them."""
+    params, r = _lists(29, 23, 400, K, 6, opacity=(0.02, 0.4))
+    assert r.listed is not None and r.listed[0].shape == (K, 23, 29)
+    w = _weights(r.contributors.shape, 7)
+    ins = [[p.clone().requires_grad_(True) for p in params] for _ in range(2)]
+    outs = [contributor_weights(r.contributors, *ins[0]),
+            contributor_weights(r.contributors, *ins[1], listed=r.listed)]
+    for a, b, name in zip(*outs, OUTPUTS):
+        torch.testing.assert_close(b, a, rtol=0, atol=3e-7, msg=name)
+    assert float(outs[1][2].sum()) > 1.0  # the lists carry real opacity
+    grads = [torch.autograd.grad(sum((x * g).sum() for x, g in zip(o, w)), i)
+             for o, i in zip(outs, ins)]
+    for a, b in zip(*grads):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6 * float(a.abs().max()))
+    # the PyTorch rasterizer does not provide them
+    ref = rasterize(*params[:3], torch.ones(len(params[0]), 1), params[3], 29, 23,
+                    num_contributors=K, backend="torch")
+    assert ref.listed is None
+
+
 def test_omega_sums_to_the_rendered_opacity():
     W, H = 40, 33
     m, c, o, f, alt = random_scene(W, H, 500, seed=6)

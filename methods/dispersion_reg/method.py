@@ -23,6 +23,6 @@ class DispersionRegMethod(LayerBackbone):
             return {}
         res, proj = main["result"], main["projection"]
         _, _, omega, h = contributor_weights(res.contributors, proj.means2d, proj.conics,
-                                             main["opacities"], proj.altitude)
+                                             main["opacities"], proj.altitude, listed=res.listed)
         loss = dispersion_loss(omega, h, res.num_contributors.to(torch.int64), hc)
         return {"dispersion": eta(step, hc) * loss}

@@ -175,14 +175,14 @@ class _RasterizeCPU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
                 num_contributors):
-        (out, opacity, T_final, last, contrib, ncontrib, stats, recs, order, feats_sorted,
-         offsets, ids) = torch.ops.hlc_raster.forward(means2d, conics, opacities, features,
-                                                      altitude, background, width, height,
-                                                      num_contributors)
+        (out, opacity, T_final, last, contrib, ncontrib, listed_alpha, listed_T, stats, recs,
+         order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
+            means2d, conics, opacities, features, altitude, background, width, height,
+            num_contributors)
         ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background)
         ctx.num_gaussians = means2d.shape[0]
-        ctx.mark_non_differentiable(contrib, ncontrib, stats)
-        return out, opacity, contrib, ncontrib, stats[0]
+        ctx.mark_non_differentiable(contrib, ncontrib, listed_alpha, listed_T, stats)
+        return out, opacity, contrib, ncontrib, stats[0], listed_alpha, listed_T
 
     @staticmethod
     @torch.autograd.function.once_differentiable
@@ -261,9 +261,14 @@ class _ContributorWeightsCPU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, contributors, means2d, conics, opacities, altitude):
-        alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_forward(
-            contributors, means2d, conics, opacities, altitude)
+    def forward(ctx, contributors, means2d, conics, opacities, altitude, listed_alpha=None,
+                listed_T=None):
+        if listed_alpha is None:
+            alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_forward(
+                contributors, means2d, conics, opacities, altitude)
+        else:
+            alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_listed(
+                contributors, means2d, conics, opacities, altitude, listed_alpha, listed_T)
         alpha, T, omega, h = (t.permute(1, 2, 0) for t in (alpha, T, omega, h))
         ctx.save_for_backward(contributors, records, alpha, T)
         ctx.set_materialize_grads(False)
@@ -275,7 +280,7 @@ class _ContributorWeightsCPU(torch.autograd.Function):
         contributors, records, alpha, T = ctx.saved_tensors
         if not any(ctx.needs_input_grad[1:5]) or all(
                 g is None for g in (g_alpha, g_T, g_omega, g_h)):
-            return None, None, None, None, None
+            return (None,) * 7
         shape = contributors.shape
         zero = torch.zeros((), dtype=torch.float32).expand(shape)  # strides 0: an absent gradient
         grads = [zero if g is None else g.to(torch.float32)
@@ -283,19 +288,25 @@ class _ContributorWeightsCPU(torch.autograd.Function):
         g_m, g_c, g_o, g_a = torch.ops.hlc_raster.contrib_weights_backward(
             contributors, records, alpha.permute(2, 0, 1), T.permute(2, 0, 1), *grads)
         return (None, *(g if need else None for g, need in zip((g_m, g_c, g_o, g_a),
-                                                              ctx.needs_input_grad[1:5])))
+                                                              ctx.needs_input_grad[1:5])),
+                None, None)
 
 
 def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tensor,
-                            opacities: Tensor, altitude: Tensor):
+                            opacities: Tensor, altitude: Tensor,
+                            listed: tuple[Tensor, Tensor] | None = None):
     """Native CPU ``raster_torch.contributor_weights`` (float32 inputs, contributors int64 or
     int32 [H, W, K]); same values (up to float32 rounding of exp) and gradients. The outputs are
-    [H, W, K] views of entry-major storage."""
+    [H, W, K] views of entry-major storage. ``listed``: the native render's (alpha, T) of these
+    lists ([K, H, W]), reused instead of recomputed (int64 lists only)."""
     load_cpu()
+    extra = ()
+    if listed is not None and contributors.dtype == torch.int64:
+        extra = tuple(t.detach().contiguous() for t in listed)
     try:
         return _ContributorWeightsCPU.apply(contributors.contiguous(), means2d.contiguous(),
                                             conics.contiguous(), opacities.contiguous(),
-                                            altitude.contiguous())
+                                            altitude.contiguous(), *extra)
     except RuntimeError as exc:
         first = (str(exc).strip().splitlines() or [""])[0]
         if first.startswith("contributor_weights"):
@@ -305,13 +316,14 @@ def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tenso
 
 def _rasterize_native(fn, means2d, conics, opacities, features, altitude, width, height,
                       background, num_contributors):
-    out, opacity, contrib, ncontrib, pairs = _clean_errors(
+    out, opacity, contrib, ncontrib, pairs, *listed = _clean_errors(
         fn.apply, means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
         features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
         int(height), int(num_contributors))
     if num_contributors <= 0:
         contrib = ncontrib = None
-    return out, opacity, contrib, ncontrib, pairs
+        listed = None
+    return out, opacity, contrib, ncontrib, pairs, (tuple(listed) if listed else None)
 
 
 def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,

@@ -55,6 +55,9 @@ class RasterResult:
     contributors: Tensor | None = None  # [H, W, K] int64 ids in compositing order, -1 padded
     num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
+    # (alpha, T) [K, H, W] of the listed contributors as composited (native CPU backend only;
+    # detached): contributor_weights(..., listed=...) reuses them instead of recomputing.
+    listed: tuple[Tensor, Tensor] | None = None
 
 
 def _check_size(width, height, fn: str) -> tuple[int, int]:
@@ -247,7 +250,8 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
 
 
 def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
-                        opacities: Tensor, altitude: Tensor, backend: str = "auto"):
+                        opacities: Tensor, altitude: Tensor, backend: str = "auto",
+                        listed: tuple[Tensor, Tensor] | None = None):
     """Per-contributor alpha_i(u), T_i(u), omega_i(u) = alpha_i T_i and altitude h_i, [H, W, K]
     (HLC-GS section 3.2; the rule and semantics of ``raster_torch.contributor_weights``: ids in
     compositing order, -1 padding gives zeros, gradients to means2d, conics, opacities and
@@ -256,7 +260,9 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
     ``contributors`` [H, W, K] int64 (or int32) as returned by ``rasterize(...,
     num_contributors=K)``. ``backend``: "auto" takes the native CPU op for float32 CPU inputs when
     the extension builds (its outputs are [H, W, K] views of entry-major storage), else the
-    PyTorch reference (float64, other devices); "torch" or "cpu" force one.
+    PyTorch reference (float64, other devices); "torch" or "cpu" force one. ``listed``: the
+    render's ``RasterResult.listed`` (same lists, same inputs), which the native op reuses
+    instead of recomputing alpha and T; the values and gradients are the same.
     """
     fn = "contributor_weights"
     if not isinstance(contributors, Tensor) or contributors.dim() != 3 or \
@@ -278,7 +284,7 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
         raise ValueError(f"{fn}: backend 'cpu' needs float32 CPU tensors, got "
                          f"{means2d.dtype} on {means2d.device}")
     if backend == "cpu" or (backend == "auto" and native_ok and raster_native.cpu_available()):
-        return raster_native.contributor_weights_cpu(contributors, *tensors)
+        return raster_native.contributor_weights_cpu(contributors, *tensors, listed=listed)
     if backend == "auto" and native_ok:
         _warn_once("cpu", f"{fn}: native CPU backend unavailable "
                           f"({raster_native.build_error('cpu')}); using PyTorch")

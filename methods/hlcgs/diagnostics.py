@@ -31,7 +31,8 @@ def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: flo
         raise ValueError("contributor_statistics: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
     alpha, _, omega, h = contributor_weights(result.contributors, projection.means2d,
-                                             projection.conics, opacities, projection.altitude)
+                                             projection.conics, opacities, projection.altitude,
+                                             listed=result.listed)
     return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg,
                             per_entry=False)
 
