@@ -310,21 +310,30 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         // have take = 0): the former per-lane branchy loop cost more than the whole forward.
         // Each listed contributor's alpha and transmittance are kept as well, so that
         // contributor_weights need not recompute them (HLC-GS's statistics).
+        // Once a row's lists are full (most of a pixel's pairs come after its first K), only
+        // the counts move: the masked scatters are skipped.
         const int32_t id = order[r];
         int32_t* cr = cnt + ly * TILE;
         int32_t* cb = cbuf + ly * TILE * K;
-        float* ab = abuf + ly * TILE * K;
-        float* tb = tbuf + ly * TILE * K;
+        // alpha and T tile buffers are entry-major [K, TP]: the epilogue copies tile rows
+        float* ab = abuf + ly * TILE;
+        float* tb = tbuf + ly * TILE;
+        int listing = 0;
+#pragma omp simd reduction(| : listing)
+        for (int lx = 0; lx < TILE; ++lx) listing |= tk[lx] & (cr[lx] < K ? 1 : 0);
+        if (listing) {
 #pragma omp simd
-        for (int lx = 0; lx < TILE; ++lx) {
-          const int32_t c = cr[lx];
-          if (tk[lx] & (c < K ? 1 : 0)) {
-            cb[lx * K + c] = id;
-            ab[lx * K + c] = av[lx];
-            tb[lx * K + c] = t0v[lx];
+          for (int lx = 0; lx < TILE; ++lx) {
+            const int32_t c = cr[lx];
+            if (tk[lx] & (c < K ? 1 : 0)) {
+              cb[lx * K + c] = id;
+              ab[c * TP + lx] = av[lx];
+              tb[c * TP + lx] = t0v[lx];
+            }
           }
-          cr[lx] = c + tk[lx];
         }
+#pragma omp simd
+        for (int lx = 0; lx < TILE; ++lx) cr[lx] += tk[lx];
       }
     }
     int ndone = 0;
@@ -348,14 +357,23 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         const int32_t* src = cbuf + p * K;
 #pragma omp simd
         for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(src[j]) : int64_t{-1};
-        const int64_t HW = static_cast<int64_t>(W) * H;
-        const float *as = abuf + p * K, *ts = tbuf + p * K;
-        for (int j = 0; j < K; ++j) {  // entry-major [K, H, W], zeros at padding
-          calpha[j * HW + q] = j < n ? as[j] : 0.0f;
-          cT[j * HW + q] = j < n ? ts[j] : 0.0f;
-        }
       }
     }
+  if (CONTRIB) {  // listed alpha and T, entry-major [K, H, W] (a tile row per entry), 0 at padding
+    const int64_t HW = static_cast<int64_t>(W) * H;
+    for (int ly = 0; ly < ny; ++ly)
+      for (int j = 0; j < K; ++j) {
+        const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
+        const int32_t* cr = cnt + ly * TILE;
+        const float *as = abuf + j * TP + ly * TILE, *ts = tbuf + j * TP + ly * TILE;
+#pragma omp simd
+        for (int lx = 0; lx < nx; ++lx) {
+          const bool listed = j < cr[lx];
+          calpha[o + lx] = listed ? as[lx] : 0.0f;
+          cT[o + lx] = listed ? ts[lx] : 0.0f;
+        }
+      }
+  }
   return taken;
 }
 
@@ -772,14 +790,20 @@ std::vector<at::Tensor> contrib_weights_listed(const at::Tensor& ids_t, const at
   float *pw = Om.data_ptr<float>(), *ph = Hh.data_ptr<float>();
   const int64_t* ids = ids_t.data_ptr<int64_t>();
   int bad = 0;
+  const int64_t nb = (HW + CW_LANES - 1) / CW_LANES;
 #pragma omp parallel for num_threads(threads()) schedule(static) reduction(| : bad)
-  for (int64_t q = 0; q < HW; ++q) {
+  for (int64_t b = 0; b < nb; ++b) {  // CW_LANES pixels per block, a contiguous row per entry
+    const int64_t q0 = b * CW_LANES;
+    const int n = static_cast<int>(std::min<int64_t>(CW_LANES, HW - q0));
     for (int k = 0; k < K; ++k) {
-      const int64_t id = ids[q * K + k], o = k * HW + q;
-      bad |= id >= N ? 1 : 0;
-      const bool valid = id >= 0 && id < N;
-      pw[o] = pa[o] * pt[o];
-      ph[o] = valid ? al[id] : 0.0f;
+      const int64_t o0 = k * HW + q0;
+      for (int l = 0; l < n; ++l) {
+        const int64_t id = ids[(q0 + l) * K + k];
+        bad |= id >= N ? 1 : 0;
+        const bool valid = id >= 0 && id < N;
+        pw[o0 + l] = pa[o0 + l] * pt[o0 + l];
+        ph[o0 + l] = valid ? al[id] : 0.0f;
+      }
     }
   }
   TORCH_CHECK(!bad, "contributor_weights: contributors holds ids >= N = ", N);

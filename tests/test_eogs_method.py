@@ -241,3 +241,12 @@ def test_a_short_run_lowers_the_dsm_error(scene):
     mae, corr = scores()
     assert corr0 < 0.1 and corr > 0.35, (corr0, corr)
     assert mae < 0.85 * mae0, (mae0, mae)
+
+
+def test_cpu_training_keeps_freed_heap_memory():
+    """EOGS's CPU setup raises glibc's mmap and trim thresholds (methods/eogs/allocator.py);
+    this machine is glibc Linux, so the setting must take effect, once per process."""
+    from methods.eogs import allocator
+
+    assert allocator.retain_freed_memory() is True
+    assert allocator._state is True and allocator.retain_freed_memory() is True

@@ -32,6 +32,7 @@ import torch
 
 from methods.base import DSMResult, Method, register
 from methods.eogs import losses as L
+from methods.eogs.allocator import retain_freed_memory
 from methods.eogs.altitude import altitude_variance, composite_altitude, sigma_h
 from methods.eogs.cameras import (Camera, pixel_uv, resample_from_view, sample_shear, scene_box,
                                   shear_map, sun_view_map)
@@ -78,6 +79,8 @@ class EOGSMethod(Method):
         self.scene = scene
         self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu")
                                    if config.device == "auto" else config.device)
+        if self.device.type == "cpu":
+            retain_freed_memory()  # a third of a CPU step was page faults (allocator.py)
         vc = config.views
         self.min_alt = float(scene.min_alt)
         self.pivot = 0.5 * (scene.min_alt + scene.max_alt) if vc.shear_about_mid_altitude else 0.0
