@@ -243,8 +243,9 @@ template <bool CONTRIB>
 int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
-                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, float* calpha,
-                     float* cT, float* acc, int32_t* cbuf, float* abuf, float* tbuf) {
+                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, const float* alt,
+                     float* calpha, float* cT, float* comega, float* ch, float* acc,
+                     int32_t* cbuf, float* abuf, float* tbuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   alignas(64) float T[TP];
@@ -359,18 +360,21 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(src[j]) : int64_t{-1};
       }
     }
-  if (CONTRIB) {  // listed alpha and T, entry-major [K, H, W] (a tile row per entry), 0 at padding
+  if (CONTRIB) {  // listed alpha, T, omega = alpha T and altitude h, entry-major [K, H, W] (a
+                  // tile row per entry), 0 at padding
     const int64_t HW = static_cast<int64_t>(W) * H;
     for (int ly = 0; ly < ny; ++ly)
       for (int j = 0; j < K; ++j) {
         const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
         const int32_t* cr = cnt + ly * TILE;
+        const int32_t* cb = cbuf + ly * TILE * K + j;
         const float *as = abuf + j * TP + ly * TILE, *ts = tbuf + j * TP + ly * TILE;
-#pragma omp simd
         for (int lx = 0; lx < nx; ++lx) {
           const bool listed = j < cr[lx];
           calpha[o + lx] = listed ? as[lx] : 0.0f;
           cT[o + lx] = listed ? ts[lx] : 0.0f;
+          comega[o + lx] = listed ? as[lx] * ts[lx] : 0.0f;
+          ch[o + lx] = listed ? alt[cb[lx * K]] : 0.0f;
         }
       }
   }
@@ -386,7 +390,8 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
 
 // Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
 // [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0), the listed
-// contributors' alpha and transmittance [K,H,W] (entry-major, 0 at padding; empty when K = 0),
+// contributors' alpha, transmittance, omega and altitude [K,H,W] (entry-major, 0 at padding;
+// empty when K = 0),
 // stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
 // back: recs, order, sorted features, offsets, ids].
 std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
@@ -418,6 +423,8 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   auto calpha = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto cT = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
+  auto comega = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
+  auto ch = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   const Rec* recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
   const float* fs = bn.feats.data_ptr<float>();
   const int32_t* order = bn.order.data_ptr<int32_t>();
@@ -432,6 +439,9 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   int32_t* pnc = K > 0 ? ncontrib.data_ptr<int32_t>() : nullptr;
   float* pca = K > 0 ? calpha.data_ptr<float>() : nullptr;
   float* pcT = K > 0 ? cT.data_ptr<float>() : nullptr;
+  float* pcw = K > 0 ? comega.data_ptr<float>() : nullptr;
+  float* pch = K > 0 ? ch.data_ptr<float>() : nullptr;
+  const float* palt = alt.data_ptr<float>();
   int64_t taken = 0;
 #pragma omp parallel num_threads(nth) reduction(+ : taken)
   {
@@ -442,18 +452,20 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
-                                          pop, pT, plast, pc, pnc, pca, pcT, acc.data(),
+                                          pop, pT, plast, pc, pnc, palt, pca, pcT, pcw, pch,
+                                          acc.data(),
                                           cbuf.data(), abuf.data(), tbuf.data())
                      : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
-                                           pout, pop, pT, plast, pc, pnc, nullptr, nullptr,
-                                           acc.data(), nullptr, nullptr, nullptr);
+                                           pout, pop, pT, plast, pc, pnc, palt, nullptr, nullptr,
+                                           nullptr, nullptr, acc.data(), nullptr, nullptr,
+                                           nullptr);
     }
   }
   g_phase_ms[1] = now_ms() - t0;
   auto stats = at::empty({2}, at::kLong);
   stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
-  return {out, opacity, Tf, last, contrib, ncontrib, calpha, cT, stats,
+  return {out, opacity, Tf, last, contrib, ncontrib, calpha, cT, comega, ch, stats,
           bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
 }
 
@@ -753,29 +765,27 @@ std::vector<at::Tensor> contrib_weights_forward(const at::Tensor& ids_t, const a
   return {A, T, Om, Hh, pk_t};
 }
 
-// contrib_weights_forward for listed contributors whose alpha and transmittance the rasterizer
-// already computed (its forward with num_contributors = K returns them, [K, H, W]): only omega =
-// alpha T, h and the records for the backward are made here. Same returns.
+// contrib_weights_forward for lists whose alpha, T, omega and h the rasterizer already made (its
+// forward with num_contributors = K returns them, [K, H, W]): only the records the backward needs
+// are built here. Same returns.
 std::vector<at::Tensor> contrib_weights_listed(const at::Tensor& ids_t, const at::Tensor& means,
                                                const at::Tensor& conics, const at::Tensor& opac,
                                                const at::Tensor& alt, const at::Tensor& A,
-                                               const at::Tensor& T) {
-  TORCH_CHECK(ids_t.device().is_cpu() && ids_t.is_contiguous() && ids_t.dim() == 3 &&
-                  ids_t.scalar_type() == at::kLong,
-              "contributor_weights(cpu): contributors must be a contiguous int64 [H, W, K] CPU "
-              "tensor");
+                                               const at::Tensor& T, const at::Tensor& Om,
+                                               const at::Tensor& Hh) {
+  TORCH_CHECK(ids_t.device().is_cpu() && ids_t.is_contiguous() && ids_t.dim() == 3,
+              "contributor_weights(cpu): contributors must be a contiguous [H, W, K] CPU tensor");
   check_cw(means, "means2d", 2);
   check_cw(conics, "conics", 2);
   check_cw(opac, "opacities", 1);
   check_cw(alt, "altitude", 1);
-  check_cw(A, "listed alpha", 3);
-  check_cw(T, "listed T", 3);
-  const int H = static_cast<int>(ids_t.size(0)), W = static_cast<int>(ids_t.size(1));
-  const int K = static_cast<int>(ids_t.size(2));
-  TORCH_CHECK(A.size(0) == K && A.size(1) == H && A.size(2) == W && T.sizes() == A.sizes(),
-              "contributor_weights(cpu): listed alpha and T must be [K, H, W] like the lists");
-  const int64_t HW = static_cast<int64_t>(H) * W, N = means.size(0);
-  auto Om = at::empty({K, H, W}, at::kFloat), Hh = at::empty({K, H, W}, at::kFloat);
+  const int64_t K = ids_t.size(2), H = ids_t.size(0), W = ids_t.size(1);
+  for (const at::Tensor* x : {&A, &T, &Om, &Hh}) {
+    check_cw(*x, "listed weights", 3);
+    TORCH_CHECK(x->size(0) == K && x->size(1) == H && x->size(2) == W,
+                "contributor_weights(cpu): listed weights must be [K, H, W] like the lists");
+  }
+  const int64_t N = means.size(0);
   const float *m = means.data_ptr<float>(), *cn = conics.data_ptr<float>();
   const float *op = opac.data_ptr<float>(), *al = alt.data_ptr<float>();
   auto pk_t = at::empty({N, CW_REC}, at::kFloat);
@@ -786,27 +796,6 @@ std::vector<at::Tensor> contrib_weights_listed(const at::Tensor& ids_t, const at
                              op[g], al[g], 0.0f};
     std::memcpy(pk + g * CW_REC, r, sizeof r);
   }
-  const float *pa = A.data_ptr<float>(), *pt = T.data_ptr<float>();
-  float *pw = Om.data_ptr<float>(), *ph = Hh.data_ptr<float>();
-  const int64_t* ids = ids_t.data_ptr<int64_t>();
-  int bad = 0;
-  const int64_t nb = (HW + CW_LANES - 1) / CW_LANES;
-#pragma omp parallel for num_threads(threads()) schedule(static) reduction(| : bad)
-  for (int64_t b = 0; b < nb; ++b) {  // CW_LANES pixels per block, a contiguous row per entry
-    const int64_t q0 = b * CW_LANES;
-    const int n = static_cast<int>(std::min<int64_t>(CW_LANES, HW - q0));
-    for (int k = 0; k < K; ++k) {
-      const int64_t o0 = k * HW + q0;
-      for (int l = 0; l < n; ++l) {
-        const int64_t id = ids[(q0 + l) * K + k];
-        bad |= id >= N ? 1 : 0;
-        const bool valid = id >= 0 && id < N;
-        pw[o0 + l] = pa[o0 + l] * pt[o0 + l];
-        ph[o0 + l] = valid ? al[id] : 0.0f;
-      }
-    }
-  }
-  TORCH_CHECK(!bad, "contributor_weights: contributors holds ids >= N = ", N);
   return {A, T, Om, Hh, pk_t};
 }
 
@@ -970,7 +959,8 @@ TORCH_LIBRARY(hlc_raster, m) {
       &contrib_weights_forward);
   m.def(
       "contrib_weights_listed(Tensor contributors, Tensor means2d, Tensor conics, "
-      "Tensor opacities, Tensor altitude, Tensor alpha, Tensor T) -> Tensor[]",
+      "Tensor opacities, Tensor altitude, Tensor alpha, Tensor T, Tensor omega, Tensor h) "
+      "-> Tensor[]",
       &contrib_weights_listed);
   m.def(
       "contrib_weights_backward(Tensor contributors, Tensor records, Tensor alpha, Tensor T, "

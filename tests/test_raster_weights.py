@@ -122,10 +122,11 @@ def test_pixels_without_upstream_gradient_are_skipped_exactly():
 
 @pytest.mark.parametrize("K", [4, 40])
 def test_rasterizer_listed_alpha_and_T_are_reused_exactly(K):
-    """The native render keeps each listed contributor's alpha and T; contributor_weights reuses
-    them (listed=...) with the same values and gradients as recomputing them."""
+    """The native render keeps each listed contributor's alpha, T, omega and h;
+    contributor_weights reuses them (listed=...) with the same values and gradients as
+    recomputing them."""
     params, r = _lists(29, 23, 400, K, 6, opacity=(0.02, 0.4))
-    assert r.listed is not None and r.listed[0].shape == (K, 23, 29)
+    assert r.listed is not None and [t.shape for t in r.listed] == [(K, 23, 29)] * 4
     w = _weights(r.contributors.shape, 7)
     ins = [[p.clone().requires_grad_(True) for p in params] for _ in range(2)]
     outs = [contributor_weights(r.contributors, *ins[0]),

@@ -175,14 +175,14 @@ class _RasterizeCPU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
                 num_contributors):
-        (out, opacity, T_final, last, contrib, ncontrib, listed_alpha, listed_T, stats, recs,
-         order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
+        (out, opacity, T_final, last, contrib, ncontrib, *listed, stats, recs, order,
+         feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
             means2d, conics, opacities, features, altitude, background, width, height,
             num_contributors)
         ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background)
         ctx.num_gaussians = means2d.shape[0]
-        ctx.mark_non_differentiable(contrib, ncontrib, listed_alpha, listed_T, stats)
-        return out, opacity, contrib, ncontrib, stats[0], listed_alpha, listed_T
+        ctx.mark_non_differentiable(contrib, ncontrib, *listed, stats)
+        return out, opacity, contrib, ncontrib, stats[0], *listed
 
     @staticmethod
     @torch.autograd.function.once_differentiable
@@ -261,16 +261,16 @@ class _ContributorWeightsCPU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, contributors, means2d, conics, opacities, altitude, listed_alpha=None,
-                listed_T=None):
-        if listed_alpha is None:
+    def forward(ctx, contributors, means2d, conics, opacities, altitude, *listed):
+        if not listed:
             alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_forward(
                 contributors, means2d, conics, opacities, altitude)
-        else:
+        else:  # the render's own (alpha, T, omega, h): only the records are built
             alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_listed(
-                contributors, means2d, conics, opacities, altitude, listed_alpha, listed_T)
+                contributors, means2d, conics, opacities, altitude, *listed)
         alpha, T, omega, h = (t.permute(1, 2, 0) for t in (alpha, T, omega, h))
         ctx.save_for_backward(contributors, records, alpha, T)
+        ctx.n_listed = len(listed)
         ctx.set_materialize_grads(False)
         return alpha, T, omega, h
 
@@ -280,7 +280,7 @@ class _ContributorWeightsCPU(torch.autograd.Function):
         contributors, records, alpha, T = ctx.saved_tensors
         if not any(ctx.needs_input_grad[1:5]) or all(
                 g is None for g in (g_alpha, g_T, g_omega, g_h)):
-            return (None,) * 7
+            return (None,) * (5 + ctx.n_listed)
         shape = contributors.shape
         zero = torch.zeros((), dtype=torch.float32).expand(shape)  # strides 0: an absent gradient
         grads = [zero if g is None else g.to(torch.float32)
@@ -289,20 +289,18 @@ class _ContributorWeightsCPU(torch.autograd.Function):
             contributors, records, alpha.permute(2, 0, 1), T.permute(2, 0, 1), *grads)
         return (None, *(g if need else None for g, need in zip((g_m, g_c, g_o, g_a),
                                                               ctx.needs_input_grad[1:5])),
-                None, None)
+                *(None,) * ctx.n_listed)
 
 
 def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tensor,
                             opacities: Tensor, altitude: Tensor,
-                            listed: tuple[Tensor, Tensor] | None = None):
+                            listed: tuple[Tensor, ...] | None = None):
     """Native CPU ``raster_torch.contributor_weights`` (float32 inputs, contributors int64 or
     int32 [H, W, K]); same values (up to float32 rounding of exp) and gradients. The outputs are
-    [H, W, K] views of entry-major storage. ``listed``: the native render's (alpha, T) of these
-    lists ([K, H, W]), reused instead of recomputed (int64 lists only)."""
+    [H, W, K] views of entry-major storage. ``listed``: the native render's (alpha, T, omega, h)
+    of these lists ([K, H, W]), reused instead of recomputed."""
     load_cpu()
-    extra = ()
-    if listed is not None and contributors.dtype == torch.int64:
-        extra = tuple(t.detach().contiguous() for t in listed)
+    extra = () if listed is None else tuple(t.detach().contiguous() for t in listed)
     try:
         return _ContributorWeightsCPU.apply(contributors.contiguous(), means2d.contiguous(),
                                             conics.contiguous(), opacities.contiguous(),

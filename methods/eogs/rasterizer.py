@@ -55,9 +55,9 @@ class RasterResult:
     contributors: Tensor | None = None  # [H, W, K] int64 ids in compositing order, -1 padded
     num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
-    # (alpha, T) [K, H, W] of the listed contributors as composited (native CPU backend only;
-    # detached): contributor_weights(..., listed=...) reuses them instead of recomputing.
-    listed: tuple[Tensor, Tensor] | None = None
+    # (alpha, T, omega, h) [K, H, W] of the listed contributors as composited (native CPU
+    # backend only; detached): contributor_weights(..., listed=...) reuses them.
+    listed: tuple[Tensor, Tensor, Tensor, Tensor] | None = None
 
 
 def _check_size(width, height, fn: str) -> tuple[int, int]:
@@ -251,7 +251,7 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
 
 def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
                         opacities: Tensor, altitude: Tensor, backend: str = "auto",
-                        listed: tuple[Tensor, Tensor] | None = None):
+                        listed: tuple[Tensor, ...] | None = None):
     """Per-contributor alpha_i(u), T_i(u), omega_i(u) = alpha_i T_i and altitude h_i, [H, W, K]
     (HLC-GS section 3.2; the rule and semantics of ``raster_torch.contributor_weights``: ids in
     compositing order, -1 padding gives zeros, gradients to means2d, conics, opacities and
