@@ -133,7 +133,7 @@ def test_rasterizer_listed_alpha_and_T_are_reused_exactly(K):
             contributor_weights(r.contributors, *ins[1], listed=r.listed)]
     for a, b, name in zip(*outs, OUTPUTS):
         torch.testing.assert_close(b, a, rtol=0, atol=3e-7, msg=name)
-    assert float(outs[1][2].sum()) > 1.0  # the lists carry real opacity
+    assert float(outs[1][2].detach().sum()) > 1.0  # the lists carry real opacity
     grads = [torch.autograd.grad(sum((x * g).sum() for x, g in zip(o, w)), i)
              for o, i in zip(outs, ins)]
     for a, b in zip(*grads):
