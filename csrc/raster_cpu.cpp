@@ -42,6 +42,8 @@ static_assert(sizeof(Rec) == 10 * sizeof(int32_t), "Rec must pack into 10 int32"
 
 int threads() { return std::max(1, at::get_num_threads()); }
 
+alignas(64) const float kZeroRow[16] = {};
+
 // Wall-clock milliseconds of the last call's phases: binning, forward tiles, backward (for
 // benchmarks; not synchronised across concurrent calls).
 double g_phase_ms[3] = {0.0, 0.0, 0.0};
@@ -243,7 +245,8 @@ template <bool CONTRIB>
 int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
-                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, const float* alt,
+                     int32_t* last_out, int64_t* contrib, int32_t* ncontrib, int32_t* ntaken,
+                     const float* alt,
                      float* calpha, float* cT, float* comega, float* ch, float* acc,
                      int32_t* cbuf, float* abuf, float* tbuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
@@ -354,6 +357,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       if (CONTRIB) {
         const int n = std::min(cnt[p], K);
         ncontrib[q] = n;
+        ntaken[q] = cnt[p];
         int64_t* dst = contrib + q * K;
         const int32_t* src = cbuf + p * K;
 #pragma omp simd
@@ -391,7 +395,7 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
 // Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
 // [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0), the listed
 // contributors' alpha, transmittance, omega and altitude [K,H,W] (entry-major, 0 at padding;
-// empty when K = 0),
+// empty when K = 0), the pairs taken per pixel [H,W] int32 (for the backward; empty when K = 0),
 // stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
 // back: recs, order, sorted features, offsets, ids].
 std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
@@ -425,6 +429,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto cT = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto comega = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto ch = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
+  auto ntaken = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   const Rec* recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
   const float* fs = bn.feats.data_ptr<float>();
   const int32_t* order = bn.order.data_ptr<int32_t>();
@@ -441,6 +446,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   float* pcT = K > 0 ? cT.data_ptr<float>() : nullptr;
   float* pcw = K > 0 ? comega.data_ptr<float>() : nullptr;
   float* pch = K > 0 ? ch.data_ptr<float>() : nullptr;
+  int32_t* pnt = K > 0 ? ntaken.data_ptr<int32_t>() : nullptr;
   const float* palt = alt.data_ptr<float>();
   int64_t taken = 0;
 #pragma omp parallel num_threads(nth) reduction(+ : taken)
@@ -452,35 +458,45 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
-                                          pop, pT, plast, pc, pnc, palt, pca, pcT, pcw, pch,
-                                          acc.data(),
+                                          pop, pT, plast, pc, pnc, pnt, palt, pca, pcT, pcw,
+                                          pch, acc.data(),
                                           cbuf.data(), abuf.data(), tbuf.data())
                      : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
-                                           pout, pop, pT, plast, pc, pnc, palt, nullptr, nullptr,
-                                           nullptr, nullptr, acc.data(), nullptr, nullptr,
-                                           nullptr);
+                                           pout, pop, pT, plast, pc, pnc, nullptr, palt, nullptr,
+                                           nullptr, nullptr, nullptr, acc.data(), nullptr,
+                                           nullptr, nullptr);
     }
   }
   g_phase_ms[1] = now_ms() - t0;
   auto stats = at::empty({2}, at::kLong);
   stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
-  return {out, opacity, Tf, last, contrib, ncontrib, calpha, cT, comega, ch, stats,
+  return {out, opacity, Tf, last, contrib, ncontrib, calpha, cT, comega, ch, ntaken, stats,
           bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
 }
 
 // Backward of one tile, back to front (3DGS): transmittance recovered by division, S the
 // weighted feature/opacity gradient of everything behind (initialised with the background's).
-// Accumulates per-rank gradient records [mx, my, a, b, c, o, f_0..f_{C-1}] into G.
+// Accumulates per-rank gradient records [mx, my, a, b, c, o, f_0..f_{C-1}] into G (with the
+// altitude gradient h before the features when LISTED).
+//
+// Listed contributors (the first K pairs taken at a pixel, in front-to-back order) may carry
+// gradients of their omega = alpha T and altitude h (gw, gh [K, H, W]; K = 0 when none): a pair's
+// omega gradient adds to its weight gradient fd like a feature, its h gradient goes to the
+// Gaussian's altitude (record slot 6). A pair's list slot is counted from the back: the pixel's
+// number of taken pairs (ntaken) minus the taken pairs behind it, minus one.
+template <bool LISTED>
 void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const float* fs,
                    const int32_t* off, const int32_t* ids, const float* Tf, const int32_t* last_in,
-                   const float* gout, const float* gop, const float* bg, float* G, float* gF,
+                   const float* gout, const float* gop, const float* bg, int K,
+                   const int32_t* ntaken, const float* gw, const float* gh, float* G, float* gF,
                    float* accf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
-  const int KG = 6 + C;
+  const int F0 = LISTED ? 7 : 6, KG = F0 + C;  // record: [mx, my, a, b, c, o, (h,) f...]
+  const int64_t HW = static_cast<int64_t>(W) * H;
   alignas(64) float T[TP], S[TP], gO[TP];
-  alignas(64) int32_t last[TP];
+  alignas(64) int32_t last[TP], slot[TP];
   alignas(64) float xc[TILE];
   for (int lx = 0; lx < TILE; ++lx) xc[lx] = static_cast<float>(X0 + lx) + 0.5f;
   int kmax = 0;
@@ -488,6 +504,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
     T[p] = 1.0f;
     S[p] = gO[p] = 0.0f;
     last[p] = 0;
+    slot[p] = -1;  // the list slot of the next taken pair met (back to front)
   }
   std::fill(gF, gF + C * TP, 0.0f);
   for (int ly = 0; ly < ny; ++ly)
@@ -503,6 +520,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       S[p] = Tf[q] * bgdot;
       gO[p] = gop[q];
       last[p] = last_in[q];
+      if (K > 0) slot[p] = ntaken[q] - 1;
       kmax = std::max(kmax, last[p]);
     }
   const int k0 = off[t];
@@ -520,7 +538,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
     const float* f = fs + static_cast<int64_t>(r) * C;
     // per-lane moments of dL/dpower (gm::power_vjp_moments) and dL/dopacity
     alignas(64) float mx_[TILE] = {}, my_[TILE] = {}, mxx[TILE] = {}, mxy[TILE] = {},
-                      myy[TILE] = {}, so[TILE] = {};
+                      myy[TILE] = {}, so[TILE] = {}, sh[TILE] = {};
     std::fill(accf, accf + C * TILE, 0.0f);
     int any = 0;
     for (int ly = s.ya; ly <= s.yb; ++ly) {
@@ -528,6 +546,29 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       float* Tr = T + ly * TILE;
       float* Sr = S + ly * TILE;
       const int32_t* ls = last + ly * TILE;
+      int32_t* sl = slot + ly * TILE;
+      // This row's listed-pair gradients, by lane (lanes whose next taken pair is not listed get
+      // 0). Fetched only while some lane's next pair is listed: going back to front, most pairs
+      // of a pixel come before its list is reached.
+      alignas(64) float gwl[TILE], ghl[TILE];
+      const float* gwp = kZeroRow;
+      const float* ghp = kZeroRow;
+      if constexpr (LISTED) {
+        int any_listed = 0;
+#pragma omp simd reduction(| : any_listed)
+        for (int lx = 0; lx < TILE; ++lx) any_listed |= (sl[lx] >= 0 ? 1 : 0) & (sl[lx] < K ? 1 : 0);
+        if (any_listed) {
+          const int64_t qrow = static_cast<int64_t>(Y0 + ly) * W + X0;
+          for (int lx = 0; lx < TILE; ++lx) {
+            const int c = sl[lx];
+            const bool ok = c >= 0 && c < K;
+            gwl[lx] = ok ? gw[c * HW + qrow + lx] : 0.0f;
+            ghl[lx] = ok ? gh[c * HW + qrow + lx] : 0.0f;
+          }
+          gwp = gwl;
+          ghp = ghl;
+        }
+      }
       alignas(64) float fd[TILE], wv[TILE];
       for (int lx = 0; lx < TILE; ++lx) fd[lx] = gO[ly * TILE + lx];
       for (int ch = 0; ch < C; ++ch) {
@@ -547,13 +588,18 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
                        (gm::contributes(pw, alpha) ? 1 : 0);
         const float inv = 1.0f / (1.0f - alpha);
         const float Ti = Tr[lx] * inv;  // transmittance in front of this Gaussian
-        const float dLda = gm::dl_dalpha(Ti, fd[lx], Sr[lx], inv);
+        const float fdp = fd[lx] + (in ? gwp[lx] : 0.0f);  // + this pair's omega gradient
+        const float dLda = gm::dl_dalpha(Ti, fdp, Sr[lx], inv);
         float dLdo;
         float dLdp = gm::alpha_vjp(R.o, G, dLda, &dLdo);
         dLdp = in ? dLdp : 0.0f;  // masked once: every sum below is then unconditional
         const float w = alpha * Ti;
         Tr[lx] = in ? Ti : Tr[lx];
-        Sr[lx] = in ? Sr[lx] + w * fd[lx] : Sr[lx];
+        Sr[lx] = in ? Sr[lx] + w * fdp : Sr[lx];
+        if constexpr (LISTED) {
+          sl[lx] -= in;
+          sh[lx] += in ? ghp[lx] : 0.0f;
+        }
         wv[lx] = in ? w : 0.0f;
         const float t1 = dLdp * dx, t2 = dLdp * dy;
         mx_[lx] += t1;
@@ -589,24 +635,47 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
                           &g5[3], &g5[4]);
     for (int j = 0; j < 5; ++j) Gr[j] += g5[j];
     Gr[5] += v[5];
+    if constexpr (LISTED) {
+      float hsum = 0.0f;
+      for (int lx = 0; lx < TILE; ++lx) hsum += sh[lx];
+      Gr[6] += hsum;
+    }
     for (int ch = 0; ch < C; ++ch) {
       float sum = 0.0f;
       for (int lx = 0; lx < TILE; ++lx) sum += accf[ch * TILE + lx];
-      Gr[6 + ch] += sum;
+      Gr[F0 + ch] += sum;
     }
   }
 }
 
-// Returns [grad_means2d [N,2], grad_conics [N,3], grad_opacities [N], grad_features [N,C]].
+// Returns [grad_means2d [N,2], grad_conics [N,3], grad_opacities [N], grad_features [N,C],
+// grad_altitude [N]]; grad_omega / grad_h [K,H,W] of the listed contributors may be empty (none).
 std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& order_t,
                                  const at::Tensor& feats_t, const at::Tensor& offsets_t,
                                  const at::Tensor& ids_t, const at::Tensor& Tf_t,
                                  const at::Tensor& last_t, const at::Tensor& gout_t,
-                                 const at::Tensor& gop_t, const at::Tensor& bg_t, int64_t n) {
+                                 const at::Tensor& gop_t, const at::Tensor& bg_t,
+                                 const at::Tensor& ntaken_t, const at::Tensor& gw_t,
+                                 const at::Tensor& gh_t, int64_t n) {
   check_input(gout_t, "grad_features", 3);
   check_input(gop_t, "grad_opacity", 2);
   const int H = static_cast<int>(Tf_t.size(0)), W = static_cast<int>(Tf_t.size(1));
-  const int C = static_cast<int>(feats_t.size(1)), KG = 6 + C;
+  const int C = static_cast<int>(feats_t.size(1));
+  const bool listed = gw_t.numel() > 0;
+  const int F0 = listed ? 7 : 6, KG = F0 + C;  // per-rank record, as in backward_tile
+  if (listed) {
+    check_input(gw_t, "grad_omega", 3);
+    check_input(gh_t, "grad_h", 3);
+    TORCH_CHECK(gw_t.size(1) == H && gw_t.size(2) == W && gh_t.sizes() == gw_t.sizes() &&
+                    ntaken_t.numel() == static_cast<int64_t>(H) * W,
+                "rasterize(cpu): listed gradients must be [K, H, W] of a render with K > 0");
+  }
+  const int K = listed ? static_cast<int>(gw_t.size(0)) : 0;
+  static const float kZero = 0.0f;
+  static const int32_t kNone = 0;
+  const float* gw = listed ? gw_t.data_ptr<float>() : &kZero;
+  const float* gh = listed ? gh_t.data_ptr<float>() : &kZero;
+  const int32_t* ntaken = listed ? ntaken_t.data_ptr<int32_t>() : &kNone;
   const int64_t M = recs_t.size(0);
   const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
   const int nth = threads();
@@ -614,7 +683,8 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   auto gc_ = at::zeros({n, 3}, at::kFloat);
   auto go_ = at::zeros({n}, at::kFloat);
   auto gf_ = at::zeros({n, C}, at::kFloat);
-  if (M == 0) return {gm_, gc_, go_, gf_};
+  auto ga_ = at::zeros({n}, at::kFloat);
+  if (M == 0) return {gm_, gc_, go_, gf_, ga_};
   const double t0 = now_ms();
   const Rec* recs = reinterpret_cast<const Rec*>(recs_t.data_ptr<int32_t>());
   const int32_t* order = order_t.data_ptr<int32_t>();
@@ -633,6 +703,7 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   float* pgc = gc_.data_ptr<float>();
   float* pgo = go_.data_ptr<float>();
   float* pgf = gf_.data_ptr<float>();
+  float* pga = ga_.data_ptr<float>();
 #pragma omp parallel num_threads(nth)
   {
     DenormalsOff ftz;
@@ -642,8 +713,12 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
     std::vector<float> gF(static_cast<size_t>(C) * TP), accf(static_cast<size_t>(C) * TILE);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t)
-      backward_tile(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, G, gF.data(),
-                    accf.data());
+      if (listed)
+        backward_tile<true>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, K,
+                            ntaken, gw, gh, G, gF.data(), accf.data());
+      else
+        backward_tile<false>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, 0,
+                             ntaken, gw, gh, G, gF.data(), accf.data());
     // (the implicit barrier of the loop above orders every thread's writes before this sum)
 #pragma omp for schedule(static)
     for (int64_t r = 0; r < M; ++r) {
@@ -659,11 +734,12 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
       pgc[3 * g + 1] = sum(3);
       pgc[3 * g + 2] = sum(4);
       pgo[g] = sum(5);
-      for (int ch = 0; ch < C; ++ch) pgf[g * C + ch] = sum(6 + ch);
+      pga[g] = listed ? sum(6) : 0.0f;
+      for (int ch = 0; ch < C; ++ch) pgf[g * C + ch] = sum(F0 + ch);
     }
   }
   g_phase_ms[2] = now_ms() - t0;
-  return {gm_, gc_, go_, gf_};
+  return {gm_, gc_, go_, gf_, ga_};
 }
 
 // ---- contributor weights (HLC-GS section 3.2): alpha, T, omega, h of each listed contributor ----
@@ -762,40 +838,6 @@ std::vector<at::Tensor> contrib_weights_forward(const at::Tensor& ids_t, const a
       cw_forward_block(q0, n, W, HW, K, N, id32, pk, pa, pt, pw, ph, &bad);
   }
   TORCH_CHECK(!bad, "contributor_weights: contributors holds ids >= N = ", N);
-  return {A, T, Om, Hh, pk_t};
-}
-
-// contrib_weights_forward for lists whose alpha, T, omega and h the rasterizer already made (its
-// forward with num_contributors = K returns them, [K, H, W]): only the records the backward needs
-// are built here. Same returns.
-std::vector<at::Tensor> contrib_weights_listed(const at::Tensor& ids_t, const at::Tensor& means,
-                                               const at::Tensor& conics, const at::Tensor& opac,
-                                               const at::Tensor& alt, const at::Tensor& A,
-                                               const at::Tensor& T, const at::Tensor& Om,
-                                               const at::Tensor& Hh) {
-  TORCH_CHECK(ids_t.device().is_cpu() && ids_t.is_contiguous() && ids_t.dim() == 3,
-              "contributor_weights(cpu): contributors must be a contiguous [H, W, K] CPU tensor");
-  check_cw(means, "means2d", 2);
-  check_cw(conics, "conics", 2);
-  check_cw(opac, "opacities", 1);
-  check_cw(alt, "altitude", 1);
-  const int64_t K = ids_t.size(2), H = ids_t.size(0), W = ids_t.size(1);
-  for (const at::Tensor* x : {&A, &T, &Om, &Hh}) {
-    check_cw(*x, "listed weights", 3);
-    TORCH_CHECK(x->size(0) == K && x->size(1) == H && x->size(2) == W,
-                "contributor_weights(cpu): listed weights must be [K, H, W] like the lists");
-  }
-  const int64_t N = means.size(0);
-  const float *m = means.data_ptr<float>(), *cn = conics.data_ptr<float>();
-  const float *op = opac.data_ptr<float>(), *al = alt.data_ptr<float>();
-  auto pk_t = at::empty({N, CW_REC}, at::kFloat);
-  float* pk = pk_t.data_ptr<float>();
-#pragma omp parallel for num_threads(threads()) schedule(static)
-  for (int64_t g = 0; g < N; ++g) {
-    const float r[CW_REC] = {m[2 * g], m[2 * g + 1], cn[3 * g], cn[3 * g + 1], cn[3 * g + 2],
-                             op[g], al[g], 0.0f};
-    std::memcpy(pk + g * CW_REC, r, sizeof r);
-  }
   return {A, T, Om, Hh, pk_t};
 }
 
@@ -950,18 +992,13 @@ TORCH_LIBRARY(hlc_raster, m) {
   m.def(
       "backward(Tensor recs, Tensor order, Tensor features_sorted, Tensor offsets, Tensor ids, "
       "Tensor T_final, Tensor last, Tensor grad_features, Tensor grad_opacity, Tensor background, "
-      "int n) -> Tensor[]",
+      "Tensor ntaken, Tensor grad_omega, Tensor grad_h, int n) -> Tensor[]",
       &backward);
   m.def("phase_ms() -> Tensor", &phase_ms);
   m.def(
       "contrib_weights_forward(Tensor contributors, Tensor means2d, Tensor conics, "
       "Tensor opacities, Tensor altitude) -> Tensor[]",
       &contrib_weights_forward);
-  m.def(
-      "contrib_weights_listed(Tensor contributors, Tensor means2d, Tensor conics, "
-      "Tensor opacities, Tensor altitude, Tensor alpha, Tensor T, Tensor omega, Tensor h) "
-      "-> Tensor[]",
-      &contrib_weights_listed);
   m.def(
       "contrib_weights_backward(Tensor contributors, Tensor records, Tensor alpha, Tensor T, "
       "Tensor grad_alpha, Tensor grad_T, "

@@ -10,7 +10,7 @@ import torch
 from methods.eogs import raster_native
 from methods.eogs.raster_torch import contributor_weights as weights_torch
 from methods.eogs.raster_torch import random_scene
-from methods.eogs.rasterizer import contributor_weights, rasterize
+from methods.eogs.rasterizer import contributor_weights, listed_weights, rasterize
 
 OUTPUTS = ("alpha", "T", "omega", "h")
 
@@ -120,28 +120,41 @@ def test_pixels_without_upstream_gradient_are_skipped_exactly():
         assert torch.allclose(a.double(), b, rtol=1e-4, atol=2e-5 * scale), name
 
 
-@pytest.mark.parametrize("K", [4, 40])
-def test_rasterizer_listed_alpha_and_T_are_reused_exactly(K):
-    """The native render keeps each listed contributor's alpha, T, omega and h;
-    contributor_weights reuses them (listed=...) with the same values and gradients as
-    recomputing them."""
-    params, r = _lists(29, 23, 400, K, 6, opacity=(0.02, 0.4))
-    assert r.listed is not None and [t.shape for t in r.listed] == [(K, 23, 29)] * 4
-    w = _weights(r.contributors.shape, 7)
-    ins = [[p.clone().requires_grad_(True) for p in params] for _ in range(2)]
-    outs = [contributor_weights(r.contributors, *ins[0]),
-            contributor_weights(r.contributors, *ins[1], listed=r.listed)]
-    for a, b, name in zip(*outs, OUTPUTS):
+@pytest.mark.parametrize("K", [3, 16, 64])
+def test_render_listed_weights_match_contributor_weights_with_gradients(K):
+    """The native render returns its listed contributors' (alpha, T, omega, h); omega and h
+    differentiate through the render's own backward. Values and the gradients of a loss on
+    omega, h and the features equal those through contributor_weights (K below and above the
+    pixels' contributor counts)."""
+    m, c, o, f, alt = random_scene(45, 37, 2500, channels=2, seed=3, opacity=(0.02, 0.4))
+    g = torch.Generator().manual_seed(K)
+    g_omega, g_h = torch.randn(37, 45, K, generator=g), torch.randn(37, 45, K, generator=g)
+    g_feat = torch.randn(37, 45, 2, generator=g)
+    grads, values = [], []
+    for fused in (False, True):
+        ins = [t.clone().requires_grad_(True) for t in (m, c, o, f, alt)]
+        r = rasterize(*ins, 45, 37, num_contributors=K, backend="cpu")
+        if fused:
+            assert [t.shape for t in r.listed] == [(K, 37, 45)] * 4
+            outs = listed_weights(r, ins[0], ins[1], ins[2], ins[4])
+            assert not outs[0].requires_grad and not outs[1].requires_grad
+        else:
+            outs = contributor_weights(r.contributors, ins[0], ins[1], ins[2], ins[4])
+        loss = (outs[2] * g_omega).sum() + (outs[3] * g_h).sum() + (r.features * g_feat).sum()
+        grads.append(torch.autograd.grad(loss, ins))
+        values.append([x.detach() for x in outs])
+    for a, b, name in zip(*values, OUTPUTS):
         torch.testing.assert_close(b, a, rtol=0, atol=3e-7, msg=name)
-    assert float(outs[1][2].detach().sum()) > 1.0  # the lists carry real opacity
-    grads = [torch.autograd.grad(sum((x * g).sum() for x, g in zip(o, w)), i)
-             for o, i in zip(outs, ins)]
-    for a, b in zip(*grads):
-        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6 * float(a.abs().max()))
-    # the PyTorch rasterizer does not provide them
-    ref = rasterize(*params[:3], torch.ones(len(params[0]), 1), params[3], 29, 23,
-                    num_contributors=K, backend="torch")
+    assert float(values[1][2].sum()) > 1.0  # the lists carry real opacity
+    for a, b, name in zip(*grads, ("means2d", "conics", "opacities", "features", "altitude")):
+        scale = float(a.abs().max())
+        assert scale > 0, name
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6 * scale, msg=name)
+    # the PyTorch rasterizer keeps none: listed_weights falls back to contributor_weights
+    ref = rasterize(m, c, o, f, alt, 45, 37, num_contributors=K, backend="torch")
     assert ref.listed is None
+    torch.testing.assert_close(listed_weights(ref, m, c, o, alt)[2], contributor_weights(
+        ref.contributors, m, c, o, alt)[2])
 
 
 def test_omega_sums_to_the_rendered_opacity():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from methods.base import register
-from methods.eogs.rasterizer import contributor_weights
+from methods.eogs.rasterizer import listed_weights
 from methods.hlcgs.backbone import LayerBackbone
 from methods.hlcgs.schedule import eta, hlc_active
 
@@ -22,7 +22,7 @@ class DispersionRegMethod(LayerBackbone):
         if not hlc_active(step, hc):
             return {}
         res, proj = main["result"], main["projection"]
-        _, _, omega, h = contributor_weights(res.contributors, proj.means2d, proj.conics,
-                                             main["opacities"], proj.altitude, listed=res.listed)
+        _, _, omega, h = listed_weights(res, proj.means2d, proj.conics, main["opacities"],
+                                        proj.altitude)
         loss = dispersion_loss(omega, h, res.num_contributors.to(torch.int64), hc)
         return {"dispersion": eta(step, hc) * loss}

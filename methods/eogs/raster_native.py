@@ -172,34 +172,49 @@ def _clean_errors(fn, *args):
 
 
 class _RasterizeCPU(torch.autograd.Function):
+    """Native CPU rasterisation. With num_contributors = K > 0 it also returns the listed
+    contributors' (alpha, T, omega, h) [K, H, W] as composited; omega and h are differentiable
+    (their gradients enter the same backward pass, as per-pair weight and altitude gradients),
+    alpha and T are not."""
+
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
                 num_contributors):
-        (out, opacity, T_final, last, contrib, ncontrib, *listed, stats, recs, order,
-         feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
+        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_T, l_omega, l_h, ntaken,
+         stats, recs, order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
             means2d, conics, opacities, features, altitude, background, width, height,
             num_contributors)
-        ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background)
+        ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background,
+                              ntaken)
         ctx.num_gaussians = means2d.shape[0]
-        ctx.mark_non_differentiable(contrib, ncontrib, *listed, stats)
-        return out, opacity, contrib, ncontrib, stats[0], *listed
+        ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, l_T, stats)
+        return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_T, l_omega, l_h
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, g_out, g_opacity, *_):
-        recs, order, feats_sorted, offsets, ids, T_final, last, background = ctx.saved_tensors
+    def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, _t, g_omega, g_h):
+        recs, order, feats_sorted, offsets, ids, T_final, last, background, ntaken = \
+            ctx.saved_tensors
         g_out = g_out.to(torch.float32).contiguous()
         g_opacity = g_opacity.to(torch.float32).contiguous()
-        grads = [None] * 4
-        if any(ctx.needs_input_grad[:4]):
+        listed = g_omega is not None and g_omega.numel() > 0 and (
+            bool(g_omega.any()) or bool(g_h.any()))
+        empty = g_out.new_zeros(0)
+        g_omega = g_omega.to(torch.float32).contiguous() if listed else empty
+        g_h = g_h.to(torch.float32).contiguous() if listed else empty
+        grads = [None] * 5
+        if any(ctx.needs_input_grad[:4]) or (listed and ctx.needs_input_grad[5]):
             grads = list(torch.ops.hlc_raster.backward(
                 recs, order, feats_sorted, offsets, ids, T_final, last, g_out, g_opacity,
-                background, ctx.num_gaussians))
-            grads = [g if need else None for g, need in zip(grads, ctx.needs_input_grad[:4])]
+                background, ntaken, g_omega, g_h, ctx.num_gaussians))
+            grads = [g if need else None
+                     for g, need in zip(grads, ctx.needs_input_grad[:4] + ctx.needs_input_grad[5:6])]
+            if not listed:
+                grads[4] = None
         g_bg = None
         if ctx.needs_input_grad[4]:  # d/d background of T_final * background
             g_bg = (T_final.unsqueeze(-1) * g_out).sum((0, 1))
-        return (*grads, g_bg, None, None, None, None)
+        return (*grads[:4], g_bg, grads[4], None, None, None)
 
 
 class _RasterizeCUDA(torch.autograd.Function):
@@ -261,16 +276,11 @@ class _ContributorWeightsCPU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, contributors, means2d, conics, opacities, altitude, *listed):
-        if not listed:
-            alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_forward(
-                contributors, means2d, conics, opacities, altitude)
-        else:  # the render's own (alpha, T, omega, h): only the records are built
-            alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_listed(
-                contributors, means2d, conics, opacities, altitude, *listed)
+    def forward(ctx, contributors, means2d, conics, opacities, altitude):
+        alpha, T, omega, h, records = torch.ops.hlc_raster.contrib_weights_forward(
+            contributors, means2d, conics, opacities, altitude)
         alpha, T, omega, h = (t.permute(1, 2, 0) for t in (alpha, T, omega, h))
         ctx.save_for_backward(contributors, records, alpha, T)
-        ctx.n_listed = len(listed)
         ctx.set_materialize_grads(False)
         return alpha, T, omega, h
 
@@ -280,7 +290,7 @@ class _ContributorWeightsCPU(torch.autograd.Function):
         contributors, records, alpha, T = ctx.saved_tensors
         if not any(ctx.needs_input_grad[1:5]) or all(
                 g is None for g in (g_alpha, g_T, g_omega, g_h)):
-            return (None,) * (5 + ctx.n_listed)
+            return None, None, None, None, None
         shape = contributors.shape
         zero = torch.zeros((), dtype=torch.float32).expand(shape)  # strides 0: an absent gradient
         grads = [zero if g is None else g.to(torch.float32)
@@ -288,23 +298,19 @@ class _ContributorWeightsCPU(torch.autograd.Function):
         g_m, g_c, g_o, g_a = torch.ops.hlc_raster.contrib_weights_backward(
             contributors, records, alpha.permute(2, 0, 1), T.permute(2, 0, 1), *grads)
         return (None, *(g if need else None for g, need in zip((g_m, g_c, g_o, g_a),
-                                                              ctx.needs_input_grad[1:5])),
-                *(None,) * ctx.n_listed)
+                                                              ctx.needs_input_grad[1:5])))
 
 
 def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tensor,
-                            opacities: Tensor, altitude: Tensor,
-                            listed: tuple[Tensor, ...] | None = None):
+                            opacities: Tensor, altitude: Tensor):
     """Native CPU ``raster_torch.contributor_weights`` (float32 inputs, contributors int64 or
     int32 [H, W, K]); same values (up to float32 rounding of exp) and gradients. The outputs are
-    [H, W, K] views of entry-major storage. ``listed``: the native render's (alpha, T, omega, h)
-    of these lists ([K, H, W]), reused instead of recomputed."""
+    [H, W, K] views of entry-major storage."""
     load_cpu()
-    extra = () if listed is None else tuple(t.detach().contiguous() for t in listed)
     try:
         return _ContributorWeightsCPU.apply(contributors.contiguous(), means2d.contiguous(),
                                             conics.contiguous(), opacities.contiguous(),
-                                            altitude.contiguous(), *extra)
+                                            altitude.contiguous())
     except RuntimeError as exc:
         first = (str(exc).strip().splitlines() or [""])[0]
         if first.startswith("contributor_weights"):

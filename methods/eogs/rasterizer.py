@@ -56,7 +56,8 @@ class RasterResult:
     num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
     # (alpha, T, omega, h) [K, H, W] of the listed contributors as composited (native CPU
-    # backend only; detached): contributor_weights(..., listed=...) reuses them.
+    # backend only): what contributor_weights computes, with omega and h differentiable through
+    # the render's own backward (alpha and T are detached).
     listed: tuple[Tensor, Tensor, Tensor, Tensor] | None = None
 
 
@@ -250,8 +251,7 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
 
 
 def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
-                        opacities: Tensor, altitude: Tensor, backend: str = "auto",
-                        listed: tuple[Tensor, ...] | None = None):
+                        opacities: Tensor, altitude: Tensor, backend: str = "auto"):
     """Per-contributor alpha_i(u), T_i(u), omega_i(u) = alpha_i T_i and altitude h_i, [H, W, K]
     (HLC-GS section 3.2; the rule and semantics of ``raster_torch.contributor_weights``: ids in
     compositing order, -1 padding gives zeros, gradients to means2d, conics, opacities and
@@ -260,9 +260,8 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
     ``contributors`` [H, W, K] int64 (or int32) as returned by ``rasterize(...,
     num_contributors=K)``. ``backend``: "auto" takes the native CPU op for float32 CPU inputs when
     the extension builds (its outputs are [H, W, K] views of entry-major storage), else the
-    PyTorch reference (float64, other devices); "torch" or "cpu" force one. ``listed``: the
-    render's ``RasterResult.listed`` (same lists, same inputs), which the native op reuses
-    instead of recomputing alpha and T; the values and gradients are the same.
+    PyTorch reference (float64, other devices); "torch" or "cpu" force one. The native CPU
+    render's ``RasterResult.listed`` holds the same tensors already (see :func:`listed_weights`).
     """
     fn = "contributor_weights"
     if not isinstance(contributors, Tensor) or contributors.dim() != 3 or \
@@ -284,7 +283,7 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
         raise ValueError(f"{fn}: backend 'cpu' needs float32 CPU tensors, got "
                          f"{means2d.dtype} on {means2d.device}")
     if backend == "cpu" or (backend == "auto" and native_ok and raster_native.cpu_available()):
-        return raster_native.contributor_weights_cpu(contributors, *tensors, listed=listed)
+        return raster_native.contributor_weights_cpu(contributors, *tensors)
     if backend == "auto" and native_ok:
         _warn_once("cpu", f"{fn}: native CPU backend unavailable "
                           f"({raster_native.build_error('cpu')}); using PyTorch")
@@ -302,3 +301,17 @@ def render(means: Tensor, log_scales: Tensor, quats: Tensor, opacities: Tensor, 
     res = rasterize(proj.means2d, proj.conics, opacities, features, proj.altitude, width, height,
                     background, num_contributors, backend)
     return res, proj
+
+
+def listed_weights(result: RasterResult, means2d: Tensor, conics: Tensor, opacities: Tensor,
+                   altitude: Tensor):
+    """(alpha, T, omega, h) [H, W, K] of a render made with ``num_contributors > 0`` and the
+    inputs it was made from: the render's own ``listed`` tensors where the backend kept them
+    (native CPU; omega and h differentiate through the render's backward, no second pass over
+    the lists), else :func:`contributor_weights`."""
+    if result.contributors is None:
+        raise ValueError("listed_weights: the render has no contributor lists "
+                         "(rasterize with num_contributors > 0)")
+    if result.listed is not None:
+        return tuple(x.permute(1, 2, 0) for x in result.listed)
+    return contributor_weights(result.contributors, means2d, conics, opacities, altitude)

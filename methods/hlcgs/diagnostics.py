@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from methods.eogs.rasterizer import contributor_weights
+from methods.eogs.rasterizer import listed_weights
 
 from .config import HLCConfig
 from .layers import LayerStats, layer_statistics
@@ -30,9 +30,8 @@ def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: flo
     if result.contributors is None or result.num_contributors is None:
         raise ValueError("contributor_statistics: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
-    alpha, _, omega, h = contributor_weights(result.contributors, projection.means2d,
-                                             projection.conics, opacities, projection.altitude,
-                                             listed=result.listed)
+    alpha, _, omega, h = listed_weights(result, projection.means2d, projection.conics, opacities,
+                                        projection.altitude)
     return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg,
                             per_entry=False)
 
