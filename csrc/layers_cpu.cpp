@@ -83,13 +83,14 @@ struct Block {
       w = w_ + p0, h = h_ + p0, a = a_ + p0, stride = P;
       return;
     }
-    tail.assign(static_cast<size_t>(3 * std::max<int64_t>(kb, 1) * kLanes), T(0));
-    T* t = tail.data();
-    for (const T* src : {w_, h_, a_}) {
-      for (int64_t k = 0; k < kb; ++k) std::copy(src + k * P + p0, src + k * P + p0 + nl, t + k * kLanes);
-      t += std::max<int64_t>(kb, 1) * kLanes;
-    }
-    w = tail.data(), h = w + std::max<int64_t>(kb, 1) * kLanes, a = h + std::max<int64_t>(kb, 1) * kLanes;
+    const int64_t rows = std::max<int64_t>(kb, 1);
+    tail.assign(static_cast<size_t>(3 * rows * kLanes), T(0));
+    const T* srcs[3] = {w_, h_, a_};
+    for (int j = 0; j < 3; ++j)
+      for (int64_t k = 0; k < kb; ++k)
+        std::copy(srcs[j] + k * P + p0, srcs[j] + k * P + p0 + nl,
+                  tail.data() + (j * rows + k) * kLanes);
+    w = tail.data(), h = w + rows * kLanes, a = h + rows * kLanes;
     stride = kLanes;
   }
 };
@@ -140,7 +141,8 @@ void forward_block(Block<T>& B, const Params<T>& q) {
   T best[kLanes] = {}, second[kLanes] = {}, sum_S[kLanes] = {}, H_dom[kLanes] = {};
   T m[kLanes] = {}, dom[kLanes] = {};
   std::fill(ref, ref + kLanes, T(1e30));  // entry 0 always opens
-  // Row kb only closes the last layers; it reads (and masks off) row kb - 1, as row kb may not exist.
+  // Row kb only closes the last layers; it reads (and masks off) row kb - 1: row kb may not
+  // exist.
   const int64_t walk_rows = q.layers && kb > 0 ? kb + 1 : 0;
   for (int64_t k = 0; k < walk_rows; ++k) {
     const T kf = static_cast<T>(k);
@@ -250,10 +252,11 @@ void write_entries(const Block<T>& B, const Params<T>& q, int64_t K, T* ent) {
   }
 }
 
-// The pixel loops live outside AT_DISPATCH (an OpenMP pragma cannot sit in a macro argument).
-template <typename T>
-void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, const int64_t* pc,
-                 const Params<T>& q, T* ppx, T* pent) {
+// Every block of the view, in parallel: select it, run the forward walk, then ``then(B)``. (The
+// pixel loops live outside AT_DISPATCH: an OpenMP pragma cannot sit in a macro argument.)
+template <typename T, typename Then>
+void for_each_block(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa,
+                    const int64_t* pc, const Params<T>& q, Then&& then) {
   const int64_t nb = (P + kLanes - 1) / kLanes;
 #pragma omp parallel num_threads(threads())
   {
@@ -262,11 +265,19 @@ void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, co
     for (int64_t b = 0; b < nb; ++b) {
       B.select(pw, ph, pa, pc, P, b);
       forward_block(B, q);
-      for (int f = 0; f < NUM_PIXEL; ++f)
-        std::copy(B.px + f * kLanes, B.px + f * kLanes + B.nl, ppx + f * P + B.p0);
-      if (q.full) write_entries(B, q, K, pent);
+      then(B);
     }
   }
+}
+
+template <typename T>
+void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, const int64_t* pc,
+                 const Params<T>& q, T* ppx, T* pent) {
+  for_each_block(P, K, pw, ph, pa, pc, q, [&](const Block<T>& B) {
+    for (int f = 0; f < NUM_PIXEL; ++f)
+      std::copy(B.px + f * kLanes, B.px + f * kLanes + B.nl, ppx + f * P + B.p0);
+    if (q.full) write_entries(B, q, K, pent);
+  });
 }
 
 // Gradients of O, sigma_h, B_sec and F_far with respect to omega and h, block by block; the
@@ -274,68 +285,62 @@ void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, co
 template <typename T>
 void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, const T* pa,
                   const int64_t* pc, const Params<T>& q, T* pgw, T* pgh) {
-  const int64_t nb = (P + kLanes - 1) / kLanes;
-#pragma omp parallel num_threads(threads())
-  {
-    Block<T> B(K);
-#pragma omp for schedule(static)
-    for (int64_t b = 0; b < nb; ++b) {
-      B.select(pw, ph, pa, pc, P, b);
-      forward_block(B, q);
-      const T e = q.eps;
-      const int64_t st = B.stride;
-      const T *w_ = B.w, *h_ = B.h, *nn = B.nn;
-      const T *px = B.px, *g = pg + B.p0;
-      T mu[kLanes], sum_wd[kLanes] = {}, g_D[kLanes], g_s2[kLanes], g_s1[kLanes], g_sb[kLanes],
-          g_sf[kLanes];
+  for_each_block(P, K, pw, ph, pa, pc, q, [&](const Block<T>& B) {
+    const T e = q.eps;
+    const int64_t st = B.stride;
+    const T *w_ = B.w, *h_ = B.h, *nn = B.nn;
+    const T *px = B.px, *g = pg + B.p0;
+    T mu[kLanes], sum_wd[kLanes] = {}, g_D[kLanes], g_s2[kLanes], g_s1[kLanes], g_sb[kLanes],
+        g_sf[kLanes];
 #pragma omp simd
-      for (int64_t l = 0; l < kLanes; ++l) mu[l] = px[PX_MU * kLanes + l];
-      // sum w (h - mu): d s2 / d mu = -2 sum_wd (~ mu eps, not exactly 0)
-      for (int64_t k = 0; k < B.kb; ++k) {
-        const T kf = static_cast<T>(k);
+    for (int64_t l = 0; l < kLanes; ++l) mu[l] = px[PX_MU * kLanes + l];
+    // sum w (h - mu): d s2 / d mu = -2 sum_wd (~ mu eps, not exactly 0)
+    for (int64_t k = 0; k < B.kb; ++k) {
+      const T kf = static_cast<T>(k);
 #pragma omp simd
-        for (int64_t l = 0; l < kLanes; ++l)
-          sum_wd[l] += masked(w_, k * st + l, kf, nn[l]) * (masked(h_, k * st + l, kf, nn[l]) - mu[l]);
-      }
-      for (int64_t l = 0; l < kLanes; ++l) {
-        const bool lane = l < B.nl;
-        const T g_O = lane ? g[l] : T(0), g_sigma = lane ? g[P + l] : T(0);
-        const T g_B = lane ? g[2 * P + l] : T(0), g_F = lane ? g[3 * P + l] : T(0);
-        const T D = px[PX_O * kLanes + l] + e, sigma = px[PX_SIGMA * kLanes + l];
-        // sigma = sqrt(var) where var > 1e-12, else 0 with no gradient.
-        const T g_var = sigma > 0 ? g_sigma / (2 * sigma) : T(0);
-        const T g_mu = -2 * (g_var / D) * sum_wd[l];
-        g_s2[l] = g_var / D;
-        g_s1[l] = g_mu / D;
-        g_sb[l] = g_B / D;
-        g_sf[l] = g_F / D;
-        // D = O + eps enters var = s2 / D, mu = s1 / D, B_sec = sb / D and F_far = sf / D.
-        g_D[l] = g_O - g_var * px[PX_VAR * kLanes + l] / D - g_mu * mu[l] / D -
-                 g_B * px[PX_B_SEC * kLanes + l] / D - g_F * px[PX_F_FAR * kLanes + l] / D;
-      }
-      for (int64_t k = 0; k < K; ++k) {
-        const T kf = static_cast<T>(k);
-        T *gw = pgw + k * P + B.p0, *gh = pgh + k * P + B.p0;
-        if (k >= B.kb) {
-          std::fill(gw, gw + B.nl, T(0));
-          std::fill(gh, gh + B.nl, T(0));
-          continue;
-        }
-        const T *cf = B.cf + k * kLanes, *cs = B.cs + k * kLanes;
-        T gwl[kLanes], ghl[kLanes];
-#pragma omp simd
-        for (int64_t l = 0; l < kLanes; ++l) {
-          const bool listed = kf < nn[l];
-          const T w = masked(w_, k * st + l, kf, nn[l]), hk = masked(h_, k * st + l, kf, nn[l]), d = hk - mu[l];
-          const T gwi = g_D[l] + g_s2[l] * d * d + g_s1[l] * hk + g_sb[l] * cs[l] + g_sf[l] * cf[l];
-          gwl[l] = listed ? gwi : T(0);
-          ghl[l] = listed ? g_s2[l] * 2 * w * d + g_s1[l] * w : T(0);
-        }
-        std::copy(gwl, gwl + B.nl, gw);
-        std::copy(ghl, ghl + B.nl, gh);
-      }
+      for (int64_t l = 0; l < kLanes; ++l)
+        sum_wd[l] +=
+            masked(w_, k * st + l, kf, nn[l]) * (masked(h_, k * st + l, kf, nn[l]) - mu[l]);
     }
-  }
+    for (int64_t l = 0; l < kLanes; ++l) {
+      const bool lane = l < B.nl;
+      const T g_O = lane ? g[l] : T(0), g_sigma = lane ? g[P + l] : T(0);
+      const T g_B = lane ? g[2 * P + l] : T(0), g_F = lane ? g[3 * P + l] : T(0);
+      const T D = px[PX_O * kLanes + l] + e, sigma = px[PX_SIGMA * kLanes + l];
+      // sigma = sqrt(var) where var > 1e-12, else 0 with no gradient.
+      const T g_var = sigma > 0 ? g_sigma / (2 * sigma) : T(0);
+      const T g_mu = -2 * (g_var / D) * sum_wd[l];
+      g_s2[l] = g_var / D;
+      g_s1[l] = g_mu / D;
+      g_sb[l] = g_B / D;
+      g_sf[l] = g_F / D;
+      // D = O + eps enters var = s2 / D, mu = s1 / D, B_sec = sb / D and F_far = sf / D.
+      g_D[l] = g_O - g_var * px[PX_VAR * kLanes + l] / D - g_mu * mu[l] / D -
+               g_B * px[PX_B_SEC * kLanes + l] / D - g_F * px[PX_F_FAR * kLanes + l] / D;
+    }
+    for (int64_t k = 0; k < K; ++k) {
+      const T kf = static_cast<T>(k);
+      T *gw = pgw + k * P + B.p0, *gh = pgh + k * P + B.p0;
+      if (k >= B.kb) {
+        std::fill(gw, gw + B.nl, T(0));
+        std::fill(gh, gh + B.nl, T(0));
+        continue;
+      }
+      const T *cf = B.cf + k * kLanes, *cs = B.cs + k * kLanes;
+      T gwl[kLanes], ghl[kLanes];
+#pragma omp simd
+      for (int64_t l = 0; l < kLanes; ++l) {
+        const bool listed = kf < nn[l];
+        const T w = masked(w_, k * st + l, kf, nn[l]), hk = masked(h_, k * st + l, kf, nn[l]);
+        const T d = hk - mu[l];
+        const T gwi = g_D[l] + g_s2[l] * d * d + g_s1[l] * hk + g_sb[l] * cs[l] + g_sf[l] * cf[l];
+        gwl[l] = listed ? gwi : T(0);
+        ghl[l] = listed ? g_s2[l] * 2 * w * d + g_s1[l] * w : T(0);
+      }
+      std::copy(gwl, gwl + B.nl, gw);
+      std::copy(ghl, ghl + B.nl, gh);
+    }
+  });
 }
 
 at::Tensor rows(const at::Tensor& x, const char* name, int64_t K, int64_t P, at::ScalarType st) {

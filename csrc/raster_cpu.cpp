@@ -556,7 +556,8 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       if constexpr (LISTED) {
         int any_listed = 0;
 #pragma omp simd reduction(| : any_listed)
-        for (int lx = 0; lx < TILE; ++lx) any_listed |= (sl[lx] >= 0 ? 1 : 0) & (sl[lx] < K ? 1 : 0);
+        for (int lx = 0; lx < TILE; ++lx)
+          any_listed |= (sl[lx] >= 0 ? 1 : 0) & (sl[lx] < K ? 1 : 0);
         if (any_listed) {
           const int64_t qrow = static_cast<int64_t>(Y0 + ly) * W + X0;
           for (int lx = 0; lx < TILE; ++lx) {
