@@ -7,6 +7,11 @@ the valid entries (a count [...]: the first ``count`` entries are valid, or the 
 prefix mask [..., K]). Padding entries are ignored (multiplied by 0: they must be finite). The
 leading dimensions are the pixels of ONE view: the quantiles of eq. 3 are taken over all of them.
 
+Two implementations of the walk (candidate layers and everything computed from them, eqs. 2, 4,
+5, 9, 10, 12): :class:`_Walk` here in PyTorch (the reference, and the path for GPU tensors) and
+``csrc/layers_cpu.cpp`` through :mod:`methods.hlcgs.layers_native` (CPU tensors, one fused pass
+per view, forward and backward); :func:`resolve_backend` picks one, the tests run both.
+
 Readings where the paper is silent (DESIGN.md; the thresholds and choices are fields of
 :class:`HLCConfig`):
 
