@@ -163,25 +163,19 @@ def test_hlcgs_step_over_eogs_step(benchmark):
                             os.environ.get("HLCBENCH_BENCH_PRESET", "small"), 0)
     steps = int(os.environ.get("HLCBENCH_BENCH_STEPS", "6"))
     eogs, hlcgs = _method("eogs", scene), _method("hlcgs", scene)
-    times = {"eogs": 0.0, "hlcgs": 0.0}
+    per_step = {}
 
     def run():
-        # Interleaved, so that both see the same machine load; the first two steps warm up.
-        for step in range(1, steps + 3):
-            for name, m in (("eogs", eogs), ("hlcgs", hlcgs)):
-                t0 = time.perf_counter()
-                m.train_step(step)
-                if step > 2:
-                    times[name] += time.perf_counter() - t0
+        per_step.update(_interleaved({"eogs": eogs, "hlcgs": hlcgs}, 1, steps))
 
     benchmark.pedantic(run, rounds=1, iterations=1)
-    ratio = times["hlcgs"] / times["eogs"]
-    benchmark.extra_info.update(eogs_step_s=times["eogs"] / steps, hlcgs_step_s=times["hlcgs"] / steps,
+    ratio = per_step["hlcgs"] / per_step["eogs"]
+    benchmark.extra_info.update(eogs_step_s=per_step["eogs"], hlcgs_step_s=per_step["hlcgs"],
                                 ratio=ratio, gaussians=len(eogs.model),
                                 view=f"{eogs.cameras[0].width}x{eogs.cameras[0].height}",
                                 contributors=hlcgs.config.hlc.contributors,
                                 hlc_stats=hlcgs.info().get("hlc_stats"))
-    print(f"\nEOGS {times['eogs'] / steps:.3f} s/step, HLC-GS {times['hlcgs'] / steps:.3f} s/step, "
+    print(f"\nEOGS {per_step['eogs']:.3f} s/step, HLC-GS {per_step['hlcgs']:.3f} s/step, "
           f"ratio {ratio:.3f} (target <= {TARGET_RATIO}); HLC valid-pixel share "
           f"{hlcgs.info().get('hlc_stats', {}).get('valid_share', float('nan')):.3f}")
     assert ratio <= TARGET_RATIO
