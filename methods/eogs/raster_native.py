@@ -159,14 +159,15 @@ def build_error(backend: str = "cpu") -> str | None:
     return (_CPU if backend == "cpu" else _CUDA).error
 
 
-def _clean_errors(fn, *args):
-    """Run an op; its input checks ("rasterize: ...") become one-line ValueErrors."""
+def clean_errors(fn, *args, prefix: str = "rasterize: "):
+    """Run a native op; its input checks (messages starting with ``prefix``) become one-line
+    ValueErrors."""
     try:
         return fn(*args)
     except RuntimeError as exc:
         text = str(exc).strip()
         first = text.splitlines()[0] if text else ""
-        if first.startswith("rasterize: "):
+        if first.startswith(prefix):
             raise ValueError(first) from None
         raise
 
@@ -307,20 +308,14 @@ def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tenso
     int32 [H, W, K]); same values (up to float32 rounding of exp) and gradients. The outputs are
     [H, W, K] views of entry-major storage."""
     load_cpu()
-    try:
-        return _ContributorWeightsCPU.apply(contributors.contiguous(), means2d.contiguous(),
-                                            conics.contiguous(), opacities.contiguous(),
-                                            altitude.contiguous())
-    except RuntimeError as exc:
-        first = (str(exc).strip().splitlines() or [""])[0]
-        if first.startswith("contributor_weights"):
-            raise ValueError(first) from None
-        raise
+    return clean_errors(_ContributorWeightsCPU.apply, contributors.contiguous(),
+                        means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
+                        altitude.contiguous(), prefix="contributor_weights")
 
 
 def _rasterize_native(fn, means2d, conics, opacities, features, altitude, width, height,
                       background, num_contributors):
-    out, opacity, contrib, ncontrib, pairs, *listed = _clean_errors(
+    out, opacity, contrib, ncontrib, pairs, *listed = clean_errors(
         fn.apply, means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
         features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
         int(height), int(num_contributors))

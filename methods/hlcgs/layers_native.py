@@ -1,9 +1,10 @@
 """Native CPU height-layer statistics (csrc/layers_cpu.cpp, ops ``torch.ops.hlc_layers.*``).
 
 The same values and gradients as the PyTorch walk in :mod:`methods.hlcgs.layers` (its module
-docstring states the readings), in one pass per pixel: built with the rasterizer's CPU extension
-(:func:`methods.eogs.raster_native.load_cpu`). Inputs are entry-major rows [K, P]; the
-contributor tensors of the native ``contributor_weights`` already are, so nothing is copied.
+docstring states the readings), in one fused pass per view: built with the rasterizer's CPU
+extension (:func:`methods.eogs.raster_native.load_cpu`). Inputs are entry-major rows [K, P]; the
+native render's listed weights (``RasterResult.listed``) and the native ``contributor_weights``
+outputs already are, so nothing is copied.
 """
 from __future__ import annotations
 
@@ -63,17 +64,11 @@ def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: flo
     (:data:`ENTRY_FIELDS`), from contributor rows [K, P] of one dtype (float32 or float64) and
     count [P] int64. ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
     raster_native.load_cpu()
-    rows = [x.contiguous() for x in (omega, h)]
-    try:
-        pixel, entries = _LayerWalkCPU.apply(
-            *rows, alpha.detach().to(omega.dtype).contiguous(), count.to(torch.int64).contiguous(),
-            float(tau_h), cfg.layer_grouping == "running_mean", cfg.footprint == "alpha",
-            float(cfg.eps), float(cfg.sec_rel_scale), layers, per_entry)
-    except RuntimeError as exc:
-        first = (str(exc).strip().splitlines() or [""])[0]
-        if first.startswith("layer_statistics"):
-            raise ValueError(first) from None
-        raise
+    pixel, entries = raster_native.clean_errors(
+        _LayerWalkCPU.apply, omega.contiguous(), h.contiguous(),
+        alpha.detach().to(omega.dtype).contiguous(), count.to(torch.int64).contiguous(),
+        float(tau_h), cfg.layer_grouping == "running_mean", cfg.footprint == "alpha",
+        float(cfg.eps), float(cfg.sec_rel_scale), layers, per_entry, prefix="layer_statistics")
     out = {name: pixel[i] if name in DIFFERENTIABLE else pixel[i].detach()
            for i, name in enumerate(PIXEL_FIELDS)}
     if not per_entry:
