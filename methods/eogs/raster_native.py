@@ -188,7 +188,11 @@ class _RasterizeCPU(torch.autograd.Function):
         ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background,
                               ntaken)
         ctx.num_gaussians = means2d.shape[0]
+        ctx.shapes = (out.shape, l_omega.shape)
         ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, l_T, stats)
+        # Unused outputs get None, not materialised zeros: an HLC-free backward then knows the
+        # listed weights carry no gradient without scanning two [K, H, W] zero tensors.
+        ctx.set_materialize_grads(False)
         return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_T, l_omega, l_h
 
     @staticmethod
@@ -196,13 +200,16 @@ class _RasterizeCPU(torch.autograd.Function):
     def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, _t, g_omega, g_h):
         recs, order, feats_sorted, offsets, ids, T_final, last, background, ntaken = \
             ctx.saved_tensors
-        g_out = g_out.to(torch.float32).contiguous()
-        g_opacity = g_opacity.to(torch.float32).contiguous()
-        listed = g_omega is not None and g_omega.numel() > 0 and (
-            bool(g_omega.any()) or bool(g_h.any()))
+        out_shape, listed_shape = ctx.shapes
+
+        def grad(g, shape):
+            return torch.zeros(shape) if g is None else g.to(torch.float32).contiguous()
+
+        g_out, g_opacity = grad(g_out, out_shape), grad(g_opacity, T_final.shape)
+        listed = (g_omega is not None or g_h is not None) and listed_shape.numel() > 0
         empty = g_out.new_zeros(0)
-        g_omega = g_omega.to(torch.float32).contiguous() if listed else empty
-        g_h = g_h.to(torch.float32).contiguous() if listed else empty
+        g_omega = grad(g_omega, listed_shape) if listed else empty
+        g_h = grad(g_h, listed_shape) if listed else empty
         grads = [None] * 5
         if any(ctx.needs_input_grad[:4]) or (listed and ctx.needs_input_grad[5]):
             grads = list(torch.ops.hlc_raster.backward(
