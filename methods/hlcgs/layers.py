@@ -178,6 +178,7 @@ def height_dispersion(omega: Tensor, h: Tensor, valid: Tensor, eps: float,
     K = h.shape[-1]
     count = contributor_count(valid, K)
     if resolve_backend(backend, omega) == "cpu":
+        # layers=False: only O(u) and sigma_h are computed, so tau_h and alpha are placeholders
         cfg = HLCConfig(eps=eps)
         pixel, _ = layers_native.walk_rows(_rows(omega, K), _rows(h, K), _rows(omega, K).detach(),
                                            count.reshape(-1), cfg.tau_h_min, cfg, layers=False)
