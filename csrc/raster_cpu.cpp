@@ -246,9 +246,8 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
                      int32_t* last_out, int64_t* contrib, int32_t* ncontrib, int32_t* ntaken,
-                     const float* alt,
-                     float* calpha, float* cT, float* comega, float* ch, float* acc,
-                     int32_t* cbuf, float* abuf, float* tbuf) {
+                     const float* alt, float* calpha, float* comega, float* ch, float* acc,
+                     int32_t* cbuf, float* abuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   alignas(64) float T[TP];
@@ -310,18 +309,16 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         for (int lx = 0; lx < TILE; ++lx) A[lx] += wv[lx] * fc;
       }
       if (CONTRIB) {
-        // Branch-free (a masked scatter into the tile-local int32 lists; lanes outside the span
-        // have take = 0): the former per-lane branchy loop cost more than the whole forward.
-        // Each listed contributor's alpha and transmittance are kept as well, so that
-        // contributor_weights need not recompute them (HLC-GS's statistics).
+        // Branch-free (a masked scatter into entry-major [K, TP] tile buffers of Gaussian ids and
+        // alphas; lanes outside the span have take = 0): the former per-lane branchy loop cost
+        // more than the whole forward. Transmittances are not kept: the epilogue recomputes them
+        // from the listed alphas, the same products in the same order (bit-identical).
         // Once a row's lists are full (most of a pixel's pairs come after its first K), only
         // the counts move: the masked scatters are skipped.
         const int32_t id = order[r];
         int32_t* cr = cnt + ly * TILE;
-        int32_t* cb = cbuf + ly * TILE * K;
-        // alpha and T tile buffers are entry-major [K, TP]: the epilogue copies tile rows
+        int32_t* cb = cbuf + ly * TILE;
         float* ab = abuf + ly * TILE;
-        float* tb = tbuf + ly * TILE;
         int listing = 0;
 #pragma omp simd reduction(| : listing)
         for (int lx = 0; lx < TILE; ++lx) listing |= tk[lx] & (cr[lx] < K ? 1 : 0);
@@ -330,9 +327,8 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
           for (int lx = 0; lx < TILE; ++lx) {
             const int32_t c = cr[lx];
             if (tk[lx] & (c < K ? 1 : 0)) {
-              cb[lx * K + c] = id;
+              cb[c * TP + lx] = id;
               ab[c * TP + lx] = av[lx];
-              tb[c * TP + lx] = t0v[lx];
             }
           }
         }
@@ -359,28 +355,39 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         ncontrib[q] = n;
         ntaken[q] = cnt[p];
         int64_t* dst = contrib + q * K;
-        const int32_t* src = cbuf + p * K;
-#pragma omp simd
-        for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(src[j]) : int64_t{-1};
+        for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(cbuf[j * TP + p]) : -1;
       }
     }
-  if (CONTRIB) {  // listed alpha, T, omega = alpha T and altitude h, entry-major [K, H, W] (a
-                  // tile row per entry), 0 at padding
+  if (CONTRIB) {  // listed alpha, omega = alpha T and altitude h, entry-major [K, H, W] (a tile
+                  // row per entry), 0 at padding
     const int64_t HW = static_cast<int64_t>(W) * H;
-    for (int ly = 0; ly < ny; ++ly)
-      for (int j = 0; j < K; ++j) {
+    for (int ly = 0; ly < ny; ++ly) {
+      const int32_t* cr = cnt + ly * TILE;
+      int kr = 0;  // entries listed in some pixel of this row
+      for (int lx = 0; lx < nx; ++lx) kr = std::max(kr, std::min(cr[lx], K));
+      alignas(64) float Tl[TILE];
+      for (int lx = 0; lx < TILE; ++lx) Tl[lx] = 1.0f;
+      for (int j = 0; j < kr; ++j) {
         const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
-        const int32_t* cr = cnt + ly * TILE;
-        const int32_t* cb = cbuf + ly * TILE * K + j;
-        const float *as = abuf + j * TP + ly * TILE, *ts = tbuf + j * TP + ly * TILE;
+        const int32_t* cb = cbuf + j * TP + ly * TILE;
+        const float* as = abuf + j * TP + ly * TILE;
+#pragma omp simd
         for (int lx = 0; lx < nx; ++lx) {
-          const bool listed = j < cr[lx];
-          calpha[o + lx] = listed ? as[lx] : 0.0f;
-          cT[o + lx] = listed ? ts[lx] : 0.0f;
-          comega[o + lx] = listed ? as[lx] * ts[lx] : 0.0f;
-          ch[o + lx] = listed ? alt[cb[lx * K]] : 0.0f;
+          const int listed = j < cr[lx] ? 1 : 0;
+          const float a = listed ? as[lx] : 0.0f;
+          calpha[o + lx] = a;
+          comega[o + lx] = a * Tl[lx];
+          ch[o + lx] = listed ? alt[listed ? cb[lx] : 0] : 0.0f;
+          Tl[lx] = Tl[lx] * (1.0f - a);
         }
       }
+      for (int j = kr; j < K; ++j) {
+        const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
+        std::fill(calpha + o, calpha + o + nx, 0.0f);
+        std::fill(comega + o, comega + o + nx, 0.0f);
+        std::fill(ch + o, ch + o + nx, 0.0f);
+      }
+    }
   }
   return taken;
 }
@@ -394,7 +401,7 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
 
 // Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
 // [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0), the listed
-// contributors' alpha, transmittance, omega and altitude [K,H,W] (entry-major, 0 at padding;
+// contributors' alpha, omega and altitude [K,H,W] (entry-major, 0 at padding;
 // empty when K = 0), the pairs taken per pixel [H,W] int32 (for the backward; empty when K = 0),
 // stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
 // back: recs, order, sorted features, offsets, ids].
@@ -426,7 +433,6 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto contrib = K > 0 ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   auto calpha = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
-  auto cT = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto comega = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto ch = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto ntaken = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
@@ -443,7 +449,6 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   int64_t* pc = K > 0 ? contrib.data_ptr<int64_t>() : nullptr;
   int32_t* pnc = K > 0 ? ncontrib.data_ptr<int32_t>() : nullptr;
   float* pca = K > 0 ? calpha.data_ptr<float>() : nullptr;
-  float* pcT = K > 0 ? cT.data_ptr<float>() : nullptr;
   float* pcw = K > 0 ? comega.data_ptr<float>() : nullptr;
   float* pch = K > 0 ? ch.data_ptr<float>() : nullptr;
   int32_t* pnt = K > 0 ? ntaken.data_ptr<int32_t>() : nullptr;
@@ -454,24 +459,22 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
     DenormalsOff ftz;
     std::vector<float> acc(static_cast<size_t>(C) * TP);
     std::vector<int32_t> cbuf(static_cast<size_t>(K) * TP);
-    std::vector<float> abuf(static_cast<size_t>(K) * TP), tbuf(static_cast<size_t>(K) * TP);
+    std::vector<float> abuf(static_cast<size_t>(K) * TP);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
-                                          pop, pT, plast, pc, pnc, pnt, palt, pca, pcT, pcw,
-                                          pch, acc.data(),
-                                          cbuf.data(), abuf.data(), tbuf.data())
+                                          pop, pT, plast, pc, pnc, pnt, palt, pca, pcw, pch,
+                                          acc.data(), cbuf.data(), abuf.data())
                      : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
                                            pout, pop, pT, plast, pc, pnc, nullptr, palt, nullptr,
-                                           nullptr, nullptr, nullptr, acc.data(), nullptr,
-                                           nullptr, nullptr);
+                                           nullptr, nullptr, acc.data(), nullptr, nullptr);
     }
   }
   g_phase_ms[1] = now_ms() - t0;
   auto stats = at::empty({2}, at::kLong);
   stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
-  return {out, opacity, Tf, last, contrib, ncontrib, calpha, cT, comega, ch, ntaken, stats,
+  return {out, opacity, Tf, last, contrib, ncontrib, calpha, comega, ch, ntaken, stats,
           bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
 }
 
@@ -490,7 +493,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
                    const int32_t* off, const int32_t* ids, const float* Tf, const int32_t* last_in,
                    const float* gout, const float* gop, const float* bg, int K,
                    const int32_t* ntaken, const float* gw, const float* gh, float* G, float* gF,
-                   float* accf) {
+                   float* accf, float* gwt, float* ght) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   const int F0 = LISTED ? 7 : 6, KG = F0 + C;  // record: [mx, my, a, b, c, o, (h,) f...]
@@ -523,6 +526,22 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       if (K > 0) slot[p] = ntaken[q] - 1;
       kmax = std::max(kmax, last[p]);
     }
+  if constexpr (LISTED) {
+    // Stage this tile's listed gradients as entry-major tile rows [K, TP]: the per-lane lookups
+    // below then stay inside 2 x K KB instead of striding through [K, H, W] (measured: the
+    // strided lookups cost more than the rest of the listed backward).
+    int kl = 0;
+    for (int ly = 0; ly < ny; ++ly)
+      for (int lx = 0; lx < nx; ++lx)
+        kl = std::max(kl, ntaken[static_cast<int64_t>(Y0 + ly) * W + X0 + lx]);
+    kl = std::min(kl, K);
+    for (int j = 0; j < kl; ++j)
+      for (int ly = 0; ly < ny; ++ly) {
+        const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
+        std::copy(gw + o, gw + o + nx, gwt + j * TP + ly * TILE);
+        std::copy(gh + o, gh + o + nx, ght + j * TP + ly * TILE);
+      }
+  }
   const int k0 = off[t];
   for (int k = kmax - 1; k >= 0; --k) {
     const int r = ids[k0 + k];
@@ -559,12 +578,15 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
         for (int lx = 0; lx < TILE; ++lx)
           any_listed |= (sl[lx] >= 0 ? 1 : 0) & (sl[lx] < K ? 1 : 0);
         if (any_listed) {
-          const int64_t qrow = static_cast<int64_t>(Y0 + ly) * W + X0;
+          const float* gwr = gwt + ly * TILE;
+          const float* ghr = ght + ly * TILE;
+#pragma omp simd
           for (int lx = 0; lx < TILE; ++lx) {
             const int c = sl[lx];
-            const bool ok = c >= 0 && c < K;
-            gwl[lx] = ok ? gw[c * HW + qrow + lx] : 0.0f;
-            ghl[lx] = ok ? gh[c * HW + qrow + lx] : 0.0f;
+            const int ok = (c >= 0 ? 1 : 0) & (c < K ? 1 : 0);
+            const int at = ok ? c * TP + lx : lx;  // (lanes not ok read a staged value, unused)
+            gwl[lx] = ok ? gwr[at] : 0.0f;
+            ghl[lx] = ok ? ghr[at] : 0.0f;
           }
           gwp = gwl;
           ghp = ghl;
@@ -712,14 +734,15 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
     float* G = pbuf + static_cast<int64_t>(tid) * M * KG;
     std::fill(G, G + M * KG, 0.0f);
     std::vector<float> gF(static_cast<size_t>(C) * TP), accf(static_cast<size_t>(C) * TILE);
+    std::vector<float> gwt(static_cast<size_t>(K) * TP), ght(static_cast<size_t>(K) * TP);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t)
       if (listed)
         backward_tile<true>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, K,
-                            ntaken, gw, gh, G, gF.data(), accf.data());
+                            ntaken, gw, gh, G, gF.data(), accf.data(), gwt.data(), ght.data());
       else
         backward_tile<false>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, 0,
-                             ntaken, gw, gh, G, gF.data(), accf.data());
+                             ntaken, gw, gh, G, gF.data(), accf.data(), gwt.data(), ght.data());
     // (the implicit barrier of the loop above orders every thread's writes before this sum)
 #pragma omp for schedule(static)
     for (int64_t r = 0; r < M; ++r) {

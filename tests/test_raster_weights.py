@@ -122,7 +122,7 @@ def test_pixels_without_upstream_gradient_are_skipped_exactly():
 
 @pytest.mark.parametrize("K", [3, 16, 64])
 def test_render_listed_weights_match_contributor_weights_with_gradients(K):
-    """The native render returns its listed contributors' (alpha, T, omega, h); omega and h
+    """The native render returns its listed contributors' (alpha, omega, h); omega and h
     differentiate through the render's own backward. Values and the gradients of a loss on
     omega, h and the features equal those through contributor_weights (K below and above the
     pixels' contributor counts)."""
@@ -135,17 +135,18 @@ def test_render_listed_weights_match_contributor_weights_with_gradients(K):
         ins = [t.clone().requires_grad_(True) for t in (m, c, o, f, alt)]
         r = rasterize(*ins, 45, 37, num_contributors=K, backend="cpu")
         if fused:
-            assert [t.shape for t in r.listed] == [(K, 37, 45)] * 4
+            assert [t.shape for t in r.listed] == [(K, 37, 45)] * 3
             outs = listed_weights(r, ins[0], ins[1], ins[2], ins[4])
-            assert not outs[0].requires_grad and not outs[1].requires_grad
+            assert not outs[0].requires_grad
         else:
-            outs = contributor_weights(r.contributors, ins[0], ins[1], ins[2], ins[4])
-        loss = (outs[2] * g_omega).sum() + (outs[3] * g_h).sum() + (r.features * g_feat).sum()
+            alpha, _, omega, h = contributor_weights(r.contributors, ins[0], ins[1], ins[2], ins[4])
+            outs = alpha, omega, h
+        loss = (outs[1] * g_omega).sum() + (outs[2] * g_h).sum() + (r.features * g_feat).sum()
         grads.append(torch.autograd.grad(loss, ins))
         values.append([x.detach() for x in outs])
-    for a, b, name in zip(*values, OUTPUTS):
+    for a, b, name in zip(*values, ("alpha", "omega", "h")):
         torch.testing.assert_close(b, a, rtol=0, atol=3e-7, msg=name)
-    assert float(values[1][2].sum()) > 1.0  # the lists carry real opacity
+    assert float(values[1][1].sum()) > 1.0  # the lists carry real opacity
     for a, b, name in zip(*grads, ("means2d", "conics", "opacities", "features", "altitude")):
         scale = float(a.abs().max())
         assert scale > 0, name
@@ -153,7 +154,7 @@ def test_render_listed_weights_match_contributor_weights_with_gradients(K):
     # the PyTorch rasterizer keeps none: listed_weights falls back to contributor_weights
     ref = rasterize(m, c, o, f, alt, 45, 37, num_contributors=K, backend="torch")
     assert ref.listed is None
-    torch.testing.assert_close(listed_weights(ref, m, c, o, alt)[2], contributor_weights(
+    torch.testing.assert_close(listed_weights(ref, m, c, o, alt)[1], contributor_weights(
         ref.contributors, m, c, o, alt)[2])
 
 

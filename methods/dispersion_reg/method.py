@@ -22,7 +22,7 @@ class DispersionRegMethod(LayerBackbone):
         if not hlc_active(step, hc):
             return {}
         res, proj = main["result"], main["projection"]
-        _, _, omega, h = listed_weights(res, proj.means2d, proj.conics, main["opacities"],
+        _, omega, h = listed_weights(res, proj.means2d, proj.conics, main["opacities"],
                                         proj.altitude)
         loss = dispersion_loss(omega, h, res.num_contributors.to(torch.int64), hc)
         return {"dispersion": eta(step, hc) * loss}

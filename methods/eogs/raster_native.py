@@ -174,14 +174,14 @@ def clean_errors(fn, *args, prefix: str = "rasterize: "):
 
 class _RasterizeCPU(torch.autograd.Function):
     """Native CPU rasterisation. With num_contributors = K > 0 it also returns the listed
-    contributors' (alpha, T, omega, h) [K, H, W] as composited; omega and h are differentiable
+    contributors' (alpha, omega, h) [K, H, W] as composited; omega and h are differentiable
     (their gradients enter the same backward pass, as per-pair weight and altitude gradients),
-    alpha and T are not."""
+    alpha is not."""
 
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
                 num_contributors):
-        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_T, l_omega, l_h, ntaken,
+        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_omega, l_h, ntaken,
          stats, recs, order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
             means2d, conics, opacities, features, altitude, background, width, height,
             num_contributors)
@@ -189,15 +189,15 @@ class _RasterizeCPU(torch.autograd.Function):
                               ntaken)
         ctx.num_gaussians = means2d.shape[0]
         ctx.shapes = (out.shape, l_omega.shape)
-        ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, l_T, stats)
+        ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, stats)
         # Unused outputs get None, not materialised zeros: an HLC-free backward then knows the
         # listed weights carry no gradient without scanning two [K, H, W] zero tensors.
         ctx.set_materialize_grads(False)
-        return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_T, l_omega, l_h
+        return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_omega, l_h
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, _t, g_omega, g_h):
+    def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, g_omega, g_h):
         recs, order, feats_sorted, offsets, ids, T_final, last, background, ntaken = \
             ctx.saved_tensors
         out_shape, listed_shape = ctx.shapes

@@ -55,10 +55,10 @@ class RasterResult:
     contributors: Tensor | None = None  # [H, W, K] int64 ids in compositing order, -1 padded
     num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
-    # (alpha, T, omega, h) [K, H, W] of the listed contributors as composited (native CPU
-    # backend only): what contributor_weights computes, with omega and h differentiable through
-    # the render's own backward (alpha and T are detached).
-    listed: tuple[Tensor, Tensor, Tensor, Tensor] | None = None
+    # (alpha, omega, h) [K, H, W] of the listed contributors as composited (native CPU backend
+    # only): what contributor_weights computes, with omega and h differentiable through the
+    # render's own backward (alpha is detached).
+    listed: tuple[Tensor, Tensor, Tensor] | None = None
 
 
 def _check_size(width, height, fn: str) -> tuple[int, int]:
@@ -305,13 +305,15 @@ def render(means: Tensor, log_scales: Tensor, quats: Tensor, opacities: Tensor, 
 
 def listed_weights(result: RasterResult, means2d: Tensor, conics: Tensor, opacities: Tensor,
                    altitude: Tensor):
-    """(alpha, T, omega, h) [H, W, K] of a render made with ``num_contributors > 0`` and the
+    """(alpha, omega, h) [H, W, K] of a render made with ``num_contributors > 0`` and the
     inputs it was made from: the render's own ``listed`` tensors where the backend kept them
     (native CPU; omega and h differentiate through the render's backward, no second pass over
-    the lists), else :func:`contributor_weights`."""
+    the lists), else those of :func:`contributor_weights`."""
     if result.contributors is None:
         raise ValueError("listed_weights: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
     if result.listed is not None:
         return tuple(x.permute(1, 2, 0) for x in result.listed)
-    return contributor_weights(result.contributors, means2d, conics, opacities, altitude)
+    alpha, _, omega, h = contributor_weights(result.contributors, means2d, conics, opacities,
+                                             altitude)
+    return alpha, omega, h

@@ -30,7 +30,7 @@ def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: flo
     if result.contributors is None or result.num_contributors is None:
         raise ValueError("contributor_statistics: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
-    alpha, _, omega, h = listed_weights(result, projection.means2d, projection.conics, opacities,
+    alpha, omega, h = listed_weights(result, projection.means2d, projection.conics, opacities,
                                         projection.altitude)
     return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg,
                             per_entry=False)
