@@ -270,77 +270,99 @@ void for_each_block(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa,
   }
 }
 
+// With ``pcoef`` (else null), each block's B_sec / F_far coefficients of its entries below kb go to
+// [2, K, Pp] rows (Pp: P padded to whole blocks) for the backward; rows past a block's kb are
+// never read.
 template <typename T>
 void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, const int64_t* pc,
-                 const Params<T>& q, T* ppx, T* pent) {
+                 const Params<T>& q, T* ppx, T* pent, T* pcoef) {
+  const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
   for_each_block(P, K, pw, ph, pa, pc, q, [&](const Block<T>& B) {
     for (int f = 0; f < NUM_PIXEL; ++f)
       std::copy(B.px + f * kLanes, B.px + f * kLanes + B.nl, ppx + f * P + B.p0);
     if (q.full) write_entries(B, q, K, pent);
+    if (pcoef)
+      for (int64_t k = 0; k < B.kb; ++k) {
+        std::copy(B.cf + k * kLanes, B.cf + (k + 1) * kLanes, pcoef + k * Pp + B.p0);
+        std::copy(B.cs + k * kLanes, B.cs + (k + 1) * kLanes, pcoef + (K + k) * Pp + B.p0);
+      }
   });
 }
 
-// Gradients of O, sigma_h, B_sec and F_far with respect to omega and h, block by block; the
-// walk is recomputed (cheaper than keeping its coefficients) and is a constant of the gradient.
+// Gradients of O, sigma_h, B_sec and F_far with respect to omega and h, block by block, from the
+// forward's pixel rows and entry coefficients (the walk is a constant of the gradient: kept, not
+// recomputed).
 template <typename T>
-void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, const T* pa,
-                  const int64_t* pc, const Params<T>& q, T* pgw, T* pgh) {
-  for_each_block(P, K, pw, ph, pa, pc, q, [&](const Block<T>& B) {
-    const T e = q.eps;
-    const int64_t st = B.stride;
-    const T *w_ = B.w, *h_ = B.h, *nn = B.nn;
-    const T *px = B.px, *g = pg + B.p0;
-    T mu[kLanes], sum_wd[kLanes] = {}, g_D[kLanes], g_s2[kLanes], g_s1[kLanes], g_sb[kLanes],
-        g_sf[kLanes];
-#pragma omp simd
-    for (int64_t l = 0; l < kLanes; ++l) mu[l] = px[PX_MU * kLanes + l];
-    // sum w (h - mu): d s2 / d mu = -2 sum_wd (~ mu eps, not exactly 0)
-    for (int64_t k = 0; k < B.kb; ++k) {
-      const T kf = static_cast<T>(k);
-#pragma omp simd
+void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, const int64_t* pc,
+                  const T* ppx, const T* pcoef, T eps, T* pgw, T* pgh) {
+  const int64_t nb = (P + kLanes - 1) / kLanes, Pp = nb * kLanes;
+#pragma omp parallel num_threads(threads())
+  {
+    Block<T> B(0);
+#pragma omp for schedule(static)
+    for (int64_t b = 0; b < nb; ++b) {
+      B.select(pw, ph, pw, pc, P, b);
+      const T e = eps;
+      const int64_t st = B.stride;
+      const T *w_ = B.w, *h_ = B.h, *nn = B.nn, *g = pg + B.p0;
+      T mu[kLanes], sum_wd[kLanes] = {}, g_D[kLanes], g_s2[kLanes], g_s1[kLanes], g_sb[kLanes],
+          g_sf[kLanes];
       for (int64_t l = 0; l < kLanes; ++l)
-        sum_wd[l] +=
-            masked(w_, k * st + l, kf, nn[l]) * (masked(h_, k * st + l, kf, nn[l]) - mu[l]);
-    }
-    for (int64_t l = 0; l < kLanes; ++l) {
-      const bool lane = l < B.nl;
-      const T g_O = lane ? g[l] : T(0), g_sigma = lane ? g[P + l] : T(0);
-      const T g_B = lane ? g[2 * P + l] : T(0), g_F = lane ? g[3 * P + l] : T(0);
-      const T D = px[PX_O * kLanes + l] + e, sigma = px[PX_SIGMA * kLanes + l];
-      // sigma = sqrt(var) where var > 1e-12, else 0 with no gradient.
-      const T g_var = sigma > 0 ? g_sigma / (2 * sigma) : T(0);
-      const T g_mu = -2 * (g_var / D) * sum_wd[l];
-      g_s2[l] = g_var / D;
-      g_s1[l] = g_mu / D;
-      g_sb[l] = g_B / D;
-      g_sf[l] = g_F / D;
-      // D = O + eps enters var = s2 / D, mu = s1 / D, B_sec = sb / D and F_far = sf / D.
-      g_D[l] = g_O - g_var * px[PX_VAR * kLanes + l] / D - g_mu * mu[l] / D -
-               g_B * px[PX_B_SEC * kLanes + l] / D - g_F * px[PX_F_FAR * kLanes + l] / D;
-    }
-    for (int64_t k = 0; k < K; ++k) {
-      const T kf = static_cast<T>(k);
-      T *gw = pgw + k * P + B.p0, *gh = pgh + k * P + B.p0;
-      if (k >= B.kb) {
-        std::fill(gw, gw + B.nl, T(0));
-        std::fill(gh, gh + B.nl, T(0));
-        continue;
-      }
-      const T *cf = B.cf + k * kLanes, *cs = B.cs + k * kLanes;
-      T gwl[kLanes], ghl[kLanes];
+        mu[l] = l < B.nl ? ppx[PX_MU * P + B.p0 + l] : T(0);
+      // sum w (h - mu): d s2 / d mu = -2 sum_wd (~ mu eps, not exactly 0)
+      for (int64_t k = 0; k < B.kb; ++k) {
+        const T kf = static_cast<T>(k);
 #pragma omp simd
-      for (int64_t l = 0; l < kLanes; ++l) {
-        const bool listed = kf < nn[l];
-        const T w = masked(w_, k * st + l, kf, nn[l]), hk = masked(h_, k * st + l, kf, nn[l]);
-        const T d = hk - mu[l];
-        const T gwi = g_D[l] + g_s2[l] * d * d + g_s1[l] * hk + g_sb[l] * cs[l] + g_sf[l] * cf[l];
-        gwl[l] = listed ? gwi : T(0);
-        ghl[l] = listed ? g_s2[l] * 2 * w * d + g_s1[l] * w : T(0);
+        for (int64_t l = 0; l < kLanes; ++l)
+          sum_wd[l] +=
+              masked(w_, k * st + l, kf, nn[l]) * (masked(h_, k * st + l, kf, nn[l]) - mu[l]);
       }
-      std::copy(gwl, gwl + B.nl, gw);
-      std::copy(ghl, ghl + B.nl, gh);
+      for (int64_t l = 0; l < kLanes; ++l) {
+        const bool lane = l < B.nl;
+        const int64_t i = B.p0 + l;
+        const T g_O = lane ? g[l] : T(0), g_sigma = lane ? g[P + l] : T(0);
+        const T g_B = lane ? g[2 * P + l] : T(0), g_F = lane ? g[3 * P + l] : T(0);
+        const T D = (lane ? ppx[PX_O * P + i] : T(0)) + e;
+        const T sigma = lane ? ppx[PX_SIGMA * P + i] : T(0);
+        const T var = lane ? ppx[PX_VAR * P + i] : T(0);
+        const T b_sec = lane ? ppx[PX_B_SEC * P + i] : T(0);
+        const T f_far = lane ? ppx[PX_F_FAR * P + i] : T(0);
+        // sigma = sqrt(var) where var > 1e-12, else 0 with no gradient.
+        const T g_var = sigma > 0 ? g_sigma / (2 * sigma) : T(0);
+        const T g_mu = -2 * (g_var / D) * sum_wd[l];
+        g_s2[l] = g_var / D;
+        g_s1[l] = g_mu / D;
+        g_sb[l] = g_B / D;
+        g_sf[l] = g_F / D;
+        // D = O + eps enters var = s2 / D, mu = s1 / D, B_sec = sb / D and F_far = sf / D.
+        g_D[l] = g_O - g_var * var / D - g_mu * mu[l] / D - g_B * b_sec / D - g_F * f_far / D;
+      }
+      for (int64_t k = 0; k < K; ++k) {
+        const T kf = static_cast<T>(k);
+        T *gw = pgw + k * P + B.p0, *gh = pgh + k * P + B.p0;
+        if (k >= B.kb) {
+          std::fill(gw, gw + B.nl, T(0));
+          std::fill(gh, gh + B.nl, T(0));
+          continue;
+        }
+        // (lanes past nl of the last block read padding, masked off with nn = 0)
+        const T *cf = pcoef + k * Pp + B.p0, *cs = pcoef + (K + k) * Pp + B.p0;
+        T gwl[kLanes], ghl[kLanes];
+#pragma omp simd
+        for (int64_t l = 0; l < kLanes; ++l) {
+          const bool listed = kf < nn[l];
+          const T w = masked(w_, k * st + l, kf, nn[l]), hk = masked(h_, k * st + l, kf, nn[l]);
+          const T d = hk - mu[l];
+          const T gwi =
+              g_D[l] + g_s2[l] * d * d + g_s1[l] * hk + g_sb[l] * cs[l] + g_sf[l] * cf[l];
+          gwl[l] = listed ? gwi : T(0);
+          ghl[l] = listed ? g_s2[l] * 2 * w * d + g_s1[l] * w : T(0);
+        }
+        std::copy(gwl, gwl + B.nl, gw);
+        std::copy(ghl, ghl + B.nl, gh);
+      }
     }
-  });
+  }
 }
 
 at::Tensor rows(const at::Tensor& x, const char* name, int64_t K, int64_t P, at::ScalarType st) {
@@ -387,43 +409,55 @@ at::ScalarType check_inputs(const at::Tensor& omega, const at::Tensor& h, const 
   return st;
 }
 
-// Returns [pixel [NUM_PIXEL, P], entries [NUM_ENTRY, K, P] (full) or an empty tensor].
+// Returns [pixel [NUM_PIXEL, P], entries [NUM_ENTRY, K, P] (full) or an empty tensor,
+// coefficients [2, K, Pp] (with ``coefficients``: what the backward takes; else empty)].
 std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor& h,
                                       const at::Tensor& alpha, const at::Tensor& count,
                                       double tau_h, bool running_mean, bool footprint_alpha,
-                                      double eps, double sec_rel_scale, bool layers, bool full) {
+                                      double eps, double sec_rel_scale, bool layers, bool full,
+                                      bool coefficients) {
   const auto st = check_inputs(omega, h, alpha, count);
   const int64_t K = omega.size(0), P = omega.size(1);
   const auto q = params(tau_h, running_mean, footprint_alpha, eps, sec_rel_scale, layers, full);
   const auto opt = omega.options();
   at::Tensor px = at::empty({NUM_PIXEL, P}, opt);
   at::Tensor ent = full ? at::zeros({NUM_ENTRY, K, P}, opt) : at::empty({0}, opt);
+  const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
+  at::Tensor coef = coefficients ? at::empty({2, K, Pp}, opt) : at::empty({0}, opt);
   AT_DISPATCH_FLOATING_TYPES(st, "layer_forward", [&] {
     forward_all<scalar_t>(P, K, omega.data_ptr<scalar_t>(), h.data_ptr<scalar_t>(),
                           alpha.data_ptr<scalar_t>(), count.data_ptr<int64_t>(), cast<scalar_t>(q),
-                          px.data_ptr<scalar_t>(), full ? ent.data_ptr<scalar_t>() : nullptr);
+                          px.data_ptr<scalar_t>(), full ? ent.data_ptr<scalar_t>() : nullptr,
+                          coefficients ? coef.data_ptr<scalar_t>() : nullptr);
   });
-  return {px, ent};
+  return {px, ent, coef};
 }
 
 // Gradients of O, sigma_h, B_sec and F_far (rows of grad [4, P]) with respect to omega and h,
-// [K, P] each (zero past a pixel's count), for the same inputs and settings as the forward.
+// [K, P] each (zero past a pixel's count), from the inputs, pixel rows and coefficients of a
+// forward with ``coefficients``.
 std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor& omega,
-                                       const at::Tensor& h, const at::Tensor& alpha,
-                                       const at::Tensor& count, double tau_h, bool running_mean,
-                                       bool footprint_alpha, double eps, double sec_rel_scale,
-                                       bool layers) {
-  const auto st = check_inputs(omega, h, alpha, count);
+                                       const at::Tensor& h, const at::Tensor& count,
+                                       const at::Tensor& pixel, const at::Tensor& coef,
+                                       double eps) {
+  const auto st = check_inputs(omega, h, omega, count);
   const int64_t K = omega.size(0), P = omega.size(1);
+  const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
   TORCH_CHECK(grad.scalar_type() == st && grad.is_contiguous() && grad.dim() == 2 &&
                   grad.size(0) == 4 && grad.size(1) == P,
               "layer_statistics(cpu): grad must be a contiguous [4, P] tensor");
-  const auto q = params(tau_h, running_mean, footprint_alpha, eps, sec_rel_scale, layers, false);
+  TORCH_CHECK(pixel.scalar_type() == st && pixel.is_contiguous() && pixel.dim() == 2 &&
+                  pixel.size(0) == NUM_PIXEL && pixel.size(1) == P,
+              "layer_statistics(cpu): pixel must be the forward's [", NUM_PIXEL, ", P] rows");
+  TORCH_CHECK(coef.scalar_type() == st && coef.is_contiguous() && coef.dim() == 3 &&
+                  coef.size(0) == 2 && coef.size(1) == K && coef.size(2) == Pp,
+              "layer_statistics(cpu): coefficients must be the forward's [2, K, ", Pp, "] rows");
   at::Tensor gw = at::empty({K, P}, omega.options()), gh = at::empty({K, P}, omega.options());
   AT_DISPATCH_FLOATING_TYPES(st, "layer_backward", [&] {
     backward_all<scalar_t>(P, K, grad.data_ptr<scalar_t>(), omega.data_ptr<scalar_t>(),
-                           h.data_ptr<scalar_t>(), alpha.data_ptr<scalar_t>(),
-                           count.data_ptr<int64_t>(), cast<scalar_t>(q), gw.data_ptr<scalar_t>(),
+                           h.data_ptr<scalar_t>(), count.data_ptr<int64_t>(),
+                           pixel.data_ptr<scalar_t>(), coef.data_ptr<scalar_t>(),
+                           static_cast<scalar_t>(eps), gw.data_ptr<scalar_t>(),
                            gh.data_ptr<scalar_t>());
   });
   return {gw, gh};
@@ -434,11 +468,11 @@ std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor&
 TORCH_LIBRARY(hlc_layers, m) {
   m.def(
       "forward(Tensor omega, Tensor h, Tensor alpha, Tensor count, float tau_h, bool running_mean, "
-      "bool footprint_alpha, float eps, float sec_rel_scale, bool layers, bool full) -> Tensor[]",
+      "bool footprint_alpha, float eps, float sec_rel_scale, bool layers, bool full, "
+      "bool coefficients) -> Tensor[]",
       &layer_forward);
   m.def(
-      "backward(Tensor grad, Tensor omega, Tensor h, Tensor alpha, Tensor count, float tau_h, "
-      "bool running_mean, bool footprint_alpha, float eps, float sec_rel_scale, bool layers) "
-      "-> Tensor[]",
+      "backward(Tensor grad, Tensor omega, Tensor h, Tensor count, Tensor pixel, "
+      "Tensor coefficients, float eps) -> Tensor[]",
       &layer_backward);
 }

@@ -359,35 +359,36 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       }
     }
   if (CONTRIB) {  // listed alpha, omega = alpha T and altitude h, entry-major [K, H, W] (a tile
-                  // row per entry), 0 at padding
+                  // row per entry), 0 at padding. Entry by entry: each step writes the tile's rows
+                  // of three [H, W] planes (few live pages), not 3 K planes.
     const int64_t HW = static_cast<int64_t>(W) * H;
-    for (int ly = 0; ly < ny; ++ly) {
-      const int32_t* cr = cnt + ly * TILE;
-      int kr = 0;  // entries listed in some pixel of this row
-      for (int lx = 0; lx < nx; ++lx) kr = std::max(kr, std::min(cr[lx], K));
-      alignas(64) float Tl[TILE];
-      for (int lx = 0; lx < TILE; ++lx) Tl[lx] = 1.0f;
-      for (int j = 0; j < kr; ++j) {
+    int kt = 0;  // entries listed in some pixel of the tile
+    for (int p = 0; p < TP; ++p) kt = std::max(kt, std::min(cnt[p], K));
+    alignas(64) float Tl[TP];
+    std::fill(Tl, Tl + TP, 1.0f);
+    for (int j = 0; j < K; ++j)
+      for (int ly = 0; ly < ny; ++ly) {
         const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
+        if (j >= kt) {
+          std::fill(calpha + o, calpha + o + nx, 0.0f);
+          std::fill(comega + o, comega + o + nx, 0.0f);
+          std::fill(ch + o, ch + o + nx, 0.0f);
+          continue;
+        }
+        const int32_t* cr = cnt + ly * TILE;
         const int32_t* cb = cbuf + j * TP + ly * TILE;
         const float* as = abuf + j * TP + ly * TILE;
+        float* Tr = Tl + ly * TILE;
 #pragma omp simd
         for (int lx = 0; lx < nx; ++lx) {
           const int listed = j < cr[lx] ? 1 : 0;
           const float a = listed ? as[lx] : 0.0f;
           calpha[o + lx] = a;
-          comega[o + lx] = a * Tl[lx];
+          comega[o + lx] = a * Tr[lx];
           ch[o + lx] = listed ? alt[listed ? cb[lx] : 0] : 0.0f;
-          Tl[lx] = Tl[lx] * (1.0f - a);
+          Tr[lx] = Tr[lx] * (1.0f - a);
         }
       }
-      for (int j = kr; j < K; ++j) {
-        const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
-        std::fill(calpha + o, calpha + o + nx, 0.0f);
-        std::fill(comega + o, comega + o + nx, 0.0f);
-        std::fill(ch + o, ch + o + nx, 0.0f);
-      }
-    }
   }
   return taken;
 }

@@ -31,15 +31,18 @@ def available() -> bool:
 class _LayerWalkCPU(torch.autograd.Function):
     """(pixel [13, P], entries [8, K, P] or empty) from omega, h, alpha rows [K, P] and the
     valid count [P]. Only the first four pixel rows (O, sigma_h, B_sec, F_far) carry gradients,
-    to omega and h."""
+    to omega and h. When a gradient may be needed, the forward also keeps the walk's per-entry
+    B_sec / F_far coefficients for the backward (which then need not redo the walk)."""
 
     @staticmethod
     def forward(ctx, omega, h, alpha, count, tau_h, running_mean, footprint_alpha, eps,
                 sec_rel_scale, layers, full):
-        settings = (tau_h, running_mean, footprint_alpha, eps, sec_rel_scale, layers)
-        pixel, entries = torch.ops.hlc_layers.forward(omega, h, alpha, count, *settings, full)
-        ctx.save_for_backward(omega, h, alpha, count)
-        ctx.settings = settings
+        keep = any(ctx.needs_input_grad[:2])
+        pixel, entries, coefficients = torch.ops.hlc_layers.forward(
+            omega, h, alpha, count, tau_h, running_mean, footprint_alpha, eps, sec_rel_scale,
+            layers, full, keep)
+        ctx.save_for_backward(omega, h, count, pixel, coefficients)
+        ctx.eps = eps
         ctx.mark_non_differentiable(entries)
         return pixel, entries
 
@@ -49,9 +52,10 @@ class _LayerWalkCPU(torch.autograd.Function):
         none = (None,) * 9
         if g_pixel is None or not any(ctx.needs_input_grad[:2]):
             return (None, None, *none)
-        omega, h, alpha, count = ctx.saved_tensors
+        omega, h, count, pixel, coefficients = ctx.saved_tensors
         g_omega, g_h = torch.ops.hlc_layers.backward(
-            g_pixel[:len(DIFFERENTIABLE)].contiguous(), omega, h, alpha, count, *ctx.settings)
+            g_pixel[:len(DIFFERENTIABLE)].contiguous(), omega, h, count, pixel, coefficients,
+            ctx.eps)
         return (g_omega if ctx.needs_input_grad[0] else None,
                 g_h if ctx.needs_input_grad[1] else None, *none)
 
