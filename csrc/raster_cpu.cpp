@@ -278,9 +278,12 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       float* Tr = T + ly * TILE;
       int32_t* dn = done + ly * TILE;
       int32_t* ls = last + ly * TILE;
-      alignas(64) float wv[TILE], av[TILE], t0v[TILE];
-      alignas(64) int32_t tk[TILE];
-#pragma omp simd
+      alignas(64) float wv[TILE], av[TILE];
+      // CONTRIB: each lane's list slot and whether this pair enters the list (K counts per pixel)
+      alignas(64) int32_t slot[TILE], lst[TILE];
+      int32_t* cr = CONTRIB ? cnt + ly * TILE : nullptr;
+      int listing = 0;
+#pragma omp simd reduction(| : listing)
       for (int lx = 0; lx < TILE; ++lx) {
         const float dx = xc[lx] - R.mx;
         const float pw = gm::power(R.a, R.b, R.c, dx, dy);
@@ -293,14 +296,20 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         const int stop = in & (tT < gm::T_EPS ? 1 : 0);
         const int take = in & (tT < gm::T_EPS ? 0 : 1);
         wv[lx] = take ? alpha * T0 : 0.0f;
-        av[lx] = alpha;
-        t0v[lx] = T0;
         Tr[lx] = take ? tT : T0;
         ls[lx] = take ? kk : ls[lx];
         dn[lx] = dn[lx] | stop;
-        tk[lx] = take;
         lane_done[lx] += stop;
         lane_taken[lx] += take;
+        if (CONTRIB) {
+          const int32_t c = cr[lx];
+          const int enter = take & (c < K ? 1 : 0);
+          av[lx] = alpha;
+          slot[lx] = c;
+          lst[lx] = enter;
+          listing |= enter;
+          cr[lx] = c + take;
+        }
       }
       for (int ch = 0; ch < C; ++ch) {
         const float fc = f[ch];
@@ -308,32 +317,23 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
 #pragma omp simd
         for (int lx = 0; lx < TILE; ++lx) A[lx] += wv[lx] * fc;
       }
-      if (CONTRIB) {
+      if (CONTRIB && listing) {
         // Branch-free (a masked scatter into entry-major [K, TP] tile buffers of Gaussian ids and
         // alphas; lanes outside the span have take = 0): the former per-lane branchy loop cost
         // more than the whole forward. Transmittances are not kept: the epilogue recomputes them
         // from the listed alphas, the same products in the same order (bit-identical).
         // Once a row's lists are full (most of a pixel's pairs come after its first K), only
-        // the counts move: the masked scatters are skipped.
+        // the counts move (above): the scatter is skipped.
         const int32_t id = order[r];
-        int32_t* cr = cnt + ly * TILE;
         int32_t* cb = cbuf + ly * TILE;
         float* ab = abuf + ly * TILE;
-        int listing = 0;
-#pragma omp simd reduction(| : listing)
-        for (int lx = 0; lx < TILE; ++lx) listing |= tk[lx] & (cr[lx] < K ? 1 : 0);
-        if (listing) {
 #pragma omp simd
-          for (int lx = 0; lx < TILE; ++lx) {
-            const int32_t c = cr[lx];
-            if (tk[lx] & (c < K ? 1 : 0)) {
-              cb[c * TP + lx] = id;
-              ab[c * TP + lx] = av[lx];
-            }
+        for (int lx = 0; lx < TILE; ++lx) {
+          if (lst[lx]) {
+            cb[slot[lx] * TP + lx] = id;
+            ab[slot[lx] * TP + lx] = av[lx];
           }
         }
-#pragma omp simd
-        for (int lx = 0; lx < TILE; ++lx) cr[lx] += tk[lx];
       }
     }
     int ndone = 0;
