@@ -24,6 +24,12 @@
 #include <cstdint>
 #include <vector>
 
+// 512-bit vectors for the lane loops below (g++ defaults to 256 on AVX-512 machines; measured
+// here, the layer forward ran 6.3 -> 4.6 ms at K = 64). Not for the rasterizer, which did not gain.
+#if defined(__AVX512F__) && defined(__GNUC__) && !defined(__clang__)
+#pragma GCC target("prefer-vector-width=512")
+#endif
+
 namespace {
 
 // Per-pixel outputs, rows of a [NUM_PIXEL, P] tensor. O, SIGMA, B_SEC and F_FAR are the
