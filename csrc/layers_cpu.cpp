@@ -277,8 +277,9 @@ void for_each_block(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa,
 }
 
 // With ``pcoef`` (else null), each block's B_sec / F_far coefficients of its entries below kb go to
-// [2, K, Pp] rows (Pp: P padded to whole blocks) for the backward; rows past a block's kb are
-// never read.
+// [K, Pp] rows (Pp: P padded to whole blocks) for the backward, packed into one value each:
+// c_far is 0 or 1 and c_sec = 0 when c_far = 0, so v = c_far ? -c_sec : +0 keeps both exactly
+// (c_far = sign bit of v, -0 included; c_sec = |v|). Rows past a block's kb are never read.
 template <typename T>
 void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, const int64_t* pc,
                  const Params<T>& q, T* ppx, T* pent, T* pcoef) {
@@ -289,8 +290,10 @@ void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, co
     if (q.full) write_entries(B, q, K, pent);
     if (pcoef)
       for (int64_t k = 0; k < B.kb; ++k) {
-        std::copy(B.cf + k * kLanes, B.cf + (k + 1) * kLanes, pcoef + k * Pp + B.p0);
-        std::copy(B.cs + k * kLanes, B.cs + (k + 1) * kLanes, pcoef + (K + k) * Pp + B.p0);
+        const T *cf = B.cf + k * kLanes, *cs = B.cs + k * kLanes;
+        T* v = pcoef + k * Pp + B.p0;
+#pragma omp simd
+        for (int64_t l = 0; l < kLanes; ++l) v[l] = cf[l] > T(0) ? -cs[l] : T(0);
       }
   });
 }
@@ -352,15 +355,15 @@ void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, c
           continue;
         }
         // (lanes past nl of the last block read padding, masked off with nn = 0)
-        const T *cf = pcoef + k * Pp + B.p0, *cs = pcoef + (K + k) * Pp + B.p0;
+        const T* v = pcoef + k * Pp + B.p0;  // packed c_far, c_sec (see forward_all)
         T gwl[kLanes], ghl[kLanes];
 #pragma omp simd
         for (int64_t l = 0; l < kLanes; ++l) {
           const bool listed = kf < nn[l];
           const T w = masked(w_, k * st + l, kf, nn[l]), hk = masked(h_, k * st + l, kf, nn[l]);
           const T d = hk - mu[l];
-          const T gwi =
-              g_D[l] + g_s2[l] * d * d + g_s1[l] * hk + g_sb[l] * cs[l] + g_sf[l] * cf[l];
+          const T cf = std::signbit(v[l]) ? T(1) : T(0), cs = std::abs(v[l]);
+          const T gwi = g_D[l] + g_s2[l] * d * d + g_s1[l] * hk + g_sb[l] * cs + g_sf[l] * cf;
           gwl[l] = listed ? gwi : T(0);
           ghl[l] = listed ? g_s2[l] * 2 * w * d + g_s1[l] * w : T(0);
         }
@@ -416,7 +419,7 @@ at::ScalarType check_inputs(const at::Tensor& omega, const at::Tensor& h, const 
 }
 
 // Returns [pixel [NUM_PIXEL, P], entries [NUM_ENTRY, K, P] (full) or an empty tensor,
-// coefficients [2, K, Pp] (with ``coefficients``: what the backward takes; else empty)].
+// coefficients [K, Pp] (with ``coefficients``: what the backward takes; else empty)].
 std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor& h,
                                       const at::Tensor& alpha, const at::Tensor& count,
                                       double tau_h, bool running_mean, bool footprint_alpha,
@@ -429,7 +432,7 @@ std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor&
   at::Tensor px = at::empty({NUM_PIXEL, P}, opt);
   at::Tensor ent = full ? at::zeros({NUM_ENTRY, K, P}, opt) : at::empty({0}, opt);
   const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
-  at::Tensor coef = coefficients ? at::empty({2, K, Pp}, opt) : at::empty({0}, opt);
+  at::Tensor coef = coefficients ? at::empty({K, Pp}, opt) : at::empty({0}, opt);
   AT_DISPATCH_FLOATING_TYPES(st, "layer_forward", [&] {
     forward_all<scalar_t>(P, K, omega.data_ptr<scalar_t>(), h.data_ptr<scalar_t>(),
                           alpha.data_ptr<scalar_t>(), count.data_ptr<int64_t>(), cast<scalar_t>(q),
@@ -455,9 +458,9 @@ std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor&
   TORCH_CHECK(pixel.scalar_type() == st && pixel.is_contiguous() && pixel.dim() == 2 &&
                   pixel.size(0) == NUM_PIXEL && pixel.size(1) == P,
               "layer_statistics(cpu): pixel must be the forward's [", NUM_PIXEL, ", P] rows");
-  TORCH_CHECK(coef.scalar_type() == st && coef.is_contiguous() && coef.dim() == 3 &&
-                  coef.size(0) == 2 && coef.size(1) == K && coef.size(2) == Pp,
-              "layer_statistics(cpu): coefficients must be the forward's [2, K, ", Pp, "] rows");
+  TORCH_CHECK(coef.scalar_type() == st && coef.is_contiguous() && coef.dim() == 2 &&
+                  coef.size(0) == K && coef.size(1) == Pp,
+              "layer_statistics(cpu): coefficients must be the forward's [K, ", Pp, "] rows");
   at::Tensor gw = at::empty({K, P}, omega.options()), gh = at::empty({K, P}, omega.options());
   AT_DISPATCH_FLOATING_TYPES(st, "layer_backward", [&] {
     backward_all<scalar_t>(P, K, grad.data_ptr<scalar_t>(), omega.data_ptr<scalar_t>(),

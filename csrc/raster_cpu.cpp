@@ -539,8 +539,13 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
     for (int j = 0; j < kl; ++j)
       for (int ly = 0; ly < ny; ++ly) {
         const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
-        std::copy(gw + o, gw + o + nx, gwt + j * TP + ly * TILE);
-        std::copy(gh + o, gh + o + nx, ght + j * TP + ly * TILE);
+        float *dw = gwt + j * TP + ly * TILE, *dh = ght + j * TP + ly * TILE;
+        // an inline loop, not std::copy: a memmove call per 64-byte row cost more than the copy
+#pragma omp simd
+        for (int lx = 0; lx < nx; ++lx) {
+          dw[lx] = gw[o + lx];
+          dh[lx] = gh[o + lx];
+        }
       }
   }
   const int k0 = off[t];
