@@ -33,10 +33,10 @@
 namespace {
 
 // Per-pixel outputs, rows of a [NUM_PIXEL, P] tensor. O, SIGMA, B_SEC and F_FAR are the
-// differentiable ones; MU and VAR are kept for the backward.
+// differentiable ones; MU, VAR and SUM_WD (sum omega (h - mu)) are kept for the backward.
 enum Pixel {
   PX_O, PX_SIGMA, PX_B_SEC, PX_F_FAR, PX_MU, PX_VAR, PX_H_DOM, PX_C_DOM, PX_G_DOM, PX_Q_FOOT_BAR,
-  PX_N_LAYERS, PX_M, PX_DOM_ENTRY, NUM_PIXEL
+  PX_N_LAYERS, PX_M, PX_DOM_ENTRY, PX_SUM_WD, NUM_PIXEL
 };
 // Per-entry outputs of the full mode, [NUM_ENTRY, K, P]; per-layer values sit at the entry that
 // closes the layer (its back-most contributor) and are zero elsewhere.
@@ -120,6 +120,7 @@ void forward_block(Block<T>& B, const Params<T>& q) {
   const int64_t kb = B.kb, st = B.stride;
   const T *w_ = B.w, *h_ = B.h, *a_ = B.a, *nn = B.nn;
   T O[kLanes] = {}, s1[kLanes] = {}, sf[kLanes] = {}, mu[kLanes], s2[kLanes] = {};
+  T swd[kLanes] = {};
   for (int64_t k = 0; k < kb; ++k) {
     const T kf = static_cast<T>(k);
 #pragma omp simd
@@ -138,6 +139,7 @@ void forward_block(Block<T>& B, const Params<T>& q) {
     for (int64_t l = 0; l < kLanes; ++l) {
       const T w = masked(w_, k * st + l, kf, nn[l]), d = masked(h_, k * st + l, kf, nn[l]) - mu[l];
       s2[l] += w * d * d;
+      swd[l] += w * d;  // d s2 / d mu = -2 swd (~ mu eps, not exactly 0): for the backward
     }
   }
 
@@ -233,6 +235,7 @@ void forward_block(Block<T>& B, const Params<T>& q) {
     px[PX_N_LAYERS * kLanes + l] = nlay[l];
     px[PX_M * kLanes + l] = m[l];
     px[PX_DOM_ENTRY * kLanes + l] = dom[l];
+    px[PX_SUM_WD * kLanes + l] = swd[l];
   }
 }
 
@@ -314,18 +317,7 @@ void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, c
       const T e = eps;
       const int64_t st = B.stride;
       const T *w_ = B.w, *h_ = B.h, *nn = B.nn, *g = pg + B.p0;
-      T mu[kLanes], sum_wd[kLanes] = {}, g_D[kLanes], g_s2[kLanes], g_s1[kLanes], g_sb[kLanes],
-          g_sf[kLanes];
-      for (int64_t l = 0; l < kLanes; ++l)
-        mu[l] = l < B.nl ? ppx[PX_MU * P + B.p0 + l] : T(0);
-      // sum w (h - mu): d s2 / d mu = -2 sum_wd (~ mu eps, not exactly 0)
-      for (int64_t k = 0; k < B.kb; ++k) {
-        const T kf = static_cast<T>(k);
-#pragma omp simd
-        for (int64_t l = 0; l < kLanes; ++l)
-          sum_wd[l] +=
-              masked(w_, k * st + l, kf, nn[l]) * (masked(h_, k * st + l, kf, nn[l]) - mu[l]);
-      }
+      T mu[kLanes], g_D[kLanes], g_s2[kLanes], g_s1[kLanes], g_sb[kLanes], g_sf[kLanes];
       for (int64_t l = 0; l < kLanes; ++l) {
         const bool lane = l < B.nl;
         const int64_t i = B.p0 + l;
@@ -336,9 +328,11 @@ void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, c
         const T var = lane ? ppx[PX_VAR * P + i] : T(0);
         const T b_sec = lane ? ppx[PX_B_SEC * P + i] : T(0);
         const T f_far = lane ? ppx[PX_F_FAR * P + i] : T(0);
+        const T sum_wd = lane ? ppx[PX_SUM_WD * P + i] : T(0);
+        mu[l] = lane ? ppx[PX_MU * P + i] : T(0);
         // sigma = sqrt(var) where var > 1e-12, else 0 with no gradient.
         const T g_var = sigma > 0 ? g_sigma / (2 * sigma) : T(0);
-        const T g_mu = -2 * (g_var / D) * sum_wd[l];
+        const T g_mu = -2 * (g_var / D) * sum_wd;
         g_s2[l] = g_var / D;
         g_s1[l] = g_mu / D;
         g_sb[l] = g_B / D;

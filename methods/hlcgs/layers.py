@@ -456,7 +456,7 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     def px(x: Tensor) -> Tensor:
         return x.reshape(lead)
 
-    fields = {name: px(x) for name, x in pixel.items() if name not in ("mu", "var")}
+    fields = {name: px(x) for name, x in pixel.items() if name not in layers_native.INTERNAL}
     fields["n_layers"] = fields["n_layers"].to(torch.int64)
     fields["m"] = fields["m"].to(torch.int64)
     if per_entry:

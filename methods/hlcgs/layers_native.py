@@ -17,8 +17,9 @@ from .config import HLCConfig
 
 # Rows of the op's per-pixel output, in csrc/layers_cpu.cpp's order (``Pixel``).
 PIXEL_FIELDS = ("opacity", "sigma_h", "B_sec", "F_far", "mu", "var", "H_dom", "C_dom", "G_dom",
-                "q_foot_bar", "n_layers", "m", "dominant_entry")
+                "q_foot_bar", "n_layers", "m", "dominant_entry", "sum_wd")
 DIFFERENTIABLE = PIXEL_FIELDS[:4]
+INTERNAL = ("mu", "var", "sum_wd")  # kept for the backward, not statistics of the paper
 # Rows of the per-entry output (``Entry``), as LayerStats names them.
 ENTRY_FIELDS = ("layers_through", "layer_end", "W", "h_bar", "q_foot", "S", "M_far", "q_rel_k")
 
@@ -29,7 +30,7 @@ def available() -> bool:
 
 
 class _LayerWalkCPU(torch.autograd.Function):
-    """(pixel [13, P], entries [8, K, P] or empty) from omega, h, alpha rows [K, P] and the
+    """(pixel [14, P], entries [8, K, P] or empty) from omega, h, alpha rows [K, P] and the
     valid count [P]. Only the first four pixel rows (O, sigma_h, B_sec, F_far) carry gradients,
     to omega and h. When a gradient may be needed, the forward also keeps the walk's per-entry
     B_sec / F_far coefficients for the backward (which then need not redo the walk)."""
