@@ -354,8 +354,10 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         const int n = std::min(cnt[p], K);
         ncontrib[q] = n;
         ntaken[q] = cnt[p];
-        int64_t* dst = contrib + q * K;
-        for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(cbuf[j * TP + p]) : -1;
+        if (contrib) {
+          int64_t* dst = contrib + q * K;
+          for (int j = 0; j < K; ++j) dst[j] = j < n ? static_cast<int64_t>(cbuf[j * TP + p]) : -1;
+        }
       }
     }
   if (CONTRIB) {  // listed alpha, omega = alpha T and altitude h, entry-major [K, H, W] (a tile
@@ -401,15 +403,16 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
 }
 
 // Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
-// [H,W,K] int64 (empty when K = 0), num_contributors [H,W] int32 (empty when K = 0), the listed
-// contributors' alpha, omega and altitude [K,H,W] (entry-major, 0 at padding;
-// empty when K = 0), the pairs taken per pixel [H,W] int32 (for the backward; empty when K = 0),
+// [H,W,K] int64 (empty when K = 0 or without contributor_ids), num_contributors [H,W] int32
+// (empty when K = 0), the listed contributors' alpha, omega and altitude [K,H,W] (entry-major,
+// 0 at padding; empty when K = 0), the pairs taken per pixel [H,W] int32 (for the backward;
+// empty when K = 0),
 // stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
 // back: recs, order, sorted features, offsets, ids].
 std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
                                 const at::Tensor& opac, const at::Tensor& feats,
                                 const at::Tensor& alt, const at::Tensor& bg, int64_t width,
-                                int64_t height, int64_t num_contrib) {
+                                int64_t height, int64_t num_contrib, bool contributor_ids) {
   check_input(means, "means2d", 2);
   check_input(conics, "conics", 2);
   check_input(opac, "opacities", 1);
@@ -431,7 +434,8 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto opacity = at::empty({H, W}, at::kFloat);
   auto Tf = at::empty({H, W}, at::kFloat);
   auto last = at::empty({H, W}, at::kInt);
-  auto contrib = K > 0 ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
+  const bool with_ids = K > 0 && contributor_ids;
+  auto contrib = with_ids ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   auto calpha = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
   auto comega = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
@@ -447,7 +451,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   float* pop = opacity.data_ptr<float>();
   float* pT = Tf.data_ptr<float>();
   int32_t* plast = last.data_ptr<int32_t>();
-  int64_t* pc = K > 0 ? contrib.data_ptr<int64_t>() : nullptr;
+  int64_t* pc = with_ids ? contrib.data_ptr<int64_t>() : nullptr;
   int32_t* pnc = K > 0 ? ncontrib.data_ptr<int32_t>() : nullptr;
   float* pca = K > 0 ? calpha.data_ptr<float>() : nullptr;
   float* pcw = K > 0 ? comega.data_ptr<float>() : nullptr;
@@ -540,7 +544,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       for (int ly = 0; ly < ny; ++ly) {
         const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
         float *dw = gwt + j * TP + ly * TILE, *dh = ght + j * TP + ly * TILE;
-        // an inline loop, not std::copy: a memmove call per 64-byte row cost more than the copy
+        // an inline loop, not std::copy (a memmove call per 64-byte row)
 #pragma omp simd
         for (int lx = 0; lx < nx; ++lx) {
           dw[lx] = gw[o + lx];
@@ -1017,7 +1021,8 @@ at::Tensor phase_ms() {
 TORCH_LIBRARY(hlc_raster, m) {
   m.def(
       "forward(Tensor means2d, Tensor conics, Tensor opacities, Tensor features, Tensor altitude, "
-      "Tensor background, int width, int height, int num_contributors) -> Tensor[]",
+      "Tensor background, int width, int height, int num_contributors, bool contributor_ids) "
+      "-> Tensor[]",
       &forward);
   m.def(
       "backward(Tensor recs, Tensor order, Tensor features_sorted, Tensor offsets, Tensor ids, "

@@ -13,6 +13,7 @@ from methods.eogs.cameras import scene_box
 from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule
 from methods.eogs.method import EOGSFixedMethod, EOGSMethod
 from methods.eogs.model import GaussianModel, init_box, knn_log_scale
+from methods.eogs.rasterizer import listed_weights
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +171,10 @@ def test_train_step_order_hooks_and_colour_normalisation(scene):
     assert "shadow_binarisation" not in out  # stages start after step 1 of 6 (10 %)
     assert out["total"] == pytest.approx(out["photometric"] + 0.1 * out["sparsity"] + out["hook"],
                                          rel=1e-5)
-    assert seen["result"].contributors.shape[-1] == 3 and seen["step"] == 1
+    p = seen["projection"]
+    _, omega, _ = listed_weights(seen["result"], p.means2d, p.conics, seen["opacities"], p.altitude)
+    assert omega.shape[-1] == 3 and seen["result"].num_contributors.max() <= 3
+    assert seen["step"] == 1
     assert {"projection", "opacities", "view", "camera", "gsd", "altitude"} <= set(seen)
     assert seen["gsd"] == pytest.approx(0.5, rel=0.05)  # the tiny AOI's image GSD
     out = m.train_step(2)

@@ -196,13 +196,17 @@ def test_dispersion_reg_term():
     m.train_step(1)
     step, main, terms = spy.seen[-1]
     assert set(terms) == {"dispersion"}
-    res, proj = main["result"], main["projection"]
-    from methods.eogs.rasterizer import contributor_weights
+    res, proj, cam = main["result"], main["projection"], main["camera"]
+    from methods.eogs.rasterizer import contributor_weights, rasterize
 
-    with torch.no_grad():
-        _, _, omega, h = contributor_weights(res.contributors, proj.means2d, proj.conics,
-                                             main["opacities"], proj.altitude)
-        ref = dispersion_loss(omega, h, res.num_contributors.long(), m.config.hlc)
+    with torch.no_grad():  # the reference: the id lists of a PyTorch render of the same view
+        ids = rasterize(proj.means2d, proj.conics, main["opacities"], proj.altitude[:, None],
+                        proj.altitude, cam.width, cam.height, backend="torch",
+                        num_contributors=m.config.hlc.contributors)
+        assert torch.equal(ids.num_contributors, res.num_contributors)
+        _, _, omega, h = contributor_weights(ids.contributors, proj.means2d, proj.conics,
+                                             main["opacities"], proj.altitude, backend="torch")
+        ref = dispersion_loss(omega, h, ids.num_contributors.long(), m.config.hlc)
     assert terms["dispersion"].item() == pytest.approx(eta(1, m.config.hlc) * ref.item(), rel=1e-5)
     # Both Gaussians have pixel opacity a(u): omega = a, a (1 - a), so sigma_h = 4 sqrt(1 - a) /
     # (2 - a), from 1.886 m at the centre (a = 0.5) to 1.970 m at the edge of Omega (O = 0.5).

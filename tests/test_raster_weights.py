@@ -158,6 +158,27 @@ def test_render_listed_weights_match_contributor_weights_with_gradients(K):
         ref.contributors, m, c, o, alt)[2])
 
 
+def test_render_without_contributor_ids_keeps_the_same_lists():
+    """contributor_ids=False: the native CPU render returns no id lists but the same counts,
+    listed weights and features; listed_weights reads them. The PyTorch render (which keeps no
+    listed weights) returns its ids regardless."""
+    m, c, o, f, alt = random_scene(45, 37, 2500, channels=2, seed=4, opacity=(0.02, 0.4))
+    full = rasterize(m, c, o, f, alt, 45, 37, num_contributors=16, backend="cpu")
+    lean = rasterize(m, c, o, f, alt, 45, 37, num_contributors=16, backend="cpu",
+                     contributor_ids=False)
+    assert lean.contributors is None and full.contributors is not None
+    assert torch.equal(lean.num_contributors, full.num_contributors)
+    assert torch.equal(lean.features, full.features)
+    for a, b in zip(lean.listed, full.listed):
+        assert torch.equal(a, b)
+    torch.testing.assert_close(listed_weights(lean, m, c, o, alt)[1],
+                               contributor_weights(full.contributors, m, c, o, alt)[2],
+                               rtol=0, atol=3e-7)
+    ref = rasterize(m, c, o, f, alt, 45, 37, num_contributors=16, backend="torch",
+                    contributor_ids=False)
+    assert ref.contributors is not None and ref.listed is None
+
+
 def test_omega_sums_to_the_rendered_opacity():
     W, H = 40, 33
     m, c, o, f, alt = random_scene(W, H, 500, seed=6)

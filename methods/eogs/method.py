@@ -140,7 +140,9 @@ class EOGSMethod(Method):
 
     def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
         """More loss terms, added unweighted to the total. ``main`` holds the main render's
-        pieces: ``result`` (RasterResult with ``num_contributors=contributors_needed(step)``),
+        pieces: ``result`` (RasterResult with ``num_contributors=contributors_needed(step)``;
+        read the lists through ``rasterizer.listed_weights``: the native CPU render keeps the
+        listed weights and no ids),
         ``projection``, ``opacities`` [N], ``view`` (training-view index), ``camera``
         (:class:`Camera`), ``gsd`` (m / px of that view), ``altitude`` [H, W] (the altitude the
         shadow and consistency terms use), ``opacity`` [H, W], ``pivot`` (metres; the altitude
@@ -160,9 +162,11 @@ class EOGSMethod(Method):
 
     # ------------------------------------------------------------------ rendering
     def _render(self, cam: Camera, colours: torch.Tensor | None, moments: int,
-                bg_rgb: torch.Tensor | None = None, num_contributors: int = 0):
+                bg_rgb: torch.Tensor | None = None, num_contributors: int = 0,
+                contributor_ids: bool = True):
         """Render [colours,] altitude moments ``(a - pivot)^k``, k = 1..moments, with a zero
-        altitude background. Returns (RasterResult, Projection, opacities)."""
+        altitude background (``num_contributors``, ``contributor_ids``: see ``rasterize``).
+        Returns (RasterResult, Projection, opacities)."""
         m = self.model
         proj = project_gaussians(m.means, m.log_scales, m.quats, cam.A, cam.b, cam.width,
                                  cam.height)
@@ -175,7 +179,8 @@ class EOGSMethod(Method):
         opac = m.opacities()
         res = rasterize(proj.means2d, proj.conics, opac, torch.cat(feats, dim=1), proj.altitude,
                         cam.width, cam.height, background=torch.cat(bgs),
-                        num_contributors=num_contributors, backend=self.config.backend)
+                        num_contributors=num_contributors, backend=self.config.backend,
+                        contributor_ids=contributor_ids)
         return res, proj, opac
 
     def _altitude(self, m1: torch.Tensor, opacity: torch.Tensor, normalised: bool) -> torch.Tensor:
@@ -214,7 +219,7 @@ class EOGSMethod(Method):
         with self._timed("main_render"):
             colours = self.model.colours()
             res, proj, opac = self._render(cam, colours, 2 if variance_on else 1, bg,
-                                           self.contributors_needed(step))
+                                           self.contributors_needed(step), contributor_ids=False)
             raw_rgb, m1, acc = res.features[..., :3], res.features[..., 3], res.opacity
             alt = self._altitude(m1, acc, fx.normalised_altitude)
             corrected = self.radiometry.correct(i, raw_rgb)

@@ -180,11 +180,11 @@ class _RasterizeCPU(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
-                num_contributors):
+                num_contributors, contributor_ids):
         (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_omega, l_h, ntaken,
          stats, recs, order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
             means2d, conics, opacities, features, altitude, background, width, height,
-            num_contributors)
+            num_contributors, contributor_ids)
         ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background,
                               ntaken)
         ctx.num_gaussians = means2d.shape[0]
@@ -222,7 +222,7 @@ class _RasterizeCPU(torch.autograd.Function):
         g_bg = None
         if ctx.needs_input_grad[4]:  # d/d background of T_final * background
             g_bg = (T_final.unsqueeze(-1) * g_out).sum((0, 1))
-        return (*grads[:4], g_bg, grads[4], None, None, None)
+        return (*grads[:4], g_bg, grads[4], None, None, None, None)
 
 
 class _RasterizeCUDA(torch.autograd.Function):
@@ -321,27 +321,31 @@ def contributor_weights_cpu(contributors: Tensor, means2d: Tensor, conics: Tenso
 
 
 def _rasterize_native(fn, means2d, conics, opacities, features, altitude, width, height,
-                      background, num_contributors):
+                      background, num_contributors, *options):
     out, opacity, contrib, ncontrib, pairs, *listed = clean_errors(
         fn.apply, means2d.contiguous(), conics.contiguous(), opacities.contiguous(),
         features.contiguous(), background.contiguous(), altitude.contiguous(), int(width),
-        int(height), int(num_contributors))
+        int(height), int(num_contributors), *options)
     if num_contributors <= 0:
         contrib = ncontrib = None
         listed = None
+    elif contrib.numel() == 0:  # the native CPU render without contributor_ids
+        contrib = None
     return out, opacity, contrib, ncontrib, pairs, (tuple(listed) if listed else None)
 
 
 def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
                   altitude: Tensor, width: int, height: int, background: Tensor,
-                  num_contributors: int = 0):
-    """Native CPU rasterisation; same returns as ``raster_torch.rasterize_torch``.
+                  num_contributors: int = 0, contributor_ids: bool = True):
+    """Native CPU rasterisation; same returns as ``raster_torch.rasterize_torch``, plus the
+    listed contributors' (alpha, omega, h). ``contributor_ids=False`` skips the [H, W, K] id
+    lists (contributors None): the listed weights are what they would serve.
 
     Inputs must be float32 CPU tensors (the front-end in rasterizer.py checks and converts).
     """
     load_cpu()
     return _rasterize_native(_RasterizeCPU, means2d, conics, opacities, features, altitude,
-                             width, height, background, num_contributors)
+                             width, height, background, num_contributors, bool(contributor_ids))
 
 
 def rasterize_cuda(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,

@@ -52,7 +52,9 @@ class Projection:
 class RasterResult:
     features: Tensor  # [H, W, C] sum_i w_i f_i + T_final background
     opacity: Tensor  # [H, W] sum_i w_i = 1 - T_final
-    contributors: Tensor | None = None  # [H, W, K] int64 ids in compositing order, -1 padded
+    # [H, W, K] int64 ids in compositing order, -1 padded (None: K = 0, or the native CPU render
+    # asked for no ids, see rasterize)
+    contributors: Tensor | None = None
     num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
     # (alpha, omega, h) [K, H, W] of the listed contributors as composited (native CPU backend
@@ -196,13 +198,17 @@ def _resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> 
 
 def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
               altitude: Tensor, width: int, height: int, background: Tensor | None = None,
-              num_contributors: int = 0, backend: str = "auto") -> RasterResult:
+              num_contributors: int = 0, backend: str = "auto",
+              contributor_ids: bool = True) -> RasterResult:
     """Composite N 2-D Gaussians front to back by decreasing ``altitude`` (eogs-spec 3.2, 3.3).
 
     means2d [N, 2] pixels, conics [N, 3], opacities [N] in (0, 1) (already sigmoid-ed),
     features [N, C] (any C), altitude [N] sort key, background [C] (None: zeros). The rule is
     in raster_torch's docstring. ``num_contributors`` K > 0 also returns each pixel's first K
     contributors. Differentiable w.r.t. means2d, conics, opacities, features and background.
+    ``contributor_ids=False`` lets a backend that keeps the listed weights (native CPU) skip the
+    [H, W, K] id lists (``contributors`` is then None; :func:`listed_weights` needs only one of
+    the two); the others return the ids regardless.
     """
     fn = "rasterize"
     width, height = _check_size(width, height, fn)
@@ -236,9 +242,12 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
         raise ValueError(f"{fn}: background has non-finite values")
     chosen = _resolve_backend(backend, device, dtype)
     if chosen in ("cpu", "cuda"):  # they check finiteness while binning (ValueError naming it)
-        fn = raster_native.rasterize_cpu if chosen == "cpu" else raster_native.rasterize_cuda
-        out = fn(means2d, conics, opacities, features, altitude, width, height, background,
-                 num_contributors)
+        if chosen == "cpu":
+            out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
+                                              height, background, num_contributors, contributor_ids)
+        else:
+            out = raster_native.rasterize_cuda(means2d, conics, opacities, features, altitude,
+                                               width, height, background, num_contributors)
     else:
         with torch.no_grad():
             for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities),
@@ -309,11 +318,11 @@ def listed_weights(result: RasterResult, means2d: Tensor, conics: Tensor, opacit
     inputs it was made from: the render's own ``listed`` tensors where the backend kept them
     (native CPU; omega and h differentiate through the render's backward, no second pass over
     the lists), else those of :func:`contributor_weights`."""
+    if result.listed is not None:
+        return tuple(x.permute(1, 2, 0) for x in result.listed)
     if result.contributors is None:
         raise ValueError("listed_weights: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
-    if result.listed is not None:
-        return tuple(x.permute(1, 2, 0) for x in result.listed)
     alpha, _, omega, h = contributor_weights(result.contributors, means2d, conics, opacities,
                                              altitude)
     return alpha, omega, h

@@ -27,7 +27,7 @@ def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: flo
     """Per-pixel layer statistics (no per-entry fields) of a render made with
     ``num_contributors > 0`` (``result`` a RasterResult, ``projection`` its Projection,
     ``opacities`` [N] the activated opacities)."""
-    if result.contributors is None or result.num_contributors is None:
+    if result.num_contributors is None:
         raise ValueError("contributor_statistics: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
     alpha, omega, h = listed_weights(result, projection.means2d, projection.conics, opacities,
