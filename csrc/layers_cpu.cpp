@@ -8,7 +8,8 @@
 // omega and O(u) with the layer coefficients detached.
 //
 // Inputs are entry-major [K, P] (contributor k of pixel p at k * P + p: the layout that
-// contrib_weights_forward writes); only a pixel's first count[p] entries are read. Pixels are
+// contrib_weights_forward writes) or tile-major [P / 256, K, 256] (the native render's listed
+// weights, see Layout); only a pixel's first count[p] entries are read. Pixels are
 // processed kLanes at a time, entry by entry across the lanes: the layer walk is a chain of
 // dependent divisions and compares per pixel, and running the lanes' chains side by side
 // (branch-free selects that g++ vectorises) was several times faster here than one pixel after
@@ -49,16 +50,26 @@ constexpr int64_t kLanes = 256;
 
 int threads() { return std::max(1, at::get_num_threads()); }
 
+// Where entry k of block b's lanes starts: entry-major rows [K, P] (k * P + b * kLanes), or
+// tile-major blocks [P / kLanes, K, kLanes] ((b * K + k) * kLanes; the native render's listed
+// weights, a block per 16 x 16 tile). Both put pixel p = b * kLanes + l at lane l of block b.
+struct Layout {
+  int64_t K, P;
+  bool blocked;
+  int64_t entry(int64_t b, int64_t k) const { return blocked ? (b * K + k) * kLanes : k * P + b * kLanes; }
+  int64_t stride() const { return blocked ? kLanes : P; }
+};
+
 template <typename T>
 struct Params {
   T tau_h, eps, sec_rel_scale;
   bool running_mean, footprint_alpha, layers, full;
 };
 
-// One block of lanes (pixels p0 .. p0 + nl - 1): inputs are read in place from [K, P] rows, with
+// One block of lanes (pixels p0 .. p0 + nl - 1): inputs are read in place (either Layout), with
 // entries at or past a lane's count (and lanes past nl) read as 0. The loads are unconditional
-// (a masked load does not vectorise), so the last, partial block is first copied into a padded
-// [K, kLanes] buffer. Per-thread buffers hold [K + 1, kLanes] per-entry layer data: row k of end,
+// (a masked load does not vectorise), so the last, partial block of rows is first copied into a
+// padded [K, kLanes] buffer (blocks are never partial). Per-thread buffers hold [K + 1, kLanes] per-entry layer data: row k of end,
 // W, hb and qf describes the layer that closes at entry k - 1 (row 0 is unused); cf and cs are
 // each entry's B_sec / F_far coefficients.
 template <typename T>
@@ -78,15 +89,17 @@ struct Block {
     }
   }
 
-  void select(const T* w_, const T* h_, const T* a_, const int64_t* count, int64_t P_, int64_t b) {
-    P = P_, p0 = b * kLanes, nl = std::min(kLanes, P - p0), kb = 0;
+  void select(const T* w_, const T* h_, const T* a_, const int64_t* count, const Layout& lay_,
+              int64_t b) {
+    P = lay_.P, p0 = b * kLanes, nl = std::min(kLanes, P - p0), kb = 0;
     for (int64_t l = 0; l < kLanes; ++l) {
       const int64_t n = l < nl ? count[p0 + l] : 0;
       nn[l] = static_cast<T>(n);
       kb = std::max(kb, n);
     }
     if (nl == kLanes) {
-      w = w_ + p0, h = h_ + p0, a = a_ + p0, stride = P;
+      const int64_t o = lay_.entry(b, 0);
+      w = w_ + o, h = h_ + o, a = a_ + o, stride = lay_.stride();
       return;
     }
     const int64_t rows = std::max<int64_t>(kb, 1);
@@ -264,15 +277,15 @@ void write_entries(const Block<T>& B, const Params<T>& q, int64_t K, T* ent) {
 // Every block of the view, in parallel: select it, run the forward walk, then ``then(B)``. (The
 // pixel loops live outside AT_DISPATCH: an OpenMP pragma cannot sit in a macro argument.)
 template <typename T, typename Then>
-void for_each_block(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa,
-                    const int64_t* pc, const Params<T>& q, Then&& then) {
-  const int64_t nb = (P + kLanes - 1) / kLanes;
+void for_each_block(const Layout& L, const T* pw, const T* ph, const T* pa, const int64_t* pc,
+                    const Params<T>& q, Then&& then) {
+  const int64_t nb = (L.P + kLanes - 1) / kLanes;
 #pragma omp parallel num_threads(threads())
   {
-    Block<T> B(K);
+    Block<T> B(L.K);
 #pragma omp for schedule(static)
     for (int64_t b = 0; b < nb; ++b) {
-      B.select(pw, ph, pa, pc, P, b);
+      B.select(pw, ph, pa, pc, L, b);
       forward_block(B, q);
       then(B);
     }
@@ -284,10 +297,10 @@ void for_each_block(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa,
 // c_far is 0 or 1 and c_sec = 0 when c_far = 0, so v = c_far ? -c_sec : +0 keeps both exactly
 // (c_far = sign bit of v, -0 included; c_sec = |v|). Rows past a block's kb are never read.
 template <typename T>
-void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, const int64_t* pc,
+void forward_all(const Layout& L, const T* pw, const T* ph, const T* pa, const int64_t* pc,
                  const Params<T>& q, T* ppx, T* pent, T* pcoef) {
-  const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
-  for_each_block(P, K, pw, ph, pa, pc, q, [&](const Block<T>& B) {
+  const int64_t P = L.P, K = L.K, Pp = (P + kLanes - 1) / kLanes * kLanes;
+  for_each_block(L, pw, ph, pa, pc, q, [&](const Block<T>& B) {
     for (int f = 0; f < NUM_PIXEL; ++f)
       std::copy(B.px + f * kLanes, B.px + f * kLanes + B.nl, ppx + f * P + B.p0);
     if (q.full) write_entries(B, q, K, pent);
@@ -305,15 +318,15 @@ void forward_all(int64_t P, int64_t K, const T* pw, const T* ph, const T* pa, co
 // forward's pixel rows and entry coefficients (the walk is a constant of the gradient: kept, not
 // recomputed).
 template <typename T>
-void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, const int64_t* pc,
+void backward_all(const Layout& L, const T* pg, const T* pw, const T* ph, const int64_t* pc,
                   const T* ppx, const T* pcoef, T eps, T* pgw, T* pgh) {
-  const int64_t nb = (P + kLanes - 1) / kLanes, Pp = nb * kLanes;
+  const int64_t P = L.P, K = L.K, nb = (P + kLanes - 1) / kLanes, Pp = nb * kLanes;
 #pragma omp parallel num_threads(threads())
   {
     Block<T> B(0);
 #pragma omp for schedule(static)
     for (int64_t b = 0; b < nb; ++b) {
-      B.select(pw, ph, pw, pc, P, b);
+      B.select(pw, ph, pw, pc, L, b);
       const T e = eps;
       const int64_t st = B.stride;
       const T *w_ = B.w, *h_ = B.h, *nn = B.nn, *g = pg + B.p0;
@@ -342,7 +355,7 @@ void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, c
       }
       for (int64_t k = 0; k < K; ++k) {
         const T kf = static_cast<T>(k);
-        T *gw = pgw + k * P + B.p0, *gh = pgh + k * P + B.p0;
+        T *gw = pgw + L.entry(b, k), *gh = pgh + L.entry(b, k);
         if (k >= B.kb) {
           std::fill(gw, gw + B.nl, T(0));
           std::fill(gh, gh + B.nl, T(0));
@@ -368,12 +381,11 @@ void backward_all(int64_t P, int64_t K, const T* pg, const T* pw, const T* ph, c
   }
 }
 
-at::Tensor rows(const at::Tensor& x, const char* name, int64_t K, int64_t P, at::ScalarType st) {
-  TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == st && x.is_contiguous() && x.dim() == 2 &&
-                  x.size(0) == K && x.size(1) == P,
-              "layer_statistics(cpu): ", name, " must be a contiguous [K, P] CPU tensor of the "
-              "contributors' dtype");
-  return x;
+void same_as_omega(const at::Tensor& x, const at::Tensor& omega, const char* name) {
+  TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == omega.scalar_type() && x.is_contiguous() &&
+                  x.sizes() == omega.sizes(),
+              "layer_statistics(cpu): ", name, " must be a contiguous CPU tensor of omega's shape "
+              "and dtype");
 }
 
 at::Tensor check_count(const at::Tensor& count, int64_t K, int64_t P) {
@@ -398,17 +410,24 @@ Params<T> cast(const Params<double>& q) {
                    q.running_mean, q.footprint_alpha, q.layers, q.full};
 }
 
+// The layout of omega: entry-major rows [K, P] or tile-major blocks [P / kLanes, K, kLanes].
+Layout layout_of(const at::Tensor& omega) {
+  if (omega.dim() == 2) return Layout{omega.size(0), omega.size(1), false};
+  TORCH_CHECK(omega.dim() == 3 && omega.size(2) == kLanes,
+              "layer_statistics(cpu): omega must be [K, P] rows or [blocks, K, ", kLanes, "]");
+  return Layout{omega.size(1), omega.size(0) * kLanes, true};
+}
+
 at::ScalarType check_inputs(const at::Tensor& omega, const at::Tensor& h, const at::Tensor& alpha,
                             const at::Tensor& count) {
-  TORCH_CHECK(omega.dim() == 2, "layer_statistics(cpu): omega must be [K, P]");
-  const int64_t K = omega.size(0), P = omega.size(1);
+  const Layout L = layout_of(omega);
   const auto st = omega.scalar_type();
   TORCH_CHECK(st == at::kFloat || st == at::kDouble,
               "layer_statistics(cpu): contributors must be float32 or float64");
-  rows(omega, "omega", K, P, st);
-  rows(h, "h", K, P, st);
-  rows(alpha, "alpha", K, P, st);
-  check_count(count, K, P);
+  same_as_omega(omega, omega, "omega");
+  same_as_omega(h, omega, "h");
+  same_as_omega(alpha, omega, "alpha");
+  check_count(count, L.K, L.P);
   return st;
 }
 
@@ -420,7 +439,8 @@ std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor&
                                       double eps, double sec_rel_scale, bool layers, bool full,
                                       bool coefficients) {
   const auto st = check_inputs(omega, h, alpha, count);
-  const int64_t K = omega.size(0), P = omega.size(1);
+  const Layout L = layout_of(omega);
+  const int64_t K = L.K, P = L.P;
   const auto q = params(tau_h, running_mean, footprint_alpha, eps, sec_rel_scale, layers, full);
   const auto opt = omega.options();
   at::Tensor px = at::empty({NUM_PIXEL, P}, opt);
@@ -428,7 +448,7 @@ std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor&
   const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
   at::Tensor coef = coefficients ? at::empty({K, Pp}, opt) : at::empty({0}, opt);
   AT_DISPATCH_FLOATING_TYPES(st, "layer_forward", [&] {
-    forward_all<scalar_t>(P, K, omega.data_ptr<scalar_t>(), h.data_ptr<scalar_t>(),
+    forward_all<scalar_t>(L, omega.data_ptr<scalar_t>(), h.data_ptr<scalar_t>(),
                           alpha.data_ptr<scalar_t>(), count.data_ptr<int64_t>(), cast<scalar_t>(q),
                           px.data_ptr<scalar_t>(), full ? ent.data_ptr<scalar_t>() : nullptr,
                           coefficients ? coef.data_ptr<scalar_t>() : nullptr);
@@ -436,16 +456,16 @@ std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor&
   return {px, ent, coef};
 }
 
-// Gradients of O, sigma_h, B_sec and F_far (rows of grad [4, P]) with respect to omega and h,
-// [K, P] each (zero past a pixel's count), from the inputs, pixel rows and coefficients of a
+// Gradients of O, sigma_h, B_sec and F_far (rows of grad [4, P]) with respect to omega and h, in
+// omega's layout (zero past a pixel's count), from the inputs, pixel rows and coefficients of a
 // forward with ``coefficients``.
 std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor& omega,
                                        const at::Tensor& h, const at::Tensor& count,
                                        const at::Tensor& pixel, const at::Tensor& coef,
                                        double eps) {
   const auto st = check_inputs(omega, h, omega, count);
-  const int64_t K = omega.size(0), P = omega.size(1);
-  const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
+  const Layout L = layout_of(omega);
+  const int64_t K = L.K, P = L.P, Pp = (P + kLanes - 1) / kLanes * kLanes;
   TORCH_CHECK(grad.scalar_type() == st && grad.is_contiguous() && grad.dim() == 2 &&
                   grad.size(0) == 4 && grad.size(1) == P,
               "layer_statistics(cpu): grad must be a contiguous [4, P] tensor");
@@ -455,9 +475,9 @@ std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor&
   TORCH_CHECK(coef.scalar_type() == st && coef.is_contiguous() && coef.dim() == 2 &&
                   coef.size(0) == K && coef.size(1) == Pp,
               "layer_statistics(cpu): coefficients must be the forward's [K, ", Pp, "] rows");
-  at::Tensor gw = at::empty({K, P}, omega.options()), gh = at::empty({K, P}, omega.options());
+  at::Tensor gw = at::empty_like(omega), gh = at::empty_like(omega);
   AT_DISPATCH_FLOATING_TYPES(st, "layer_backward", [&] {
-    backward_all<scalar_t>(P, K, grad.data_ptr<scalar_t>(), omega.data_ptr<scalar_t>(),
+    backward_all<scalar_t>(L, grad.data_ptr<scalar_t>(), omega.data_ptr<scalar_t>(),
                            h.data_ptr<scalar_t>(), count.data_ptr<int64_t>(),
                            pixel.data_ptr<scalar_t>(), coef.data_ptr<scalar_t>(),
                            static_cast<scalar_t>(eps), gw.data_ptr<scalar_t>(),

@@ -6,8 +6,10 @@
 // comes from gauss_math.h, which the CUDA backend shares.
 //
 // Ops (namespace hlc_raster, loaded with torch.ops.load_library by methods/eogs/raster_native.py):
-//   forward(means2d, conics, opacities, features, altitude, background, width, height, K)
-//   backward(<saved forward state>, grad_features, grad_opacity, background, N)
+//   forward(means2d, conics, opacities, features, altitude, background, width, height, K,
+//           contributor_ids)
+//   backward(<saved forward state>, grad_features, grad_opacity, background, ntaken,
+//            grad_listed_omega, grad_listed_h, N)
 //   contrib_weights_forward / contrib_weights_backward: per-contributor alpha, T, omega, h
 //     (HLC-GS section 3.2) from the contributor lists, and their gradients
 // Inputs are float32, contiguous, on the CPU; the Python glue checks shapes for the user.
@@ -246,8 +248,8 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
                      const float* fs, const int32_t* order, const int32_t* off,
                      const int32_t* ids, const float* bg, float* out, float* opacity, float* Tf,
                      int32_t* last_out, int64_t* contrib, int32_t* ncontrib, int32_t* ntaken,
-                     const float* alt, float* calpha, float* comega, float* ch, float* acc,
-                     int32_t* cbuf, float* abuf) {
+                     const float* alt, float* calpha, float* comega, float* ch,
+                     int64_t* lcount, float* acc, int32_t* cbuf, float* abuf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   alignas(64) float T[TP];
@@ -360,37 +362,36 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         }
       }
     }
-  if (CONTRIB) {  // listed alpha, omega = alpha T and altitude h, entry-major [K, H, W] (a tile
-                  // row per entry), 0 at padding. Entry by entry: each step writes the tile's rows
-                  // of three [H, W] planes (few live pages), not 3 K planes.
-    const int64_t HW = static_cast<int64_t>(W) * H;
+  if (CONTRIB) {  // listed alpha, omega = alpha T and altitude h of this tile: its [K, TP] block
+                  // of the tile-major [tiles, K, TP] outputs (0 past a lane's count and outside
+                  // the image), and the lanes' list lengths
+    const int64_t base = static_cast<int64_t>(t) * K * TP;
+    float *pa = calpha + base, *pw = comega + base, *ph = ch + base;
     int kt = 0;  // entries listed in some pixel of the tile
-    for (int p = 0; p < TP; ++p) kt = std::max(kt, std::min(cnt[p], K));
+    for (int p = 0; p < TP; ++p) {
+      const int n = std::min(cnt[p], K);
+      lcount[static_cast<int64_t>(t) * TP + p] = n;
+      kt = std::max(kt, n);
+    }
     alignas(64) float Tl[TP];
     std::fill(Tl, Tl + TP, 1.0f);
-    for (int j = 0; j < K; ++j)
-      for (int ly = 0; ly < ny; ++ly) {
-        const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
-        if (j >= kt) {
-          std::fill(calpha + o, calpha + o + nx, 0.0f);
-          std::fill(comega + o, comega + o + nx, 0.0f);
-          std::fill(ch + o, ch + o + nx, 0.0f);
-          continue;
-        }
-        const int32_t* cr = cnt + ly * TILE;
-        const int32_t* cb = cbuf + j * TP + ly * TILE;
-        const float* as = abuf + j * TP + ly * TILE;
-        float* Tr = Tl + ly * TILE;
+    for (int j = 0; j < kt; ++j) {
+      const int32_t* cb = cbuf + j * TP;
+      const float* as = abuf + j * TP;
+      float *a_j = pa + j * TP, *w_j = pw + j * TP, *h_j = ph + j * TP;
 #pragma omp simd
-        for (int lx = 0; lx < nx; ++lx) {
-          const int listed = j < cr[lx] ? 1 : 0;
-          const float a = listed ? as[lx] : 0.0f;
-          calpha[o + lx] = a;
-          comega[o + lx] = a * Tr[lx];
-          ch[o + lx] = listed ? alt[listed ? cb[lx] : 0] : 0.0f;
-          Tr[lx] = Tr[lx] * (1.0f - a);
-        }
+      for (int p = 0; p < TP; ++p) {
+        const int listed = j < cnt[p] ? 1 : 0;
+        const float a = listed ? as[p] : 0.0f;
+        a_j[p] = a;
+        w_j[p] = a * Tl[p];
+        h_j[p] = listed ? alt[listed ? cb[p] : 0] : 0.0f;
+        Tl[p] = Tl[p] * (1.0f - a);
       }
+    }
+    std::fill(pa + kt * TP, pa + K * TP, 0.0f);
+    std::fill(pw + kt * TP, pw + K * TP, 0.0f);
+    std::fill(ph + kt * TP, ph + K * TP, 0.0f);
   }
   return taken;
 }
@@ -404,9 +405,10 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
 
 // Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
 // [H,W,K] int64 (empty when K = 0 or without contributor_ids), num_contributors [H,W] int32
-// (empty when K = 0), the listed contributors' alpha, omega and altitude [K,H,W] (entry-major,
-// 0 at padding; empty when K = 0), the pairs taken per pixel [H,W] int32 (for the backward;
-// empty when K = 0),
+// (empty when K = 0), the listed contributors' alpha, omega and altitude [tiles,K,TP] (tile-major:
+// tiles row-major over the image, each tile's K entry rows of TP lanes, row-major in the tile;
+// 0 past a lane's count and outside the image) with the lanes' list lengths [tiles,TP] int64,
+// the pairs taken per pixel [H,W] int32 (for the backward) (all four empty when K = 0),
 // stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
 // back: recs, order, sorted features, offsets, ids].
 std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
@@ -437,9 +439,11 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   const bool with_ids = K > 0 && contributor_ids;
   auto contrib = with_ids ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
-  auto calpha = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
-  auto comega = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
-  auto ch = K > 0 ? at::empty({K, H, W}, at::kFloat) : at::empty({0}, at::kFloat);
+  const auto listed_shape = K > 0 ? std::vector<int64_t>{nt, K, TP} : std::vector<int64_t>{0};
+  auto calpha = at::empty(listed_shape, at::kFloat);
+  auto comega = at::empty(listed_shape, at::kFloat);
+  auto ch = at::empty(listed_shape, at::kFloat);
+  auto lcount = K > 0 ? at::empty({nt, TP}, at::kLong) : at::empty({0}, at::kLong);
   auto ntaken = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   const Rec* recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
   const float* fs = bn.feats.data_ptr<float>();
@@ -456,6 +460,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   float* pca = K > 0 ? calpha.data_ptr<float>() : nullptr;
   float* pcw = K > 0 ? comega.data_ptr<float>() : nullptr;
   float* pch = K > 0 ? ch.data_ptr<float>() : nullptr;
+  int64_t* plc = K > 0 ? lcount.data_ptr<int64_t>() : nullptr;
   int32_t* pnt = K > 0 ? ntaken.data_ptr<int32_t>() : nullptr;
   const float* palt = alt.data_ptr<float>();
   int64_t taken = 0;
@@ -469,17 +474,18 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
     for (int t = 0; t < nt; ++t) {
       taken += K > 0 ? forward_tile<true>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg, pout,
                                           pop, pT, plast, pc, pnc, pnt, palt, pca, pcw, pch,
-                                          acc.data(), cbuf.data(), abuf.data())
+                                          plc, acc.data(), cbuf.data(), abuf.data())
                      : forward_tile<false>(t, tw, W, H, C, K, recs, fs, order, off, ids, pbg,
                                            pout, pop, pT, plast, pc, pnc, nullptr, palt, nullptr,
-                                           nullptr, nullptr, acc.data(), nullptr, nullptr);
+                                           nullptr, nullptr, nullptr, acc.data(), nullptr,
+                                           nullptr);
     }
   }
   g_phase_ms[1] = now_ms() - t0;
   auto stats = at::empty({2}, at::kLong);
   stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
-  return {out, opacity, Tf, last, contrib, ncontrib, calpha, comega, ch, ntaken, stats,
+  return {out, opacity, Tf, last, contrib, ncontrib, calpha, comega, ch, lcount, ntaken, stats,
           bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
 }
 
@@ -489,16 +495,16 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
 // altitude gradient h before the features when LISTED).
 //
 // Listed contributors (the first K pairs taken at a pixel, in front-to-back order) may carry
-// gradients of their omega = alpha T and altitude h (gw, gh [K, H, W]; K = 0 when none): a pair's
-// omega gradient adds to its weight gradient fd like a feature, its h gradient goes to the
-// Gaussian's altitude (record slot 6). A pair's list slot is counted from the back: the pixel's
+// gradients of their omega = alpha T and altitude h (gw, gh [tiles, K, TP], tile-major as the
+// forward writes them; K = 0 when none): a pair's omega gradient adds to its weight gradient fd
+// like a feature, its h gradient goes to the Gaussian's altitude (record slot 6). A pair's list slot is counted from the back: the pixel's
 // number of taken pairs (ntaken) minus the taken pairs behind it, minus one.
 template <bool LISTED>
 void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const float* fs,
                    const int32_t* off, const int32_t* ids, const float* Tf, const int32_t* last_in,
                    const float* gout, const float* gop, const float* bg, int K,
                    const int32_t* ntaken, const float* gw, const float* gh, float* G, float* gF,
-                   float* accf, float* gwt, float* ght) {
+                   float* accf) {
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   const int F0 = LISTED ? 7 : 6, KG = F0 + C;  // record: [mx, my, a, b, c, o, (h,) f...]
@@ -531,27 +537,9 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       if (K > 0) slot[p] = ntaken[q] - 1;
       kmax = std::max(kmax, last[p]);
     }
-  if constexpr (LISTED) {
-    // Stage this tile's listed gradients as entry-major tile rows [K, TP]: the per-lane lookups
-    // below then stay inside 2 x K KB instead of striding through [K, H, W] (measured: the
-    // strided lookups cost more than the rest of the listed backward).
-    int kl = 0;
-    for (int ly = 0; ly < ny; ++ly)
-      for (int lx = 0; lx < nx; ++lx)
-        kl = std::max(kl, ntaken[static_cast<int64_t>(Y0 + ly) * W + X0 + lx]);
-    kl = std::min(kl, K);
-    for (int j = 0; j < kl; ++j)
-      for (int ly = 0; ly < ny; ++ly) {
-        const int64_t o = j * HW + static_cast<int64_t>(Y0 + ly) * W + X0;
-        float *dw = gwt + j * TP + ly * TILE, *dh = ght + j * TP + ly * TILE;
-        // an inline loop, not std::copy (a memmove call per 64-byte row)
-#pragma omp simd
-        for (int lx = 0; lx < nx; ++lx) {
-          dw[lx] = gw[o + lx];
-          dh[lx] = gh[o + lx];
-        }
-      }
-  }
+  // this tile's [K, TP] block of the tile-major listed gradients
+  const float* gwt = LISTED ? gw + static_cast<int64_t>(t) * K * TP : nullptr;
+  const float* ght = LISTED ? gh + static_cast<int64_t>(t) * K * TP : nullptr;
   const int k0 = off[t];
   for (int k = kmax - 1; k >= 0; --k) {
     const int r = ids[k0 + k];
@@ -594,7 +582,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
           for (int lx = 0; lx < TILE; ++lx) {
             const int c = sl[lx];
             const int ok = (c >= 0 ? 1 : 0) & (c < K ? 1 : 0);
-            const int at = ok ? c * TP + lx : lx;  // (lanes not ok read a staged value, unused)
+            const int at = ok ? c * TP + lx : lx;  // (lanes not ok read entry 0, unused)
             gwl[lx] = ok ? gwr[at] : 0.0f;
             ghl[lx] = ok ? ghr[at] : 0.0f;
           }
@@ -682,7 +670,8 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
 }
 
 // Returns [grad_means2d [N,2], grad_conics [N,3], grad_opacities [N], grad_features [N,C],
-// grad_altitude [N]]; grad_omega / grad_h [K,H,W] of the listed contributors may be empty (none).
+// grad_altitude [N]]; grad_omega / grad_h [tiles,K,TP] of the listed contributors may be empty
+// (none).
 std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& order_t,
                                  const at::Tensor& feats_t, const at::Tensor& offsets_t,
                                  const at::Tensor& ids_t, const at::Tensor& Tf_t,
@@ -699,11 +688,13 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   if (listed) {
     check_input(gw_t, "grad_omega", 3);
     check_input(gh_t, "grad_h", 3);
-    TORCH_CHECK(gw_t.size(1) == H && gw_t.size(2) == W && gh_t.sizes() == gw_t.sizes() &&
+    TORCH_CHECK(gw_t.size(0) == static_cast<int64_t>((W + TILE - 1) / TILE) * ((H + TILE - 1) / TILE) &&
+                    gw_t.size(2) == TP && gh_t.sizes() == gw_t.sizes() &&
                     ntaken_t.numel() == static_cast<int64_t>(H) * W,
-                "rasterize(cpu): listed gradients must be [K, H, W] of a render with K > 0");
+                "rasterize(cpu): listed gradients must be [tiles, K, ", TP,
+                "] of a render with K > 0");
   }
-  const int K = listed ? static_cast<int>(gw_t.size(0)) : 0;
+  const int K = listed ? static_cast<int>(gw_t.size(1)) : 0;
   static const float kZero = 0.0f;
   static const int32_t kNone = 0;
   const float* gw = listed ? gw_t.data_ptr<float>() : &kZero;
@@ -744,15 +735,14 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
     float* G = pbuf + static_cast<int64_t>(tid) * M * KG;
     std::fill(G, G + M * KG, 0.0f);
     std::vector<float> gF(static_cast<size_t>(C) * TP), accf(static_cast<size_t>(C) * TILE);
-    std::vector<float> gwt(static_cast<size_t>(K) * TP), ght(static_cast<size_t>(K) * TP);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < nt; ++t)
       if (listed)
         backward_tile<true>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, K,
-                            ntaken, gw, gh, G, gF.data(), accf.data(), gwt.data(), ght.data());
+                            ntaken, gw, gh, G, gF.data(), accf.data());
       else
         backward_tile<false>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, 0,
-                             ntaken, gw, gh, G, gF.data(), accf.data(), gwt.data(), ght.data());
+                             ntaken, gw, gh, G, gF.data(), accf.data());
     // (the implicit barrier of the loop above orders every thread's writes before this sum)
 #pragma omp for schedule(static)
     for (int64_t r = 0; r < M; ++r) {

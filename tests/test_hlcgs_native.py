@@ -88,6 +88,45 @@ def test_entry_major_inputs_give_the_same_result_and_entry_major_gradients():
     torch.testing.assert_close(ghb, gha)
 
 
+def _tile_major(x, H, W, fill):
+    """[H, W, ...] -> [tiles, 256, ...] in the native render's tile order (padding lanes = fill);
+    tensors with a K axis come back as [tiles, 256, K] views of [tiles, K, 256] storage."""
+    th, tw = -(-H // 16), -(-W // 16)
+    pad = torch.full((th * 16, tw * 16, *x.shape[2:]), fill, dtype=x.dtype)
+    pad[:H, :W] = x
+    t = pad.reshape(th, 16, tw, 16, *x.shape[2:]).transpose(1, 2).reshape(th * tw, 256, *x.shape[2:])
+    return t.transpose(1, 2).contiguous().transpose(1, 2) if x.dim() == 3 else t
+
+
+def test_tile_major_inputs_give_the_same_statistics_and_tile_major_gradients():
+    """The native render's layout (ListedContributors): the walk reads the [tiles, K, 256]
+    blocks in place; mapped back to the image, the statistics and gradients equal those of the
+    same contributors in [H, W, K] (padding lanes: no contributors, so invalid)."""
+    from methods.eogs.rasterizer import ListedContributors
+
+    cfg = HLCConfig()
+    H, W = 37, 45  # 3 x 3 tiles, the last row and column partial
+    img = view(H, W, 20, torch.float32, seed=7)
+    tiles = [_tile_major(x, H, W, 0.0) for x in img[:3]] + [_tile_major(img[3], H, W, 0)]
+    assert tiles[1].transpose(1, 2).is_contiguous()
+    ref, g_ref, gh_ref = run("cpu", *img, cfg, per_entry=False)
+    omega = tiles[1].detach().transpose(1, 2).clone().requires_grad_(True)
+    h = tiles[2].detach().transpose(1, 2).clone().requires_grad_(True)
+    s = layer_statistics(tiles[0], omega.transpose(1, 2), h.transpose(1, 2), tiles[3], 0.4, cfg,
+                         per_entry=False, backend="cpu")
+    losses = hlc_losses(s, cfg)
+    (losses.dom + losses.sec + 0.5 * losses.far + 1e-3 * s.opacity.sum()).backward()
+    to_image = ListedContributors(*(x.transpose(1, 2) for x in tiles[:3]), tiles[3], height=H,
+                                  width=W).to_image
+    back = s.map_pixels(to_image)
+    assert float(s.valid.sum()) == float(ref.valid.sum()) > 0  # padding lanes are not valid
+    for f in PIXEL:
+        torch.testing.assert_close(getattr(back, f), getattr(ref, f), msg=f)
+    assert omega.grad.shape == (9, 20, 256) and float(g_ref.abs().max()) > 0
+    torch.testing.assert_close(to_image(omega.grad.transpose(1, 2)), g_ref)
+    torch.testing.assert_close(to_image(h.grad.transpose(1, 2)), gh_ref)
+
+
 def test_per_entry_false_keeps_the_pixel_fields_and_drops_the_entry_fields():
     cfg = HLCConfig()
     alpha, omega, h, count = view(7, 11, 12, torch.float32, seed=1)

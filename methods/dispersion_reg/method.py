@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from methods.base import register
-from methods.eogs.rasterizer import listed_weights
+from methods.eogs.rasterizer import listed_contributors
 from methods.hlcgs.backbone import LayerBackbone
 from methods.hlcgs.schedule import eta, hlc_active
 
@@ -22,7 +22,6 @@ class DispersionRegMethod(LayerBackbone):
         if not hlc_active(step, hc):
             return {}
         res, proj = main["result"], main["projection"]
-        _, omega, h = listed_weights(res, proj.means2d, proj.conics, main["opacities"],
-                                        proj.altitude)
-        loss = dispersion_loss(omega, h, res.num_contributors.to(torch.int64), hc)
+        c = listed_contributors(res, proj.means2d, proj.conics, main["opacities"], proj.altitude)
+        loss = dispersion_loss(c.omega, c.h, c.count, hc)  # (pixel order does not matter)
         return {"dispersion": eta(step, hc) * loss}

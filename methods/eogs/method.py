@@ -141,7 +141,7 @@ class EOGSMethod(Method):
     def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
         """More loss terms, added unweighted to the total. ``main`` holds the main render's
         pieces: ``result`` (RasterResult with ``num_contributors=contributors_needed(step)``;
-        read the lists through ``rasterizer.listed_weights``: the native CPU render keeps the
+        read the lists through ``rasterizer.listed_contributors``: the native CPU render keeps the
         listed weights and no ids),
         ``projection``, ``opacities`` [N], ``view`` (training-view index), ``camera``
         (:class:`Camera`), ``gsd`` (m / px of that view), ``altitude`` [H, W] (the altitude the

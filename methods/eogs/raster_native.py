@@ -174,14 +174,15 @@ def clean_errors(fn, *args, prefix: str = "rasterize: "):
 
 class _RasterizeCPU(torch.autograd.Function):
     """Native CPU rasterisation. With num_contributors = K > 0 it also returns the listed
-    contributors' (alpha, omega, h) [K, H, W] as composited; omega and h are differentiable
-    (their gradients enter the same backward pass, as per-pair weight and altitude gradients),
-    alpha is not."""
+    contributors' (alpha, omega, h) [tiles, K, 256] as composited (tile-major, see
+    ``rasterizer.ListedContributors``) and their counts [tiles, 256]; omega and h are
+    differentiable (their gradients enter the same backward pass, as per-pair weight and altitude
+    gradients), alpha is not."""
 
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
                 num_contributors, contributor_ids):
-        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_omega, l_h, ntaken,
+        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_omega, l_h, l_count, ntaken,
          stats, recs, order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
             means2d, conics, opacities, features, altitude, background, width, height,
             num_contributors, contributor_ids)
@@ -189,15 +190,15 @@ class _RasterizeCPU(torch.autograd.Function):
                               ntaken)
         ctx.num_gaussians = means2d.shape[0]
         ctx.shapes = (out.shape, l_omega.shape)
-        ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, stats)
+        ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, l_count, stats)
         # Unused outputs get None, not materialised zeros: an HLC-free backward then knows the
-        # listed weights carry no gradient without scanning two [K, H, W] zero tensors.
+        # listed weights carry no gradient without scanning two [tiles, K, 256] zero tensors.
         ctx.set_materialize_grads(False)
-        return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_omega, l_h
+        return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_omega, l_h, l_count
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, g_omega, g_h):
+    def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, g_omega, g_h, _lc):
         recs, order, feats_sorted, offsets, ids, T_final, last, background, ntaken = \
             ctx.saved_tensors
         out_shape, listed_shape = ctx.shapes
@@ -338,8 +339,9 @@ def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: 
                   altitude: Tensor, width: int, height: int, background: Tensor,
                   num_contributors: int = 0, contributor_ids: bool = True):
     """Native CPU rasterisation; same returns as ``raster_torch.rasterize_torch``, plus the
-    listed contributors' (alpha, omega, h). ``contributor_ids=False`` skips the [H, W, K] id
-    lists (contributors None): the listed weights are what they would serve.
+    listed contributors' (alpha, omega, h, count) (tile-major, see
+    ``rasterizer.ListedContributors``). ``contributor_ids=False`` skips the [H, W, K] id lists
+    (contributors None): the listed weights are what they would serve.
 
     Inputs must be float32 CPU tensors (the front-end in rasterizer.py checks and converts).
     """

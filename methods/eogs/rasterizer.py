@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import torch
 from torch import Tensor
@@ -48,6 +49,46 @@ class Projection:
     radii: Tensor  # [N] int32, ceil(3 sqrt(lambda_max)) px, 0 = culled
 
 
+TILE = 16  # the native rasterizers' tile side, in pixels
+
+
+@dataclass
+class ListedContributors:
+    """Each pixel's first K contributors as the native CPU render composited them, tile-major:
+    pixel (x, y) is lane (y % 16) * 16 + x % 16 of tile (y // 16) * tiles_x + x // 16, tiles
+    covering the image row-major. ``alpha``, ``omega``, ``h`` [tiles, K, 256] (0 past a lane's
+    count and outside the image; omega and h differentiable through the render's backward, alpha
+    detached); ``count`` [tiles, 256] int64 listed entries per lane. The layer statistics read
+    this layout in place (one block of lanes per tile)."""
+
+    alpha: Tensor
+    omega: Tensor
+    h: Tensor
+    count: Tensor
+    height: int
+    width: int
+
+    def to_image(self, x: Tensor) -> Tensor:
+        """A per-lane tensor [tiles, 256, ...] (or [tiles * 256, ...]) in image order [H, W, ...]."""
+        th, tw = -(-self.height // TILE), -(-self.width // TILE)
+        rest = x.shape[2:] if x.dim() >= 2 and x.shape[:2] == (th * tw, TILE * TILE) else x.shape[1:]
+        x = x.reshape(th, tw, TILE, TILE, *rest).transpose(1, 2)
+        return x.reshape(th * TILE, tw * TILE, *rest)[:self.height, :self.width]
+
+
+class Contributors(NamedTuple):
+    """A render's listed contributors in the [..., K] form of the layer statistics: ``alpha``,
+    ``omega``, ``h`` [..., K] front to back, ``count`` [...] int64 valid entries, pixels in some
+    order over the leading dimensions; ``to_image`` puts a per-pixel [...] tensor in image order
+    [H, W]."""
+
+    alpha: Tensor
+    omega: Tensor
+    h: Tensor
+    count: Tensor
+    to_image: Callable[[Tensor], Tensor]
+
+
 @dataclass
 class RasterResult:
     features: Tensor  # [H, W, C] sum_i w_i f_i + T_final background
@@ -57,10 +98,9 @@ class RasterResult:
     contributors: Tensor | None = None
     num_contributors: Tensor | None = None  # [H, W] int32 valid entries (<= K)
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
-    # (alpha, omega, h) [K, H, W] of the listed contributors as composited (native CPU backend
-    # only): what contributor_weights computes, with omega and h differentiable through the
-    # render's own backward (alpha is detached).
-    listed: tuple[Tensor, Tensor, Tensor] | None = None
+    # the listed contributors' alpha, omega and h as composited (native CPU backend only): what
+    # contributor_weights computes, omega and h differentiable through the render's own backward
+    listed: ListedContributors | None = None
 
 
 def _check_size(width, height, fn: str) -> tuple[int, int]:
@@ -207,8 +247,8 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
     in raster_torch's docstring. ``num_contributors`` K > 0 also returns each pixel's first K
     contributors. Differentiable w.r.t. means2d, conics, opacities, features and background.
     ``contributor_ids=False`` lets a backend that keeps the listed weights (native CPU) skip the
-    [H, W, K] id lists (``contributors`` is then None; :func:`listed_weights` needs only one of
-    the two); the others return the ids regardless.
+    [H, W, K] id lists (``contributors`` is then None; :func:`listed_contributors` needs only
+    one of the two); the others return the ids regardless.
     """
     fn = "rasterize"
     width, height = _check_size(width, height, fn)
@@ -256,7 +296,10 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
                     raise ValueError(f"{fn}: {name} has non-finite values")
         out = rasterize_torch(means2d, conics, opacities, features, altitude, width, height,
                               background, num_contributors)
-    return RasterResult(*out)
+    features, opacity, contrib, ncontrib, pairs, *listed = out
+    listed = ListedContributors(*listed[0], height=height, width=width) if listed and listed[0] \
+        else None
+    return RasterResult(features, opacity, contrib, ncontrib, pairs, listed)
 
 
 def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
@@ -270,7 +313,8 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
     num_contributors=K)``. ``backend``: "auto" takes the native CPU op for float32 CPU inputs when
     the extension builds (its outputs are [H, W, K] views of entry-major storage), else the
     PyTorch reference (float64, other devices); "torch" or "cpu" force one. The native CPU
-    render's ``RasterResult.listed`` holds the same tensors already (see :func:`listed_weights`).
+    render's ``RasterResult.listed`` holds the same tensors already (see
+    :func:`listed_contributors`).
     """
     fn = "contributor_weights"
     if not isinstance(contributors, Tensor) or contributors.dim() != 3 or \
@@ -312,17 +356,26 @@ def render(means: Tensor, log_scales: Tensor, quats: Tensor, opacities: Tensor, 
     return res, proj
 
 
-def listed_weights(result: RasterResult, means2d: Tensor, conics: Tensor, opacities: Tensor,
-                   altitude: Tensor):
-    """(alpha, omega, h) [H, W, K] of a render made with ``num_contributors > 0`` and the
-    inputs it was made from: the render's own ``listed`` tensors where the backend kept them
-    (native CPU; omega and h differentiate through the render's backward, no second pass over
-    the lists), else those of :func:`contributor_weights`."""
-    if result.listed is not None:
-        return tuple(x.permute(1, 2, 0) for x in result.listed)
+def listed_contributors(result: RasterResult, means2d: Tensor, conics: Tensor,
+                        opacities: Tensor, altitude: Tensor) -> Contributors:
+    """The listed contributors of a render made with ``num_contributors > 0`` and the inputs it
+    was made from: the render's own ``listed`` tensors where the backend kept them (native CPU,
+    tile order; omega and h differentiate through the render's backward, no second pass over the
+    lists), else :func:`contributor_weights` of its ids (image order)."""
+    L = result.listed
+    if L is not None:
+        return Contributors(L.alpha.transpose(1, 2), L.omega.transpose(1, 2), L.h.transpose(1, 2),
+                            L.count, L.to_image)
     if result.contributors is None:
-        raise ValueError("listed_weights: the render has no contributor lists "
+        raise ValueError("listed_contributors: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
     alpha, _, omega, h = contributor_weights(result.contributors, means2d, conics, opacities,
                                              altitude)
-    return alpha, omega, h
+    return Contributors(alpha, omega, h, result.num_contributors.to(torch.int64), lambda x: x)
+
+
+def listed_weights(result: RasterResult, means2d: Tensor, conics: Tensor, opacities: Tensor,
+                   altitude: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(alpha, omega, h) [H, W, K] in image order: :func:`listed_contributors` as images."""
+    c = listed_contributors(result, means2d, conics, opacities, altitude)
+    return c.to_image(c.alpha), c.to_image(c.omega), c.to_image(c.h)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from methods.eogs.rasterizer import listed_weights
+from methods.eogs.rasterizer import listed_contributors
 
 from .config import HLCConfig
 from .layers import LayerStats, layer_statistics
@@ -23,17 +23,19 @@ LAYER_DIAGNOSTICS = ("H_dom", "C_dom", "G_dom", "R_HLC")
 
 
 def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: float,
-                           cfg: HLCConfig) -> LayerStats:
+                           cfg: HLCConfig, image_order: bool = True) -> LayerStats:
     """Per-pixel layer statistics (no per-entry fields) of a render made with
     ``num_contributors > 0`` (``result`` a RasterResult, ``projection`` its Projection,
-    ``opacities`` [N] the activated opacities)."""
+    ``opacities`` [N] the activated opacities), [H, W]; with ``image_order=False`` in the order
+    the render listed them (the native CPU render's tile order, padding lanes invalid), which is
+    all that sums and quantiles over the valid pixels (the losses) need."""
     if result.num_contributors is None:
         raise ValueError("contributor_statistics: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")
-    alpha, omega, h = listed_weights(result, projection.means2d, projection.conics, opacities,
-                                        projection.altitude)
-    return layer_statistics(alpha, omega, h, result.num_contributors.to(torch.int64), gsd, cfg,
-                            per_entry=False)
+    c = listed_contributors(result, projection.means2d, projection.conics, opacities,
+                            projection.altitude)
+    stats = layer_statistics(c.alpha, c.omega, c.h, c.count, gsd, cfg, per_entry=False)
+    return stats.map_pixels(c.to_image) if image_order else stats
 
 
 @torch.no_grad()

@@ -40,6 +40,7 @@ Readings where the paper is silent (DESIGN.md; the thresholds and choices are fi
 """
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -89,6 +90,18 @@ class LayerStats:
     S: Tensor | None = None  # [..., K'] eq. 4
     M_far: Tensor | None = None  # [..., K'] float 0/1 eq. 9
     q_rel_k: Tensor | None = None  # [..., K'] eq. 10's Q_rel,k
+
+    def map_pixels(self, fn) -> "LayerStats":
+        """The same statistics with ``fn`` applied to every per-pixel field (e.g. a reordering of
+        the pixels); only without the per-entry fields."""
+        self._no_entries("map_pixels")
+        skip = ("tau_h", "quantiles")
+        return dataclasses.replace(self, **{f.name: fn(getattr(self, f.name)) for f in dataclasses.fields(self)
+                                            if f.name not in skip and getattr(self, f.name) is not None})
+
+    def _no_entries(self, what: str) -> None:
+        if self.layer_end is not None:
+            raise ValueError(f"LayerStats.{what} needs layer_statistics(..., per_entry=False)")
 
     def _entries(self, what: str) -> None:
         if self.layer_end is None:
@@ -180,8 +193,9 @@ def height_dispersion(omega: Tensor, h: Tensor, valid: Tensor, eps: float,
     if resolve_backend(backend, omega) == "cpu":
         # layers=False: only O(u) and sigma_h are computed, so tau_h and alpha are placeholders
         cfg = HLCConfig(eps=eps)
-        pixel, _ = layers_native.walk_rows(_rows(omega, K), _rows(h, K), _rows(omega, K).detach(),
-                                           count.reshape(-1), cfg.tau_h_min, cfg, layers=False)
+        w = _native_rows(omega)
+        pixel, _ = layers_native.walk_rows(w, _native_rows(h), w.detach(), count.reshape(-1),
+                                           cfg.tau_h_min, cfg, layers=False)
         return pixel["sigma_h"].reshape(count.shape), pixel["opacity"].reshape(count.shape)
     mf = entry_mask(count, K).to(omega.dtype)
     sigma, O, _ = _dispersion(omega * mf, h * mf, eps, -1)
@@ -228,6 +242,15 @@ def dispersion_responses(sigma_h: Tensor, valid: Tensor, cfg: HLCConfig) -> tupl
 def _rows(x: Tensor, k_end: int) -> Tensor:
     """[..., K] -> contiguous [k_end, P] (entry-major: each loop step reads one contiguous row)."""
     return x.reshape(-1, x.shape[-1])[:, :k_end].t().contiguous()
+
+
+def _native_rows(x: Tensor) -> Tensor:
+    """[..., K] -> the native walk's input, without a copy where the storage allows: the blocks
+    [tiles, K, 256] of which x is a [tiles, 256, K] view (the native render's lists, see
+    ``rasterizer.ListedContributors``), else [K, P] rows (free for entry-major storage)."""
+    if x.dim() == 3 and x.shape[1] == 256 and x.transpose(1, 2).is_contiguous():
+        return x.transpose(1, 2)
+    return _rows(x, x.shape[-1])
 
 
 def _check_grouping(grouping: str) -> None:
@@ -439,8 +462,8 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     # At least one (possibly all-padding) entry row, so that a view without contributors works.
     k_end = max(int(count.max()) if count.numel() else 0, 1)
     if resolve_backend(backend, omega) == "cpu":
-        pixel, entries = layers_native.walk_rows(_rows(omega, K), _rows(h, K), _rows(alpha, K), count,
-                                                 tau_h, cfg, per_entry=per_entry)
+        pixel, entries = layers_native.walk_rows(_native_rows(omega), _native_rows(h), _native_rows(alpha),
+                                                 count, tau_h, cfg, per_entry=per_entry)
         entries = entries and {name: x[:k_end] for name, x in entries.items()}
     else:
         pixel, entries = _walk_torch(alpha, omega, h, count, k_end, tau_h, cfg)

@@ -2,9 +2,10 @@
 
 The same values and gradients as the PyTorch walk in :mod:`methods.hlcgs.layers` (its module
 docstring states the readings), in one fused pass per view: built with the rasterizer's CPU
-extension (:func:`methods.eogs.raster_native.load_cpu`). Inputs are entry-major rows [K, P]; the
-native render's listed weights (``RasterResult.listed``) and the native ``contributor_weights``
-outputs already are, so nothing is copied.
+extension (:func:`methods.eogs.raster_native.load_cpu`). Inputs are entry-major rows [K, P] (the
+native ``contributor_weights`` outputs already are) or tile-major blocks [tiles, K, 256] (the
+native render's ``RasterResult.listed``), so nothing is copied; gradients come back in the
+inputs' layout.
 """
 from __future__ import annotations
 
@@ -30,9 +31,9 @@ def available() -> bool:
 
 
 class _LayerWalkCPU(torch.autograd.Function):
-    """(pixel [14, P], entries [8, K, P] or empty) from omega, h, alpha rows [K, P] and the
-    valid count [P]. Only the first four pixel rows (O, sigma_h, B_sec, F_far) carry gradients,
-    to omega and h. When a gradient may be needed, the forward also keeps the walk's per-entry
+    """(pixel [14, P], entries [8, K, P] or empty) from omega, h, alpha ([K, P] rows or
+    [P / 256, K, 256] blocks) and the valid count [P]. Only the first four pixel rows (O,
+    sigma_h, B_sec, F_far) carry gradients, to omega and h. When a gradient may be needed, the forward also keeps the walk's per-entry
     B_sec / F_far coefficients for the backward (which then need not redo the walk)."""
 
     @staticmethod
@@ -66,8 +67,8 @@ def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: flo
               ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None]:
     """Per-pixel fields (:data:`PIXEL_FIELDS`; the :data:`DIFFERENTIABLE` ones keep their graph,
     the rest are detached) and, with ``per_entry``, the per-entry rows [K, P]
-    (:data:`ENTRY_FIELDS`), from contributor rows [K, P] of one dtype (float32 or float64) and
-    count [P] int64. ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
+    (:data:`ENTRY_FIELDS`), from contributor rows [K, P] or blocks [P / 256, K, 256] of one
+    dtype (float32 or float64) and count [P] int64 (pixel p = lane p % 256 of block p // 256). ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
     raster_native.load_cpu()
     pixel, entries = raster_native.clean_errors(
         _LayerWalkCPU.apply, omega.contiguous(), h.contiguous(),

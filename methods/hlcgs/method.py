@@ -62,7 +62,7 @@ class HLCGSMethod(LayerBackbone):
             return {}
         hc = self.config.hlc
         stats = contributor_statistics(main["result"], main["projection"], main["opacities"],
-                                       main["gsd"], hc)
+                                       main["gsd"], hc, image_order=False)
         losses = hlc_losses(stats, hc)
         self._accumulate(stats, losses, main["opacity"])
         e = eta(step, hc)
@@ -73,7 +73,7 @@ class HLCGSMethod(LayerBackbone):
     def _accumulate(self, stats: LayerStats, losses: HLCLosses, rendered_opacity: torch.Tensor) -> None:
         hc = self.config.hlc
         n_valid = stats.valid.sum()
-        values = {"valid_share": stats.valid.mean(),
+        values = {"valid_share": n_valid / rendered_opacity.numel(),  # (not over padding lanes)
                   "mean_risk": (stats.R_hlc * stats.valid).sum() / n_valid.clamp_min(1.0),
                   "L_dom": losses.dom, "L_sec": losses.sec, "L_far": losses.far,
                   "listed_opacity_share": stats.opacity.sum() / rendered_opacity.sum().clamp_min(hc.eps)}
