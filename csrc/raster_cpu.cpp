@@ -747,7 +747,9 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
     float* G = pbuf + static_cast<int64_t>(tid) * M * KG;
     std::fill(G, G + M * KG, 0.0f);
     std::vector<float> gF(static_cast<size_t>(C) * TP), accf(static_cast<size_t>(C) * TILE);
-#pragma omp for schedule(dynamic, 1)
+    // Tiles dealt round-robin, not dynamically: each thread's partial sums then add up in a fixed
+    // order, so runs are bit-reproducible for a given thread count (measured: no slower here).
+#pragma omp for schedule(static, 1)
     for (int t = 0; t < nt; ++t)
       if (listed)
         backward_tile<true>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, K,

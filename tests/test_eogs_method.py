@@ -193,16 +193,18 @@ def test_train_step_order_hooks_and_colour_normalisation(scene):
 
 
 @pytest.fixture
-def one_thread():
-    """Bit-reproducible CPU runs: the native rasterizer's multi-threaded backward sums gradients
-    in a varying order (differences ~1e-6, which Adam's eps = 1e-15 turns into visible ones)."""
+def two_threads():
+    """CPU runs are bit-reproducible with several threads too: the native backward deals its
+    tiles to the threads round-robin, so every partial gradient sum has a fixed order (with
+    dynamic scheduling they differed by ~1e-6, which Adam's eps = 1e-15 turns into visible
+    differences)."""
     n = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(2)
     yield
     torch.set_num_threads(n)
 
 
-def test_same_seed_same_dsm_and_checkpoint_reload_exports_the_same_dsm(scene, one_thread):
+def test_same_seed_same_dsm_and_checkpoint_reload_exports_the_same_dsm(scene, two_threads):
     cfg = small_config(iterations=14)
     a = trained(scene, cfg, seed=5, steps=8)
     buf = io.BytesIO()
@@ -224,6 +226,30 @@ def test_same_seed_same_dsm_and_checkpoint_reload_exports_the_same_dsm(scene, on
     assert not np.array_equal(dsm_a, d.export_dsm(scene.grid).elevation)
     with pytest.raises(ValueError, match="checkpoint"):
         b.load_state_dict({"format": "something-else"})
+
+
+def test_models_loaded_from_one_state_do_not_share_it(scene, two_threads):
+    """Two models resumed from the same in-memory state train independently (torch's
+    Optimizer.load_state_dict would keep the state's moment tensors), and the state is left as
+    it was."""
+    cfg = small_config(iterations=14)
+    state = trained(scene, cfg, seed=5, steps=8).state_dict()
+    moments = [v.clone() for v in state["model"]["optimizer"]["state"][0].values()
+               if torch.is_tensor(v) and v.numel() > 1]
+    a, b = EOGSMethod(), EOGSMethod()
+    for m in (a, b):
+        m.setup(scene.for_training(), cfg, seed=5)
+        m.load_state_dict(state)
+    for s in range(9, 12):
+        a.train_step(s)
+    for s in range(9, 12):
+        b.train_step(s)
+    for k in a.model.params:
+        assert torch.equal(a.model.params[k], b.model.params[k]), k
+    after = [v for v in state["model"]["optimizer"]["state"][0].values()
+             if torch.is_tensor(v) and v.numel() > 1]
+    assert len(after) == len(moments) > 0
+    assert all(torch.equal(x, y) for x, y in zip(after, moments))
 
 
 def test_a_short_run_lowers_the_dsm_error(scene):

@@ -21,6 +21,7 @@ background altitude come from the scene's ``min_alt`` / ``max_alt``.
 """
 from __future__ import annotations
 
+import copy
 import math
 import random
 import time
@@ -355,7 +356,7 @@ class EOGSMethod(Method):
         self.spatial_lr_scale = float(state["spatial_lr_scale"])
         self.model.load_state_dict(state["model"])
         self.radiometry.load_state_dict(state["radiometry"])
-        self.camera_optimizer.load_state_dict(state["camera_optimizer"])
+        self.camera_optimizer.load_state_dict(copy.deepcopy(state["camera_optimizer"]))  # (model.py)
         self._py_random.setstate(state["rng"]["python"])
         self._stack = list(state["rng"]["stack"])
         self._generator.set_state(state["rng"]["torch"])

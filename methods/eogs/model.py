@@ -7,6 +7,8 @@ opacity logit (1), log-scales (3), quaternion (w, x, y, z) (4). Colour is
 """
 from __future__ import annotations
 
+import copy
+
 import math
 
 import numpy as np
@@ -168,4 +170,6 @@ class GaussianModel:
         self.params = {k: torch.nn.Parameter(state["params"][k].detach().to(device).clone())
                        for k in PARAM_NAMES}
         self.optimizer = self._make_optimizer()
-        self.optimizer.load_state_dict(state["optimizer"])
+        # torch's Optimizer.load_state_dict keeps the given moment tensors (no copy when dtype and
+        # device match): without the copy, two models loaded from one state would share them.
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
