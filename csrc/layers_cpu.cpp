@@ -26,7 +26,8 @@
 #include <vector>
 
 // 512-bit vectors for the lane loops below (g++ defaults to 256 on AVX-512 machines; measured
-// here, the layer forward ran 6.3 -> 4.6 ms at K = 64). Not for the rasterizer, which did not gain.
+// here, the layer forward ran 6.3 -> 4.6 ms at K = 64). Not for the rasterizer: there it did not
+// make a training step faster.
 #if defined(__AVX512F__) && defined(__GNUC__) && !defined(__clang__)
 #pragma GCC target("prefer-vector-width=512")
 #endif
@@ -56,8 +57,12 @@ int threads() { return std::max(1, at::get_num_threads()); }
 struct Layout {
   int64_t K, P;
   bool blocked;
-  int64_t entry(int64_t b, int64_t k) const { return blocked ? (b * K + k) * kLanes : k * P + b * kLanes; }
+  int64_t entry(int64_t b, int64_t k) const {
+    return blocked ? (b * K + k) * kLanes : k * P + b * kLanes;
+  }
   int64_t stride() const { return blocked ? kLanes : P; }
+  int64_t blocks() const { return (P + kLanes - 1) / kLanes; }
+  int64_t padded() const { return blocks() * kLanes; }  // P rounded up to whole blocks
 };
 
 template <typename T>
@@ -69,9 +74,9 @@ struct Params {
 // One block of lanes (pixels p0 .. p0 + nl - 1): inputs are read in place (either Layout), with
 // entries at or past a lane's count (and lanes past nl) read as 0. The loads are unconditional
 // (a masked load does not vectorise), so the last, partial block of rows is first copied into a
-// padded [K, kLanes] buffer (blocks are never partial). Per-thread buffers hold [K + 1, kLanes] per-entry layer data: row k of end,
-// W, hb and qf describes the layer that closes at entry k - 1 (row 0 is unused); cf and cs are
-// each entry's B_sec / F_far coefficients.
+// padded [K, kLanes] buffer (blocks are never partial). Per-thread buffers hold [K + 1, kLanes]
+// per-entry layer data: row k of end, W, hb and qf describes the layer that closes at entry k - 1
+// (row 0 is unused); cf and cs are each entry's B_sec / F_far coefficients.
 template <typename T>
 struct Block {
   const T *w = nullptr, *h = nullptr, *a = nullptr;  // element (k, l) at k * stride + l
@@ -279,7 +284,7 @@ void write_entries(const Block<T>& B, const Params<T>& q, int64_t K, T* ent) {
 template <typename T, typename Then>
 void for_each_block(const Layout& L, const T* pw, const T* ph, const T* pa, const int64_t* pc,
                     const Params<T>& q, Then&& then) {
-  const int64_t nb = (L.P + kLanes - 1) / kLanes;
+  const int64_t nb = L.blocks();
 #pragma omp parallel num_threads(threads())
   {
     Block<T> B(L.K);
@@ -299,7 +304,7 @@ void for_each_block(const Layout& L, const T* pw, const T* ph, const T* pa, cons
 template <typename T>
 void forward_all(const Layout& L, const T* pw, const T* ph, const T* pa, const int64_t* pc,
                  const Params<T>& q, T* ppx, T* pent, T* pcoef) {
-  const int64_t P = L.P, K = L.K, Pp = (P + kLanes - 1) / kLanes * kLanes;
+  const int64_t P = L.P, K = L.K, Pp = L.padded();
   for_each_block(L, pw, ph, pa, pc, q, [&](const Block<T>& B) {
     for (int f = 0; f < NUM_PIXEL; ++f)
       std::copy(B.px + f * kLanes, B.px + f * kLanes + B.nl, ppx + f * P + B.p0);
@@ -320,7 +325,7 @@ void forward_all(const Layout& L, const T* pw, const T* ph, const T* pa, const i
 template <typename T>
 void backward_all(const Layout& L, const T* pg, const T* pw, const T* ph, const int64_t* pc,
                   const T* ppx, const T* pcoef, T eps, T* pgw, T* pgh) {
-  const int64_t P = L.P, K = L.K, nb = (P + kLanes - 1) / kLanes, Pp = nb * kLanes;
+  const int64_t P = L.P, K = L.K, nb = L.blocks(), Pp = L.padded();
 #pragma omp parallel num_threads(threads())
   {
     Block<T> B(0);
@@ -445,8 +450,7 @@ std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor&
   const auto opt = omega.options();
   at::Tensor px = at::empty({NUM_PIXEL, P}, opt);
   at::Tensor ent = full ? at::zeros({NUM_ENTRY, K, P}, opt) : at::empty({0}, opt);
-  const int64_t Pp = (P + kLanes - 1) / kLanes * kLanes;
-  at::Tensor coef = coefficients ? at::empty({K, Pp}, opt) : at::empty({0}, opt);
+  at::Tensor coef = coefficients ? at::empty({K, L.padded()}, opt) : at::empty({0}, opt);
   AT_DISPATCH_FLOATING_TYPES(st, "layer_forward", [&] {
     forward_all<scalar_t>(L, omega.data_ptr<scalar_t>(), h.data_ptr<scalar_t>(),
                           alpha.data_ptr<scalar_t>(), count.data_ptr<int64_t>(), cast<scalar_t>(q),
@@ -465,7 +469,7 @@ std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor&
                                        double eps) {
   const auto st = check_inputs(omega, h, omega, count);
   const Layout L = layout_of(omega);
-  const int64_t K = L.K, P = L.P, Pp = (P + kLanes - 1) / kLanes * kLanes;
+  const int64_t K = L.K, P = L.P, Pp = L.padded();
   TORCH_CHECK(grad.scalar_type() == st && grad.is_contiguous() && grad.dim() == 2 &&
                   grad.size(0) == 4 && grad.size(1) == P,
               "layer_statistics(cpu): grad must be a contiguous [4, P] tensor");

@@ -497,8 +497,9 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
 // Listed contributors (the first K pairs taken at a pixel, in front-to-back order) may carry
 // gradients of their omega = alpha T and altitude h (gw, gh [tiles, K, TP], tile-major as the
 // forward writes them; K = 0 when none): a pair's omega gradient adds to its weight gradient fd
-// like a feature, its h gradient goes to the Gaussian's altitude (record slot 6). A pair's list slot is counted from the back: the pixel's
-// number of taken pairs (ntaken) minus the taken pairs behind it, minus one.
+// like a feature, its h gradient goes to the Gaussian's altitude (record slot 6). A pair's list
+// slot is counted from the back: the pixel's number of taken pairs (ntaken) minus the taken pairs
+// behind it, minus one.
 template <bool LISTED>
 void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const float* fs,
                    const int32_t* off, const int32_t* ids, const float* Tf, const int32_t* last_in,
@@ -508,7 +509,6 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
   const int X0 = (t % tw) * TILE, Y0 = (t / tw) * TILE;
   const int nx = std::min(TILE, W - X0), ny = std::min(TILE, H - Y0);
   const int F0 = LISTED ? 7 : 6, KG = F0 + C;  // record: [mx, my, a, b, c, o, (h,) f...]
-  const int64_t HW = static_cast<int64_t>(W) * H;
   alignas(64) float T[TP], S[TP], gO[TP];
   alignas(64) int32_t last[TP], slot[TP];
   alignas(64) float xc[TILE];
@@ -697,11 +697,11 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   const int C = static_cast<int>(feats_t.size(1));
   const bool listed = gw_t.numel() > 0;
   const int F0 = listed ? 7 : 6, KG = F0 + C;  // per-rank record, as in backward_tile
+  const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
   if (listed) {
     check_input(gw_t, "grad_omega", 3);
     check_input(gh_t, "grad_h", 3);
-    TORCH_CHECK(gw_t.size(0) == static_cast<int64_t>((W + TILE - 1) / TILE) * ((H + TILE - 1) / TILE) &&
-                    gw_t.size(2) == TP && gh_t.sizes() == gw_t.sizes() &&
+    TORCH_CHECK(gw_t.size(0) == nt && gw_t.size(2) == TP && gh_t.sizes() == gw_t.sizes() &&
                     ntaken_t.numel() == static_cast<int64_t>(H) * W,
                 "rasterize(cpu): listed gradients must be [tiles, K, ", TP,
                 "] of a render with K > 0");
@@ -713,7 +713,6 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& ord
   const float* gh = listed ? gh_t.data_ptr<float>() : &kZero;
   const int32_t* ntaken = listed ? ntaken_t.data_ptr<int32_t>() : &kNone;
   const int64_t M = recs_t.size(0);
-  const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
   const int nth = threads();
   auto gm_ = at::zeros({n, 2}, at::kFloat);
   auto gc_ = at::zeros({n, 3}, at::kFloat);

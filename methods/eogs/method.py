@@ -356,7 +356,8 @@ class EOGSMethod(Method):
         self.spatial_lr_scale = float(state["spatial_lr_scale"])
         self.model.load_state_dict(state["model"])
         self.radiometry.load_state_dict(state["radiometry"])
-        self.camera_optimizer.load_state_dict(copy.deepcopy(state["camera_optimizer"]))  # (model.py)
+        # a copy, as in GaussianModel.load_state_dict: the optimizer would keep the state's tensors
+        self.camera_optimizer.load_state_dict(copy.deepcopy(state["camera_optimizer"]))
         self._py_random.setstate(state["rng"]["python"])
         self._stack = list(state["rng"]["stack"])
         self._generator.set_state(state["rng"]["torch"])

@@ -8,7 +8,6 @@ opacity logit (1), log-scales (3), quaternion (w, x, y, z) (4). Colour is
 from __future__ import annotations
 
 import copy
-
 import math
 
 import numpy as np

@@ -69,9 +69,11 @@ class ListedContributors:
     width: int
 
     def to_image(self, x: Tensor) -> Tensor:
-        """A per-lane tensor [tiles, 256, ...] (or [tiles * 256, ...]) in image order [H, W, ...]."""
+        """A per-lane tensor [tiles, 256, ...] (or [tiles * 256, ...]) in image order
+        [H, W, ...]."""
         th, tw = -(-self.height // TILE), -(-self.width // TILE)
-        rest = x.shape[2:] if x.dim() >= 2 and x.shape[:2] == (th * tw, TILE * TILE) else x.shape[1:]
+        per_tile = x.dim() >= 2 and x.shape[:2] == (th * tw, TILE * TILE)
+        rest = x.shape[2:] if per_tile else x.shape[1:]
         x = x.reshape(th, tw, TILE, TILE, *rest).transpose(1, 2)
         return x.reshape(th * TILE, tw * TILE, *rest)[:self.height, :self.width]
 
@@ -281,13 +283,13 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
     if not bool(torch.isfinite(background).all()):
         raise ValueError(f"{fn}: background has non-finite values")
     chosen = _resolve_backend(backend, device, dtype)
-    if chosen in ("cpu", "cuda"):  # they check finiteness while binning (ValueError naming it)
-        if chosen == "cpu":
-            out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
-                                              height, background, num_contributors, contributor_ids)
-        else:
-            out = raster_native.rasterize_cuda(means2d, conics, opacities, features, altitude,
-                                               width, height, background, num_contributors)
+    # (the native backends check finiteness while binning, with a ValueError naming the input)
+    if chosen == "cpu":
+        out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
+                                          height, background, num_contributors, contributor_ids)
+    elif chosen == "cuda":
+        out = raster_native.rasterize_cuda(means2d, conics, opacities, features, altitude, width,
+                                           height, background, num_contributors)
     else:
         with torch.no_grad():
             for name, t in (("means2d", means2d), ("conics", conics), ("opacities", opacities),

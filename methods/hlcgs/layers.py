@@ -248,7 +248,7 @@ def _native_rows(x: Tensor) -> Tensor:
     """[..., K] -> the native walk's input, without a copy where the storage allows: the blocks
     [tiles, K, 256] of which x is a [tiles, 256, K] view (the native render's lists, see
     ``rasterizer.ListedContributors``), else [K, P] rows (free for entry-major storage)."""
-    if x.dim() == 3 and x.shape[1] == 256 and x.transpose(1, 2).is_contiguous():
+    if x.dim() == 3 and x.shape[1] == layers_native.BLOCK_LANES and x.transpose(1, 2).is_contiguous():
         return x.transpose(1, 2)
     return _rows(x, x.shape[-1])
 

@@ -21,6 +21,7 @@ PIXEL_FIELDS = ("opacity", "sigma_h", "B_sec", "F_far", "mu", "var", "H_dom", "C
                 "q_foot_bar", "n_layers", "m", "dominant_entry", "sum_wd")
 DIFFERENTIABLE = PIXEL_FIELDS[:4]
 INTERNAL = ("mu", "var", "sum_wd")  # kept for the backward, not statistics of the paper
+BLOCK_LANES = 256  # lanes of a tile-major block (csrc/layers_cpu.cpp's kLanes)
 # Rows of the per-entry output (``Entry``), as LayerStats names them.
 ENTRY_FIELDS = ("layers_through", "layer_end", "W", "h_bar", "q_foot", "S", "M_far", "q_rel_k")
 
@@ -33,8 +34,9 @@ def available() -> bool:
 class _LayerWalkCPU(torch.autograd.Function):
     """(pixel [14, P], entries [8, K, P] or empty) from omega, h, alpha ([K, P] rows or
     [P / 256, K, 256] blocks) and the valid count [P]. Only the first four pixel rows (O,
-    sigma_h, B_sec, F_far) carry gradients, to omega and h. When a gradient may be needed, the forward also keeps the walk's per-entry
-    B_sec / F_far coefficients for the backward (which then need not redo the walk)."""
+    sigma_h, B_sec, F_far) carry gradients, to omega and h. When a gradient may be needed, the
+    forward also keeps the walk's per-entry B_sec / F_far coefficients for the backward (which
+    then need not redo the walk)."""
 
     @staticmethod
     def forward(ctx, omega, h, alpha, count, tau_h, running_mean, footprint_alpha, eps,
@@ -68,7 +70,8 @@ def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: flo
     """Per-pixel fields (:data:`PIXEL_FIELDS`; the :data:`DIFFERENTIABLE` ones keep their graph,
     the rest are detached) and, with ``per_entry``, the per-entry rows [K, P]
     (:data:`ENTRY_FIELDS`), from contributor rows [K, P] or blocks [P / 256, K, 256] of one
-    dtype (float32 or float64) and count [P] int64 (pixel p = lane p % 256 of block p // 256). ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
+    dtype (float32 or float64) and count [P] int64 (pixel p = lane p % 256 of block p // 256).
+    ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
     raster_native.load_cpu()
     pixel, entries = raster_native.clean_errors(
         _LayerWalkCPU.apply, omega.contiguous(), h.contiguous(),
