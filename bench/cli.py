@@ -9,11 +9,9 @@ import argparse
 import importlib
 import sys
 
+from bench.errors import UsageError
+
 COMMAND_MODULES = ("bench.cli_data", "bench.cli_run", "bench.cli_report", "bench.cli_check")
-
-
-class UsageError(Exception):
-    """A bad command-line value; printed as one line, exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

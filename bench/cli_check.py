@@ -224,7 +224,7 @@ def register(sub) -> None:
 
 
 def cmd_check(args) -> int:
-    from bench.cli import UsageError
+    from bench.errors import UsageError
     from bench.records import STATUS_OK, RecordError, load_records
     from bench.report.runs import Run, Selection
     from methods.base import available

@@ -35,7 +35,7 @@ def register(sub) -> None:
 
 
 def _select(names_arg: str, available: list[str], what: str) -> list[str]:
-    from bench.cli import UsageError
+    from bench.errors import UsageError
 
     if names_arg == "all":
         return list(available)
@@ -47,7 +47,7 @@ def _select(names_arg: str, available: list[str], what: str) -> list[str]:
 
 
 def cmd_synth(args) -> int:
-    from bench.cli import UsageError
+    from bench.errors import UsageError
     from bench.synthetic import BUILTIN_AOIS, PRESETS, cache_root, generate
 
     if args.preset not in PRESETS:

@@ -23,7 +23,7 @@ def register(sub) -> None:
 
 
 def parse_roi(items) -> dict:
-    from bench.cli import UsageError
+    from bench.errors import UsageError
 
     rois = {}
     for text in items:
@@ -40,7 +40,7 @@ def parse_roi(items) -> dict:
 
 
 def cmd_report(args) -> int:
-    from bench.cli import UsageError
+    from bench.errors import UsageError
     from bench.records import RecordError, iter_run_dirs
     from bench.report import report_from_dir
     from metrics.raster_io import atomic_write_text

@@ -36,7 +36,7 @@ def register(sub) -> None:
 
 def _data_source(args):
     """(data root or None for the built-in AOIs, selected AOI names, data preset)."""
-    from bench.cli import UsageError
+    from bench.errors import UsageError
     from bench.cli_data import _select
     from bench.dataset import list_aois
 
@@ -61,7 +61,7 @@ def _data_source(args):
 
 def plan(args):
     """Validate everything and expand the jobs; raises UsageError before any work."""
-    from bench.cli import UsageError
+    from bench.errors import UsageError
     from bench.cli_data import _select
     from bench.harness import resolve_device
     from bench.jobs import JobError, expand_jobs, method_configs, parse_seeds
@@ -90,11 +90,12 @@ def plan(args):
 
 def cmd_run(args) -> int:
     from bench import records
-    from bench.cli import UsageError
+    from bench.errors import UsageError
     from bench.executors import make_executor
     from bench.report.runs import Run
     from bench.report.sections import summary_table
     from bench.report.tables import to_markdown
+    from methods.names import RECORD_FILE
 
     jobs = plan(args)
     out = args.out
@@ -150,6 +151,6 @@ def cmd_run(args) -> int:
         for job, rec in failed:
             where = records.run_dir(out, job.aoi, job.method, job.dirname)
             print(f"  {job.label}: {rec['error']['type']}: {rec['error']['message']} "
-                  f"({where / records.RECORD_NAME})", file=sys.stderr)
+                  f"({where / RECORD_FILE})", file=sys.stderr)
         return 1
     return 0

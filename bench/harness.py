@@ -37,11 +37,9 @@ import numpy as np
 
 from bench import records
 from bench.jobs import HASH_EXCLUDED, Job, fingerprint, leaf_paths, to_plain
+from methods.names import (CHECKPOINT_FILE, DSM_FILE, ERROR_FILE, H_DOM, RECORD_FILE,
+                           diagnostic_error_file, diagnostic_file)
 
-CHECKPOINT = "checkpoint.pt"
-DSM_NAME = "dsm.tif"
-ERROR_NAME = "error.tif"
-DOMINANT = "H_dom"
 HISTORY_POINTS = 50
 
 
@@ -204,7 +202,7 @@ def find_checkpoint(out, job: Job, cls) -> Path | None:
     fp = fingerprint(job.inputs)
     best, best_time = None, ""
     for folder in sorted(base.iterdir()):
-        if folder.name.startswith(".") or not (folder / CHECKPOINT).is_file():
+        if folder.name.startswith(".") or not (folder / CHECKPOINT_FILE).is_file():
             continue
         try:
             rec = records.read_record(folder)
@@ -230,13 +228,13 @@ def _write_outputs(folder: Path, result, grid) -> list[str]:
     elev = np.asarray(result.elevation, dtype=np.float32)
     if elev.shape != grid.shape:
         raise ValueError(f"export_dsm returned shape {elev.shape}, the grid is {grid.shape}")
-    write_raster(folder / DSM_NAME, elev, grid.transform, grid.crs)
+    write_raster(folder / DSM_FILE, elev, grid.transform, grid.crs)
     names = []
     for name, arr in sorted(result.diagnostics.items()):
         arr = np.asarray(arr, dtype=np.float32)
         if arr.shape != grid.shape:
             raise ValueError(f"diagnostic {name!r} has shape {arr.shape}, the grid is {grid.shape}")
-        write_raster(folder / f"diag_{name}.tif", arr, grid.transform, grid.crs)
+        write_raster(folder / diagnostic_file(name), arr, grid.transform, grid.crs)
         names.append(name)
     return names
 
@@ -245,25 +243,26 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
     from metrics import evaluate
     from metrics.raster_io import write_raster
 
-    ev = evaluate(folder / DSM_NAME, truth, job.protocol, use_forest_mask=True)
-    write_raster(folder / ERROR_NAME, ev.error, truth.transform, truth.crs)
+    ev = evaluate(folder / DSM_FILE, truth, job.protocol, use_forest_mask=True)
+    write_raster(folder / ERROR_FILE, ev.error, truth.transform, truth.crs)
     out = {"metrics": ev.metrics, "evaluation": ev.to_dict(), "protocol": ev.protocol,
            "dominant": None, "class_breakdown": None}
     if truth.cls is not None:  # per-class bias over every class, trees included
         from metrics.analyses import class_breakdown
 
         ev_all = ev if not truth.forest.any() else evaluate(
-            folder / DSM_NAME, truth, job.protocol, use_forest_mask=False)
+            folder / DSM_FILE, truth, job.protocol, use_forest_mask=False)
         out["class_breakdown"] = class_breakdown(ev_all.error, truth.cls,
                                                  ev_all.valid).to_dict(orient="records")
-    if DOMINANT in diagnostics:
+    if H_DOM in diagnostics:
         try:
-            evd = evaluate(folder / f"diag_{DOMINANT}.tif", truth, job.protocol,
+            evd = evaluate(folder / diagnostic_file(H_DOM), truth, job.protocol,
                            use_forest_mask=True)
         except ValueError as exc:  # e.g. an all-NaN dominant height: the DSM's metrics stand
             out["dominant"] = {"error": str(exc)}
         else:
-            write_raster(folder / f"error_{DOMINANT}.tif", evd.error, truth.transform, truth.crs)
+            write_raster(folder / diagnostic_error_file(H_DOM), evd.error, truth.transform,
+                         truth.crs)
             out["dominant"] = {"metrics": evd.metrics, "shift": evd.to_dict()["shift"]}
     return out
 
@@ -320,7 +319,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     losses: dict = {}
     if source is not None:
         with timer("setup"):
-            ckpt = source / CHECKPOINT
+            ckpt = source / CHECKPOINT_FILE
             # our own run output (not third-party data); state dicts may hold numpy arrays
             method.load_state_dict(torch.load(ckpt, map_location=job.device, weights_only=False))
         rec["reused_checkpoint"] = {"run": str(Path(source).resolve()),
@@ -336,7 +335,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     with timer("export"):
         result = method.export_dsm(scene.grid)
         rec["diagnostics"] = _write_outputs(folder, result, scene.grid)
-        torch.save(method.state_dict(), folder / CHECKPOINT)
+        torch.save(method.state_dict(), folder / CHECKPOINT_FILE)
     rec["method_info"] = to_plain(method.info())
     if scene.truth is not None:
         with timer("eval"):
@@ -352,7 +351,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
                                                      "total")}
     rec["memory"] = memory_summary()
     rec["outputs"] = {p.name: file_digest(p) for p in sorted(folder.iterdir())
-                      if p.is_file() and p.name != records.RECORD_NAME}
+                      if p.is_file() and p.name != RECORD_FILE}
     return rec
 
 

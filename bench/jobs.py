@@ -32,11 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench.errors import JobError
+
 HASH_EXCLUDED = ("device",)  # top-level config fields left out of the config hash
-
-
-class JobError(ValueError):
-    """A bad method / AOI / override / preset; one line."""
 
 
 # ---------------------------------------------------------------------------- config paths

@@ -21,9 +21,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from methods.names import RECORD_FILE
 from metrics.raster_io import atomic_write_text
 
-RECORD_NAME = "record.json"
 FORMAT = "hlc-bench-run/1"
 SUPERSEDED = ".superseded"
 STATUS_OK, STATUS_FAILED = "ok", "failed"
@@ -63,7 +63,7 @@ def run_dir(out, aoi: str, method: str, dirname: str) -> Path:
 
 def read_record(folder) -> dict | None:
     """The record in a run folder, or None when there is none."""
-    path = Path(folder) / RECORD_NAME
+    path = Path(folder) / RECORD_FILE
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -99,7 +99,7 @@ def iter_run_dirs(runs_dir):
             if not method.is_dir() or method.name.startswith("."):
                 continue
             for run in sorted(method.iterdir()):
-                if run.name.startswith(".") or not (run / RECORD_NAME).is_file():
+                if run.name.startswith(".") or not (run / RECORD_FILE).is_file():
                     continue
                 yield run
 
@@ -194,7 +194,7 @@ class Staging:
                 raise RecordExists(f"{self.final}: a finished record exists")
             record["superseded"] = str(self._move_aside())
         text = json.dumps(json_safe(record), indent=1, allow_nan=False)
-        atomic_write_text(self.path / RECORD_NAME, text)
+        atomic_write_text(self.path / RECORD_FILE, text)
         try:
             os.rename(self.path, self.final)
         except OSError as exc:  # someone committed the same run in between

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from bench import records
+from methods.names import RECORD_FILE
 
 
 def _final(tmp_path):
@@ -77,7 +78,7 @@ def test_records_are_strict_json(tmp_path):
     final = _final(tmp_path)
     records.Staging(final).commit({"status": "ok", "x": float("nan"), "y": np.float32(1.5),
                                    "z": np.arange(3), "t": (1, 2)})
-    text = (final / records.RECORD_NAME).read_text()
+    text = (final / RECORD_FILE).read_text()
     rec = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
     assert rec["x"] is None and rec["y"] == 1.5 and rec["z"] == [0, 1, 2] and rec["t"] == [1, 2]
     assert not math.isnan(rec["y"])
@@ -86,10 +87,10 @@ def test_records_are_strict_json(tmp_path):
 def test_unreadable_record_is_a_one_line_error(tmp_path):
     final = _final(tmp_path)
     final.mkdir(parents=True)
-    (final / records.RECORD_NAME).write_text("{broken")
+    (final / RECORD_FILE).write_text("{broken")
     with pytest.raises(records.RecordError, match="record.json: not valid JSON"):
         records.read_record(final)
-    (final / records.RECORD_NAME).write_text('{"format": "other"}')
+    (final / RECORD_FILE).write_text('{"format": "other"}')
     with pytest.raises(records.RecordError, match="not a run record"):
         records.read_record(final)
     assert not records.is_finished(final)

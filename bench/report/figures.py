@@ -14,8 +14,9 @@ import numpy as np
 
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
+from methods.names import R_HLC, R_HLC_PRE
 
-RISK_NAMES = ("R_HLC_pre", "R_HLC")
+RISK_NAMES = (R_HLC_PRE, R_HLC)
 NODATA_COLOUR = "#9ecae1"  # cells outside the evaluation (masked, holes): pale blue
 
 

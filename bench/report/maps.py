@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.harness import DOMINANT, DSM_NAME, ERROR_NAME
 from bench.report.runs import Run
+from methods.names import DSM_FILE, ERROR_FILE, H_DOM, diagnostic_error_file, diagnostic_file
 
 
 class RasterCache:
@@ -29,16 +29,16 @@ class RasterCache:
         return self._data[key]
 
     def dsm(self, run: Run):
-        return self.read(run, DSM_NAME)
+        return self.read(run, DSM_FILE)
 
     def error(self, run: Run):
-        return self.read(run, ERROR_NAME)
+        return self.read(run, ERROR_FILE)
 
     def dominant_error(self, run: Run):
-        return self.read(run, f"error_{DOMINANT}.tif")
+        return self.read(run, diagnostic_error_file(H_DOM))
 
     def diagnostic(self, run: Run, name: str):
-        return self.read(run, f"diag_{name}.tif")
+        return self.read(run, diagnostic_file(name))
 
     def aligned(self, run: Run, name: str):
         """Diagnostic ``name`` moved into the frame of the run's registered error."""

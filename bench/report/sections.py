@@ -18,6 +18,7 @@ import numpy as np
 from bench.report.maps import RasterCache, common_valid
 from bench.report.runs import GROUP_ORDER, Selection, aoi_group, metric_stats
 from bench.report.tables import Cell, Table, bold_best, fmt, fmt_ms
+from methods.names import C_DOM, R_HLC_PRE
 
 MAIN_METRICS = (("mae", "MAE ↓", False), ("rmse", "RMSE ↓", False),
                 ("pag_2.5", "PAG_2.5 ↑", True), ("pag_7.5", "PAG_7.5 ↑", True))
@@ -29,7 +30,6 @@ ABLATION = (("(a) EOGS", "eogs", (False, False, False)),
             ("(d) w/o SLS", "hlcgs-no-sls", (True, True, False)),
             ("(e) HLC-GS", "hlcgs", (True, True, True)))
 BASELINE, CANDIDATE = "eogs", "hlcgs"
-RISK_PRE = "R_HLC_pre"
 
 
 def _mean_over_aois(sel: Selection, method: str, aois: list[str], key: str) -> float | None:
@@ -371,7 +371,7 @@ def confidence_table(sel: Selection, cache: RasterCache) -> list:
         cs, ems, eds, aois = [], [], [], set()
         for aoi, runs in sel.by_aoi(m).items():
             for r in runs:
-                c, em, ed = cache.aligned(r, "C_dom"), cache.error(r), cache.dominant_error(r)
+                c, em, ed = cache.aligned(r, C_DOM), cache.error(r), cache.dominant_error(r)
                 if c is None or em is None or ed is None:
                     continue
                 valid = common_valid(c, em, ed)
@@ -439,7 +439,7 @@ def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list
     for aoi in _common_aois(sel, [BASELINE, CANDIDATE]):
         dfs = []
         for _, _, c, eb, ec in _pair_errors(sel, cache, aoi):
-            risk = cache.aligned(c, RISK_PRE)
+            risk = cache.aligned(c, R_HLC_PRE)
             if risk is None:
                 continue
             valid = common_valid(risk, eb, ec)
@@ -450,7 +450,7 @@ def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list
             rows.append((aoi, dfs))
     if not rows:
         return [f"Risk localisation: omitted — needs eogs and hlcgs runs on the same AOI and "
-                f"seed, the hlcgs run with a {RISK_PRE} diagnostic"]
+                f"seed, the hlcgs run with a {R_HLC_PRE} diagnostic"]
     t = Table("Pre-HLC risk localisation (cells ranked by the HLC-GS run's pre-activation risk)",
               "risk_localization", ["AOI", "Region", "EOGS MAE (m)", "HLC-GS MAE (m)",
                                     "MAE reduction (m)", "EOGS PAG_2.5", "HLC-GS PAG_2.5",

@@ -15,11 +15,10 @@ import numpy as np
 import torch
 
 from methods.eogs.rasterizer import listed_contributors
+from methods.names import LAYER_DIAGNOSTICS
 
 from .config import HLCConfig
 from .layers import LayerStats, layer_statistics
-
-LAYER_DIAGNOSTICS = ("H_dom", "C_dom", "G_dom", "R_HLC")
 
 
 def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: float,

@@ -26,13 +26,12 @@ import torch
 
 from bench.scene import DSMGrid
 from methods.base import register
+from methods.names import R_HLC, R_HLC_PRE
 
 from .backbone import LayerBackbone
 from .diagnostics import contributor_statistics
 from .layers import HLCLosses, LayerStats, hlc_losses
 from .schedule import eta, hlc_active
-
-PRE_RISK = "R_HLC_pre"
 
 
 @register
@@ -96,24 +95,24 @@ class HLCGSMethod(LayerBackbone):
     def capture_pre_risk(self) -> None:
         """Keep the R_HLC raster of the current (not yet HLC-regularised) model on the DSM grid."""
         grid = self.scene.grid
-        self._pre_risk = self.export_dsm(grid).diagnostics["R_HLC"]
+        self._pre_risk = self.export_dsm(grid).diagnostics[R_HLC]
         self._pre_risk_grid = grid
 
     def layer_diagnostics(self, nadir: dict, stats: LayerStats) -> dict[str, np.ndarray]:
         out = super().layer_diagnostics(nadir, stats)
         if self._pre_risk is not None and nadir["view"].grid == self._pre_risk_grid:
-            out[PRE_RISK] = self._pre_risk
+            out[R_HLC_PRE] = self._pre_risk
         return out
 
     def state_dict(self) -> dict:
         state = super().state_dict()
-        state[PRE_RISK] = None if self._pre_risk is None else {
+        state[R_HLC_PRE] = None if self._pre_risk is None else {
             "raster": self._pre_risk.copy(), "grid": dataclasses.asdict(self._pre_risk_grid)}
         return state
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
-        pre = state.get(PRE_RISK)
+        pre = state.get(R_HLC_PRE)
         if pre is None:
             self._pre_risk, self._pre_risk_grid = None, None
         else:

@@ -11,6 +11,7 @@ import numpy as np
 from methods.base import DSMResult, register
 from methods.hlcgs.backbone import LayerBackbone
 from methods.hlcgs.layers import LayerStats
+from methods.names import REPLACED
 
 from .readout import dominant_readout
 
@@ -30,7 +31,7 @@ class EOGSReplacementMethod(LayerBackbone):
         # the export of the new readout.
         alt, replaced = dominant_readout(nadir["altitude"], stats.H_dom, stats.C_dom, stats.G_dom,
                                          stats.n_layers, hc.tau_c, hc.tau_g)
-        out["replaced"] = view.splat_to_grid(replaced.float())
+        out[REPLACED] = view.splat_to_grid(replaced.float())
         out[_ELEVATION] = view.splat_to_grid(alt)
         return out
 

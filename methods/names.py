@@ -1,0 +1,39 @@
+"""Names of what the methods export and of the files the harness writes them to: the keys of
+:attr:`methods.base.DSMResult.diagnostics` that the harness and the reports look for, and the
+files of a run folder. A leaf (it imports nothing), so methods, harness and reports share one
+spelling of each.
+
+A run folder (``<out>/<AOI>/<method>/<seed>-<run hash, 8 hex>/``, :mod:`bench.records`) holds::
+
+    dsm.tif            the exported DSM on the AOI's DSM grid
+    diag_<name>.tif    one per diagnostic raster, on the same grid
+    error.tif          registered prediction - truth on the truth grid (AOIs with truth only)
+    error_H_dom.tif    the dominant height H_dom scored as a DSM (when the method exports it)
+    checkpoint.pt      torch.save of Method.state_dict()
+    record.json        the run record, written last (docs/data.md, "Run folders")
+"""
+
+# Diagnostic rasters of the height-layer methods (methods/layers/diagnostics.py), per DSM cell.
+H_DOM = "H_dom"  # dominant-layer height, metres (HLC-GS eq. 5)
+C_DOM = "C_dom"  # dominant-layer confidence (eq. 5)
+G_DOM = "G_dom"  # dominant-layer gap to the runner-up (eq. 5)
+R_HLC = "R_HLC"  # risk map (eq. 7)
+LAYER_DIAGNOSTICS = (H_DOM, C_DOM, G_DOM, R_HLC)
+R_HLC_PRE = "R_HLC_pre"  # hlcgs: R_HLC of the model at T_start, before HLC's first update
+REPLACED = "replaced"  # eogs-replacement: share of a cell's nadir pixels that took H_dom
+
+# Files of a run folder.
+DSM_FILE = "dsm.tif"
+ERROR_FILE = "error.tif"
+CHECKPOINT_FILE = "checkpoint.pt"
+RECORD_FILE = "record.json"
+
+
+def diagnostic_file(name: str) -> str:
+    """The GeoTIFF of diagnostic raster ``name``."""
+    return f"diag_{name}.tif"
+
+
+def diagnostic_error_file(name: str) -> str:
+    """The error map of diagnostic ``name`` scored as a DSM (``error_H_dom.tif``)."""
+    return f"error_{name}.tif"
