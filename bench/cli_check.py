@@ -227,7 +227,7 @@ def cmd_check(args) -> int:
     from bench.errors import UsageError
     from bench.records import STATUS_OK, RecordError, load_records
     from bench.report.runs import Run, Selection
-    from methods.base import available
+    from methods.registry import available
 
     try:
         data = load_thresholds(args.thresholds)

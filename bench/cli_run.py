@@ -65,7 +65,7 @@ def plan(args):
     from bench.cli_data import _select
     from bench.harness import resolve_device
     from bench.jobs import JobError, expand_jobs, method_configs, parse_seeds
-    from methods.base import available
+    from methods.registry import available
 
     methods = _select(args.methods, available(), "method")
     try:

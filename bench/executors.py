@@ -26,7 +26,7 @@ def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     """id(job) -> the jobs of this batch whose checkpoint it can reuse (same AOI, seed and
     inputs; method = its class's ``checkpoint_source``; agreeing configs)."""
     from bench.harness import can_reuse
-    from methods.base import get
+    from methods.registry import get
 
     out: dict[int, list[Job]] = {}
     for job in jobs:

@@ -296,7 +296,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     """Run ``job`` writing its files into ``folder``; returns the record (without status)."""
     import torch
 
-    from methods.base import get
+    from methods.registry import get
     from metrics.timing import PhaseTimer, memory_summary, reset_peak_cuda, reset_peak_rss
     from metrics.truth import file_digest
 

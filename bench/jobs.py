@@ -338,7 +338,7 @@ class Job:
 
 def base_configs(methods: list[str], preset: str) -> dict[str, Any]:
     """Each method's default config for ``preset``; one-line error for an unknown preset."""
-    from methods.base import get
+    from methods.registry import get
 
     out = {}
     for m in methods:
@@ -352,7 +352,7 @@ def base_configs(methods: list[str], preset: str) -> dict[str, Any]:
 def method_configs(methods: list[str], preset: str, sets: list[str], device: str = "cpu"
                    ) -> list[tuple[str, Any, dict]]:
     """(method, config, diff vs the preset default) for every method and sweep point."""
-    from methods.base import available
+    from methods.registry import available
 
     names = available()
     overrides = parse_sets(sets, names)
@@ -405,7 +405,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)
-    from methods.base import get
+    from methods.registry import get
 
     # a method whose checkpoint another selected method reuses runs first on each AOI
     sources = {getattr(get(m), "checkpoint_source", None) for m in methods}

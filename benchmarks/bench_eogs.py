@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-from methods.base import get
+from methods.registry import get
 
 torch.set_num_threads(2)
 

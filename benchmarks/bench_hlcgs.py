@@ -30,7 +30,7 @@ import pytest
 import torch
 
 import methods.hlcgs.method  # noqa: F401  (registers hlcgs)
-from methods.base import get
+from methods.registry import get
 from methods.eogs.raster_torch import random_scene
 from methods.eogs.rasterizer import contributor_weights, rasterize
 from methods.hlcgs import HLCConfig, hlc_losses, layer_statistics

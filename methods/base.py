@@ -1,28 +1,24 @@
-"""The `Method` interface every reconstruction method implements, and the method registry.
+"""The `Method` interface every reconstruction method implements (the registry of names is
+:mod:`methods.registry`).
 
 The harness (``bench``) owns the loop::
 
-    method = create("eogs")
+    method = registry.create("eogs")
     method.setup(scene.for_training(), config, seed)
     for step in range(1, method.num_steps + 1):
         losses = method.train_step(step)
     result = method.export_dsm(scene.grid)
 
 Methods never read or write files: they get a :class:`bench.scene.Scene` and return arrays.
-Third-party methods register through the ``hlcbench.methods`` entry-point group; the entry point
-names a :class:`Method` subclass.
 """
 from __future__ import annotations
 
 import abc
 import dataclasses
 from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Any, ClassVar
 
 import numpy as np
-
-ENTRY_POINT_GROUP = "hlcbench.methods"
 
 
 @dataclass
@@ -72,47 +68,6 @@ class Method(abc.ABC):
     def info(self) -> dict[str, Any]:
         """Model size figures (e.g. Gaussian count, parameter count)."""
         return {}
-
-
-_REGISTRY: dict[str, type[Method]] = {}
-
-
-def register(cls: type[Method]) -> type[Method]:
-    """Class decorator adding a method to the registry under ``cls.name``."""
-    if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
-        raise ValueError(f"method name {cls.name!r} registered twice")
-    _REGISTRY[cls.name] = cls
-    return cls
-
-
-def _load_builtin_and_plugins() -> None:
-    import methods.builtin  # noqa: F401  (registers the built-in methods)
-
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name not in _REGISTRY:
-            cls = ep.load()
-            if not (isinstance(cls, type) and issubclass(cls, Method)):
-                raise TypeError(f"entry point {ep.name!r} ({ep.value}) is not a Method subclass")
-            _REGISTRY[ep.name] = cls
-
-
-def available() -> list[str]:
-    """Names of every registered method."""
-    _load_builtin_and_plugins()
-    return sorted(_REGISTRY)
-
-
-def get(name: str) -> type[Method]:
-    """The method class registered as ``name``."""
-    _load_builtin_and_plugins()
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise KeyError(f"unknown method {name!r}; available: {', '.join(sorted(_REGISTRY))}") from None
-
-
-def create(name: str) -> Method:
-    return get(name)()
 
 
 def config_to_dict(config) -> dict:

@@ -1,5 +1,13 @@
-"""Imports every built-in method module so that each registers itself."""
-import methods.dispersion_reg.method  # noqa: F401  (dispersion-reg)
-import methods.eogs.method  # noqa: F401  (eogs, eogs-fixed)
-import methods.hlcgs.method  # noqa: F401  (hlcgs, hlcgs-no-rm, hlcgs-no-drc, hlcgs-no-sls)
-import methods.replacement.method  # noqa: F401  (eogs-replacement)
+"""The built-in methods, as specs: registered name -> ``"module:Class"``, imported on first use
+(:func:`methods.registry.get`), so listing them imports no method and no torch."""
+
+BUILTIN = {
+    "eogs": "methods.eogs.method:EOGSMethod",
+    "eogs-fixed": "methods.eogs.method:EOGSFixedMethod",
+    "hlcgs": "methods.hlcgs.method:HLCGSMethod",
+    "hlcgs-no-rm": "methods.hlcgs.method:HLCGSNoRM",
+    "hlcgs-no-drc": "methods.hlcgs.method:HLCGSNoDRC",
+    "hlcgs-no-sls": "methods.hlcgs.method:HLCGSNoSLS",
+    "dispersion-reg": "methods.dispersion_reg.method:DispersionRegMethod",
+    "eogs-replacement": "methods.replacement.method:EOGSReplacementMethod",
+}

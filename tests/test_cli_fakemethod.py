@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from methods.base import DSMResult, Method, available, register
+from methods.base import DSMResult, Method
+from methods.registry import available, register
 
 
 @dataclass

@@ -283,7 +283,7 @@ def test_cuda_request_without_cuda_is_an_error(capsys):
 
 def test_real_eogs_tiny(tiny_root, tmp_path, capsys):
     """The real EOGS through the harness: a short schedule on one tiny AOI."""
-    from methods.base import available
+    from methods.registry import available
 
     if "eogs" not in available():
         pytest.fail("eogs is not registered")

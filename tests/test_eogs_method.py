@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from methods import base
+from methods import registry
 from methods.eogs.cameras import scene_box
 from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule
 from methods.eogs.method import EOGSFixedMethod, EOGSMethod
@@ -42,8 +42,8 @@ def trained(scene, cfg, seed=0, steps=None, cls=EOGSMethod):
 
 # ---------------------------------------------------------------- registry and config
 def test_registry_and_presets():
-    assert {"eogs", "eogs-fixed"} <= set(base.available())
-    assert base.get("eogs") is EOGSMethod and base.get("eogs-fixed") is EOGSFixedMethod
+    assert {"eogs", "eogs-fixed"} <= set(registry.available())
+    assert registry.get("eogs") is EOGSMethod and registry.get("eogs-fixed") is EOGSFixedMethod
     spec = EOGSConfig()
     assert (spec.schedule.iterations, spec.schedule.shadow_start) == (5000, 1000)
     paper = EOGSMethod.default_config("paper").schedule

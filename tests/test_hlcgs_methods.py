@@ -13,7 +13,7 @@ import methods.dispersion_reg.method  # noqa: F401  (registers dispersion-reg)
 import methods.hlcgs.method  # noqa: F401  (registers hlcgs and its variants)
 import methods.replacement.method  # noqa: F401  (registers eogs-replacement)
 from bench.scene import DSMGrid, Scene, SceneFrame, View
-from methods.base import get
+from methods.registry import get
 from methods.dispersion_reg.loss import dispersion_loss
 from methods.eogs.config import EOGSConfig
 from methods.eogs.export import nadir_camera

@@ -1,7 +1,14 @@
 """Method registry: built-in names and third-party methods through the entry-point group."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
-from methods import base
+from methods import base, registry
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class _PluginMethod(base.Method):
@@ -37,27 +44,71 @@ class _EP:
 
 
 def test_builtin_methods_registered():
-    names = base.available()
+    names = registry.available()
     for n in ("eogs", "eogs-fixed", "hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls",
               "dispersion-reg", "eogs-replacement"):
         assert n in names
+        assert registry.get(n).name == n
     with pytest.raises(KeyError, match="unknown method 'nope'; available: .*eogs"):
-        base.get("nope")
+        registry.get("nope")
 
 
 def test_entry_point_plugins(monkeypatch):
-    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
     calls = []
 
     def fake_entry_points(group):
         calls.append(group)
         return [_EP("plugin-test", _PluginMethod)]
 
-    monkeypatch.setattr(base.metadata, "entry_points", fake_entry_points)
-    assert base.get("plugin-test") is _PluginMethod
-    assert "plugin-test" in base.available()
-    assert calls[0] == base.ENTRY_POINT_GROUP == "hlcbench.methods"
+    monkeypatch.setattr(registry.metadata, "entry_points", fake_entry_points)
+    assert registry.get("plugin-test") is _PluginMethod
+    assert "plugin-test" in registry.available()
+    assert calls[0] == registry.ENTRY_POINT_GROUP == "hlcbench.methods"
 
-    monkeypatch.setattr(base.metadata, "entry_points", lambda group: [_EP("bad", object)])
+    # entry points load on use, like the built-in specs: listing names does not import them
+    monkeypatch.setattr(registry.metadata, "entry_points", lambda group: [_EP("bad", object)])
+    assert "bad" in registry.available()
     with pytest.raises(TypeError, match="not a Method subclass"):
-        base.available()
+        registry.get("bad")
+
+
+def test_builtins_are_specs_registered_classes_do_not_shadow_them(monkeypatch):
+    monkeypatch.setattr(registry, "_REGISTRY", {})
+    assert registry.get("eogs").__module__ == "methods.eogs.method"
+
+    class Impostor(_PluginMethod):
+        name = "eogs"
+
+    with pytest.raises(ValueError, match="'eogs' registered twice"):
+        registry.register(Impostor)
+    with pytest.raises(TypeError, match="not a Method subclass"):
+        registry.register(object)
+
+
+LIGHT = ("import contextlib, io, json, runpy, sys\n"
+         "from methods.registry import available\n"
+         "names = available()\n"
+         "helps = []\n"
+         "for argv in (['--help'], ['run', '--help'], ['check', '--help']):\n"
+         "    sys.argv = ['bench', *argv]\n"
+         "    with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+         "        try:\n"
+         "            runpy.run_module('bench', run_name='__main__', alter_sys=True)\n"
+         "        except SystemExit:\n"
+         "            pass\n"
+         "    helps.append(out.getvalue())\n"
+         "print(json.dumps({'names': names, 'helps': helps, 'modules': sorted(sys.modules)}))\n")
+
+
+def test_cli_help_and_method_listing_import_no_torch_and_no_method():
+    r = subprocess.run([sys.executable, "-c", LIGHT], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert {"eogs", "hlcgs", "eogs-replacement"} <= set(out["names"])
+    assert all("usage: python -m bench" in h for h in out["helps"]) and "--methods" in out["helps"][1]
+    mods = out["modules"]
+    assert [m for m in mods if m.split(".")[0] == "torch"] == []
+    assert [m for m in mods if m.startswith("methods.")] == ["methods.base", "methods.builtin",
+                                                             "methods.registry"]

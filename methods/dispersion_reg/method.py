@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 
-from methods.base import register
 from methods.eogs.rasterizer import listed_contributors
 from methods.hlcgs.backbone import LayerBackbone
 from methods.hlcgs.schedule import eta, hlc_active
@@ -12,7 +11,6 @@ from methods.hlcgs.schedule import eta, hlc_active
 from .loss import dispersion_loss
 
 
-@register
 class DispersionRegMethod(LayerBackbone):
     name = "dispersion-reg"
     trains_with_layers = True

@@ -31,7 +31,7 @@ from contextlib import contextmanager
 import numpy as np
 import torch
 
-from methods.base import DSMResult, Method, register
+from methods.base import DSMResult, Method
 from methods.eogs import losses as L
 from methods.eogs.allocator import retain_freed_memory
 from methods.eogs.altitude import altitude_variance, composite_altitude, sigma_h
@@ -54,7 +54,6 @@ def image_gsd(cam: Camera, scale: float) -> float:
     return math.sqrt(4.0 * scale * scale / (cam.width * cam.height * det))
 
 
-@register
 class EOGSMethod(Method):
     """EOGS, faithful to the spec (the named fixes off)."""
 
@@ -370,7 +369,6 @@ class EOGSMethod(Method):
                 "timings_s": dict(self.timings)}
 
 
-@register
 class EOGSFixedMethod(EOGSMethod):
     """EOGS with every named fix of DESIGN.md on: normalised altitude in the shadow test and the
     consistency losses, bounded ambient factor, altitude-variance penalty, half initial scale."""

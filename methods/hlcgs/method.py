@@ -25,7 +25,6 @@ import numpy as np
 import torch
 
 from bench.scene import DSMGrid
-from methods.base import register
 from methods.names import R_HLC, R_HLC_PRE
 
 from .backbone import LayerBackbone
@@ -34,7 +33,6 @@ from .layers import HLCLosses, LayerStats, hlc_losses
 from .schedule import eta, hlc_active
 
 
-@register
 class HLCGSMethod(LayerBackbone):
     """HLC-GS: RM + DRC + SLS on the EOGS backbone (variant (e) of the ablation)."""
 
@@ -121,7 +119,6 @@ class HLCGSMethod(LayerBackbone):
             self._pre_risk, self._pre_risk_grid = np.asarray(pre["raster"], np.float32), DSMGrid(**grid)
 
 
-@register
 class HLCGSNoRM(HLCGSMethod):
     """Variant (b), w/o RM: R_HLC replaced by O(u) in eqs. 8, 11 and 13."""
 
@@ -129,7 +126,6 @@ class HLCGSNoRM(HLCGSMethod):
     hlc_overrides = {"use_risk_map": False}
 
 
-@register
 class HLCGSNoDRC(HLCGSMethod):
     """Variant (c), w/o DRC: lambda_dom = 0."""
 
@@ -137,7 +133,6 @@ class HLCGSNoDRC(HLCGSMethod):
     hlc_overrides = {"lambda_dom": 0.0}
 
 
-@register
 class HLCGSNoSLS(HLCGSMethod):
     """Variant (d), w/o SLS: lambda_sec = lambda_far = 0."""
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from methods.base import DSMResult, register
+from methods.base import DSMResult
 from methods.hlcgs.backbone import LayerBackbone
 from methods.hlcgs.layers import LayerStats
 from methods.names import REPLACED
@@ -18,7 +18,6 @@ from .readout import dominant_readout
 _ELEVATION = "_replaced_elevation"  # handed from layer_diagnostics to export_dsm, never exported
 
 
-@register
 class EOGSReplacementMethod(LayerBackbone):
     name = "eogs-replacement"
     checkpoint_source = "eogs"
