@@ -25,9 +25,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from methods.eogs import raster_native
 from methods.eogs.raster_torch import random_scene
 from methods.eogs.rasterizer import rasterize
+from methods.native import build as native_build
 
 torch.set_num_threads(2)
 
@@ -38,7 +38,7 @@ PROTOTYPE_MS = {128: 6.6, 256: 30.0, 512: 113.0}
 
 @pytest.fixture(scope="module", autouse=True)
 def native():
-    raster_native.load_cpu()
+    native_build.load_cpu()
 
 
 def _scene(size, n):
@@ -113,8 +113,8 @@ from pathlib import Path
 sys.path.insert(0, {root!r})
 torch.set_num_threads(2)
 from benchmarks.bench_raster import _scene, _status_kb, _step
-from methods.eogs import raster_native
-raster_native.load_cpu()
+from methods.native import build as native_build
+native_build.load_cpu()
 ins, alt, gf, go = _scene(512, 150_000)
 Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS
 base = _status_kb("VmRSS")
@@ -153,7 +153,7 @@ def prototype():
     if not (PROTO_DIR / "rast_cpu.cpp").is_file():
         pytest.skip(f"prototype not found in {PROTO_DIR} (set HLCBENCH_RASTER_PROTOTYPE)")
     from torch.utils import cpp_extension
-    build = raster_native.cache_root() / "rast_light_prototype"
+    build = native_build.cache_root() / "rast_light_prototype"
     build.mkdir(parents=True, exist_ok=True)
     cpp_extension.load(name="rast_light", sources=[str(PROTO_DIR / "rast_cpu.cpp")],
                        extra_cflags=["-O3", "-fopenmp"], extra_ldflags=["-fopenmp"],

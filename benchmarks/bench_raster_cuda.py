@@ -10,9 +10,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from methods.eogs import raster_native
 from methods.eogs.raster_torch import random_scene
 from methods.eogs.rasterizer import rasterize
+from methods.native import build as native_build
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 
@@ -40,7 +40,7 @@ def _step(ins, alt, gf, go, size, backend):
 
 @pytest.mark.parametrize("size, n", SIZES, ids=[f"{s}px-{n // 1000}k" for s, n in SIZES])
 def test_cuda_forward_backward(benchmark, size, n):
-    raster_native.load_cuda()
+    native_build.load_cuda()
     ins, alt, gf, go = _scene(size, n, "cuda")
     r = _step(ins, alt, gf, go, size, "cuda")
     torch.cuda.reset_peak_memory_stats()
@@ -55,7 +55,7 @@ def test_cuda_forward_backward(benchmark, size, n):
 
 
 def test_cpu_same_inputs_512(benchmark):
-    raster_native.load_cpu()
+    native_build.load_cpu()
     ins, alt, gf, go = _scene(512, 150_000, "cpu")
     benchmark.pedantic(_step, args=(ins, alt, gf, go, 512, "cpu"), rounds=5, warmup_rounds=1,
                        iterations=1)

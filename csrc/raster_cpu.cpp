@@ -5,7 +5,7 @@
 // `#pragma omp simd` so that g++ vectorises them (one AVX-512 register per row); all per-pair math
 // comes from gauss_math.h, which the CUDA backend shares.
 //
-// Ops (namespace hlc_raster, loaded with torch.ops.load_library by methods/eogs/raster_native.py):
+// Ops (namespace hlc_raster, loaded with torch.ops.load_library by methods/native/build.py):
 //   forward(means2d, conics, opacities, features, altitude, background, width, height, K,
 //           contributor_ids)
 //   backward(<saved forward state>, grad_features, grad_opacity, background, ntaken,

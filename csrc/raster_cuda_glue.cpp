@@ -1,7 +1,7 @@
 // Torch glue of the CUDA rasterizer: TORCH_LIBRARY ops (namespace hlc_raster_cuda) around the
 // torch-free host API of raster_cuda.h. Device memory comes from torch's caching allocator; the
 // buffers the backward pass needs go back to Python as tensors (saved by the autograd Function in
-// methods/eogs/raster_native.py).
+// methods/native/raster_ops.py).
 #include <ATen/ATen.h>
 #include <c10/cuda/CUDAGuard.h>
 #include <c10/cuda/CUDAStream.h>

@@ -6,17 +6,18 @@ import warnings
 import pytest
 import torch
 
-from methods.eogs import raster_native, rasterizer
+from methods.eogs import rasterizer
 from methods.eogs.raster_torch import random_scene, rasterize_per_pixel
 from methods.eogs.rasterizer import contributor_weights, rasterize, render
+from methods.native import build as native_build
 
 
 @pytest.fixture(scope="module", autouse=True)
 def native():
     """Build the extension once per test session (~20 s cold, cached in .cache/torch_ext)."""
-    if shutil.which("c++") is None and raster_native.build_error() is None:
+    if shutil.which("c++") is None and native_build.build_error() is None:
         pytest.skip("no C++ compiler on this machine: the cpu backend cannot be built")
-    raster_native.load_cpu()  # a compile error fails every test of this file
+    native_build.load_cpu()  # a compile error fails every test of this file
 
 
 def _both(scene, W, H, bg=None, K=0, seed=0):
@@ -195,8 +196,8 @@ def test_auto_backend_choice_and_fallback_warning(monkeypatch):
     r_cpu = rasterize(m, c, o, f, alt, 16, 16, backend="cpu")
     assert torch.equal(r_auto.features, r_cpu.features)
     # no native build: one warning naming the reason, then the torch backend
-    monkeypatch.setattr(raster_native, "cpu_available", lambda: False)
-    monkeypatch.setattr(raster_native, "build_error", lambda backend="cpu": "no C++ compiler found")
+    monkeypatch.setattr(native_build, "cpu_available", lambda: False)
+    monkeypatch.setattr(native_build, "build_error", lambda backend="cpu": "no C++ compiler found")
     monkeypatch.setattr(rasterizer, "_warned", set())
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler found"):
         r1 = rasterize(m, c, o, f, alt, 16, 16)
@@ -208,5 +209,5 @@ def test_auto_backend_choice_and_fallback_warning(monkeypatch):
 
 def test_missing_compiler_is_a_clear_build_error(monkeypatch):
     monkeypatch.setenv("CXX", "no-such-compiler-hlcbench")
-    with pytest.raises(raster_native.NativeBuildError, match="no C\\+\\+ compiler"):
-        raster_native._build(raster_native._CPU)
+    with pytest.raises(native_build.NativeBuildError, match="no C\\+\\+ compiler"):
+        native_build._build(native_build._CPU)

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from methods.eogs import raster_native
 from methods.eogs.rasterizer import project_gaussians
+from methods.native import build as native_build
 
 CSRC = Path(__file__).resolve().parents[1] / "csrc"
 SOURCES = ["raster_cuda.cu", "raster_cuda.h", "raster_cuda_check.cpp", "gauss_math.h"]
@@ -45,7 +45,7 @@ def driver():
     h = hashlib.sha256(_run([NVCC, "--version"]).encode())
     for name in SOURCES:
         h.update((CSRC / name).read_bytes())
-    out = raster_native.cache_root() / f"cuda_check-{h.hexdigest()[:16]}"
+    out = native_build.cache_root() / f"cuda_check-{h.hexdigest()[:16]}"
     exe = out / "raster_cuda_check"
     if not exe.is_file():
         out.mkdir(parents=True, exist_ok=True)
@@ -111,7 +111,7 @@ def test_glue_compiles_against_torch_headers(tmp_path):
     h = hashlib.sha256((torch.__version__ + _run([cxx, "--version"])).encode())
     for name in ("raster_cuda_glue.cpp", "raster_cuda.h"):
         h.update((CSRC / name).read_bytes())
-    stamp = raster_native.cache_root() / f"cuda_glue_ok-{h.hexdigest()[:16]}"
+    stamp = native_build.cache_root() / f"cuda_glue_ok-{h.hexdigest()[:16]}"
     if not stamp.is_file():
         _run(cmd)
         stamp.parent.mkdir(parents=True, exist_ok=True)

@@ -3,9 +3,9 @@ projection kernel against the torch projection. Needs a CUDA device; skipped wit
 import pytest
 import torch
 
-from methods.eogs import raster_native
 from methods.eogs.raster_torch import random_scene
 from methods.eogs.rasterizer import project_gaussians, rasterize, render
+from methods.native import build as native_build
 
 pytestmark = [pytest.mark.gpu,
               pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")]
@@ -13,7 +13,7 @@ pytestmark = [pytest.mark.gpu,
 
 @pytest.fixture(scope="module", autouse=True)
 def native():
-    raster_native.load_cuda()  # a build error fails every test of this file
+    native_build.load_cuda()  # a build error fails every test of this file
 
 
 def _close(a, b, rel=1e-5):

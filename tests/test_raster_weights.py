@@ -7,19 +7,19 @@ import shutil
 import pytest
 import torch
 
-from methods.eogs import raster_native
 from methods.eogs.raster_torch import contributor_weights as weights_torch
 from methods.eogs.raster_torch import random_scene
 from methods.eogs.rasterizer import contributor_weights, listed_weights, rasterize
+from methods.native import build as native_build
 
 OUTPUTS = ("alpha", "T", "omega", "h")
 
 
 @pytest.fixture(scope="module", autouse=True)
 def native():
-    if shutil.which("c++") is None and raster_native.build_error() is None:
+    if shutil.which("c++") is None and native_build.build_error() is None:
         pytest.skip("no C++ compiler on this machine: the cpu backend cannot be built")
-    raster_native.load_cpu()  # a compile error fails every test of this file
+    native_build.load_cpu()  # a compile error fails every test of this file
 
 
 def _lists(W, H, n, K, seed, **kw):

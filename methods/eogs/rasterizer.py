@@ -26,7 +26,8 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
-from . import raster_native
+from methods.native import build, raster_ops
+
 from .raster_torch import contributor_weights as contributor_weights_torch
 from .raster_torch import rasterize_torch
 
@@ -166,12 +167,12 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
         raise ValueError(f"{fn}: backend 'cuda' needs float32 CUDA means with log_scales/quats "
                          "and a camera without gradient")
     if kernel_ok and backend != "torch" and (backend == "cuda" or
-                                             raster_native.cuda_available()):
+                                             build.cuda_available()):
         if log_scales is None or quats is None:
             raise ValueError(f"{fn}: give log_scales and quats, or covariances")
         _check_shape(log_scales, "log_scales", (N, 3), fn)
         _check_shape(quats, "quats", (N, 4), fn)
-        m2, conics, alt, radii = raster_native.project_cuda(
+        m2, conics, alt, radii = raster_ops.project_cuda(
             means, log_scales.to(means), quats.to(means), A, b, width, height)
         return Projection(m2, conics, alt, radii)
     uva = means @ A.T + b
@@ -224,16 +225,16 @@ def _resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> 
         if device.type != backend or dtype != torch.float32:
             raise ValueError(f"rasterize: backend {backend!r} needs float32 {backend.upper()} "
                              f"tensors, got {dtype} on {device}")
-        (raster_native.load_cpu if backend == "cpu" else raster_native.load_cuda)()
+        (build.load_cpu if backend == "cpu" else build.load_cuda)()
         return backend  # (the load above raised NativeBuildError with the reason otherwise)
     if device.type not in ("cpu", "cuda") or dtype != torch.float32:
         return "torch"  # float64 (gradcheck) or another device: the exact reference
-    available = (raster_native.cpu_available if native == "cpu"
-                 else raster_native.cuda_available)()
+    available = (build.cpu_available if native == "cpu"
+                 else build.cuda_available)()
     if available:
         return native
     _warn_once(native, f"rasterize: native {native.upper()} backend unavailable "
-                       f"({raster_native.build_error(native)}); using the slow pure-PyTorch "
+                       f"({build.build_error(native)}); using the slow pure-PyTorch "
                        "backend")
     return "torch"
 
@@ -285,10 +286,10 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
     chosen = _resolve_backend(backend, device, dtype)
     # (the native backends check finiteness while binning, with a ValueError naming the input)
     if chosen == "cpu":
-        out = raster_native.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
+        out = raster_ops.rasterize_cpu(means2d, conics, opacities, features, altitude, width,
                                           height, background, num_contributors, contributor_ids)
     elif chosen == "cuda":
-        out = raster_native.rasterize_cuda(means2d, conics, opacities, features, altitude, width,
+        out = raster_ops.rasterize_cuda(means2d, conics, opacities, features, altitude, width,
                                            height, background, num_contributors)
     else:
         with torch.no_grad():
@@ -337,11 +338,11 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
     if backend == "cpu" and not native_ok:
         raise ValueError(f"{fn}: backend 'cpu' needs float32 CPU tensors, got "
                          f"{means2d.dtype} on {means2d.device}")
-    if backend == "cpu" or (backend == "auto" and native_ok and raster_native.cpu_available()):
-        return raster_native.contributor_weights_cpu(contributors, *tensors)
+    if backend == "cpu" or (backend == "auto" and native_ok and build.cpu_available()):
+        return raster_ops.contributor_weights_cpu(contributors, *tensors)
     if backend == "auto" and native_ok:
         _warn_once("cpu", f"{fn}: native CPU backend unavailable "
-                          f"({raster_native.build_error('cpu')}); using PyTorch")
+                          f"({build.build_error('cpu')}); using PyTorch")
     if contributors.dtype != torch.int64:
         contributors = contributors.long()
     return contributor_weights_torch(contributors, *tensors)

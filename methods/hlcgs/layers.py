@@ -9,7 +9,7 @@ leading dimensions are the pixels of ONE view: the quantiles of eq. 3 are taken 
 
 Two implementations of the walk (candidate layers and everything computed from them, eqs. 2, 4,
 5, 9, 10, 12): :class:`_Walk` here in PyTorch (the reference, and the path for GPU tensors) and
-``csrc/layers_cpu.cpp`` through :mod:`methods.hlcgs.layers_native` (CPU tensors, one fused pass
+``csrc/layers_cpu.cpp`` through :mod:`methods.native.layer_ops` (CPU tensors, one fused pass
 per view, forward and backward); :func:`resolve_backend` picks one, the tests run both.
 
 Readings where the paper is silent (DESIGN.md; the thresholds and choices are fields of
@@ -48,9 +48,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from methods.eogs import raster_native
+from methods.native import build, layer_ops
 
-from . import layers_native
 from .config import HLCConfig
 
 
@@ -194,8 +193,8 @@ def height_dispersion(omega: Tensor, h: Tensor, valid: Tensor, eps: float,
         # layers=False: only O(u) and sigma_h are computed, so tau_h and alpha are placeholders
         cfg = HLCConfig(eps=eps)
         w = _native_rows(omega)
-        pixel, _ = layers_native.walk_rows(w, _native_rows(h), w.detach(), count.reshape(-1),
-                                           cfg.tau_h_min, cfg, layers=False)
+        pixel, _ = _walk_native(w, _native_rows(h), w.detach(), count.reshape(-1),
+                                cfg.tau_h_min, cfg, layers=False)
         return pixel["sigma_h"].reshape(count.shape), pixel["opacity"].reshape(count.shape)
     mf = entry_mask(count, K).to(omega.dtype)
     sigma, O, _ = _dispersion(omega * mf, h * mf, eps, -1)
@@ -248,7 +247,7 @@ def _native_rows(x: Tensor) -> Tensor:
     """[..., K] -> the native walk's input, without a copy where the storage allows: the blocks
     [tiles, K, 256] of which x is a [tiles, 256, K] view (the native render's lists, see
     ``rasterizer.ListedContributors``), else [K, P] rows (free for entry-major storage)."""
-    if x.dim() == 3 and x.shape[1] == layers_native.BLOCK_LANES and x.transpose(1, 2).is_contiguous():
+    if x.dim() == 3 and x.shape[1] == layer_ops.BLOCK_LANES and x.transpose(1, 2).is_contiguous():
         return x.transpose(1, 2)
     return _rows(x, x.shape[-1])
 
@@ -404,18 +403,26 @@ def resolve_backend(backend: str, x: Tensor) -> str:
         raise ValueError(f"layer_statistics: backend 'cpu' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
     if backend == "torch" or not native_ok:
         return "torch"
-    if backend == "cpu" or layers_native.available():
+    if backend == "cpu" or build.cpu_available():
         return "cpu"
     if "cpu" not in _warned:
         _warned.add("cpu")
         warnings.warn("layer_statistics: native CPU backend unavailable "
-                      f"({raster_native.build_error('cpu')}); using PyTorch", RuntimeWarning, stacklevel=3)
+                      f"({build.build_error('cpu')}); using PyTorch", RuntimeWarning, stacklevel=3)
     return "torch"
+
+
+def _walk_native(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
+                 cfg: HLCConfig, layers: bool = True, per_entry: bool = False):
+    """The native walk (:func:`methods.native.layer_ops.walk_rows`) with ``cfg``'s readings."""
+    return layer_ops.walk_rows(omega, h, alpha, count, tau_h, cfg.layer_grouping == "running_mean",
+                               cfg.footprint == "alpha", cfg.eps, cfg.sec_rel_scale, layers,
+                               per_entry)
 
 
 def _walk_torch(alpha: Tensor, omega: Tensor, h: Tensor, count: Tensor, k_end: int, tau_h: float,
                 cfg: HLCConfig) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-    """The PyTorch reference of :func:`layers_native.walk_rows`: per-pixel fields [P] and
+    """The PyTorch reference of :func:`_walk_native`: per-pixel fields [P] and
     per-entry rows [k_end, P] from [..., K] contributors (see :class:`_Walk`)."""
     eps, dt = cfg.eps, omega.dtype
     entry = torch.arange(k_end, device=h.device, dtype=dt).unsqueeze(1)
@@ -462,8 +469,8 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     # At least one (possibly all-padding) entry row, so that a view without contributors works.
     k_end = max(int(count.max()) if count.numel() else 0, 1)
     if resolve_backend(backend, omega) == "cpu":
-        pixel, entries = layers_native.walk_rows(_native_rows(omega), _native_rows(h), _native_rows(alpha),
-                                                 count, tau_h, cfg, per_entry=per_entry)
+        pixel, entries = _walk_native(_native_rows(omega), _native_rows(h), _native_rows(alpha),
+                                      count, tau_h, cfg, per_entry=per_entry)
         entries = entries and {name: x[:k_end] for name, x in entries.items()}
     else:
         pixel, entries = _walk_torch(alpha, omega, h, count, k_end, tau_h, cfg)
@@ -479,7 +486,7 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     def px(x: Tensor) -> Tensor:
         return x.reshape(lead)
 
-    fields = {name: px(x) for name, x in pixel.items() if name not in layers_native.INTERNAL}
+    fields = {name: px(x) for name, x in pixel.items()}
     fields["n_layers"] = fields["n_layers"].to(torch.int64)
     fields["m"] = fields["m"].to(torch.int64)
     if per_entry:

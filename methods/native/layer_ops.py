@@ -1,20 +1,21 @@
-"""Native CPU height-layer statistics (csrc/layers_cpu.cpp, ops ``torch.ops.hlc_layers.*``).
+"""The native CPU height-layer walk (csrc/layers_cpu.cpp, ops ``torch.ops.hlc_layers.*``) as an
+autograd function.
 
-The same values and gradients as the PyTorch walk in :mod:`methods.hlcgs.layers` (its module
-docstring states the readings), in one fused pass per view: built with the rasterizer's CPU
-extension (:func:`methods.eogs.raster_native.load_cpu`). Inputs are entry-major rows [K, P] (the
-native ``contributor_weights`` outputs already are) or tile-major blocks [tiles, K, 256] (the
-native render's ``RasterResult.listed``), so nothing is copied; gradients come back in the
-inputs' layout.
+The same values and gradients as the PyTorch walk of the layer library
+(:mod:`methods.layers.walk_torch`; docs/paper-readings.md states the readings), in one fused
+pass per view, built into the rasterizer's CPU extension (:func:`methods.native.build.load_cpu`).
+Inputs are entry-major rows [K, P] (the native ``contributor_weights`` outputs already are) or
+tile-major blocks [tiles, K, 256] (the native render's ``RasterResult.listed``), so nothing is
+copied; gradients come back in the inputs' layout. Called only by the layer library's backend
+(:mod:`methods.layers.backend`).
 """
 from __future__ import annotations
 
 import torch
 from torch import Tensor
 
-from methods.eogs import raster_native
-
-from .config import HLCConfig
+from .build import load_cpu
+from .op_errors import clean_errors
 
 # Rows of the op's per-pixel output, in csrc/layers_cpu.cpp's order (``Pixel``).
 PIXEL_FIELDS = ("opacity", "sigma_h", "B_sec", "F_far", "mu", "var", "H_dom", "C_dom", "G_dom",
@@ -24,11 +25,6 @@ INTERNAL = ("mu", "var", "sum_wd")  # kept for the backward, not statistics of t
 BLOCK_LANES = 256  # lanes of a tile-major block (csrc/layers_cpu.cpp's kLanes)
 # Rows of the per-entry output (``Entry``), as LayerStats names them.
 ENTRY_FIELDS = ("layers_through", "layer_end", "W", "h_bar", "q_foot", "S", "M_far", "q_rel_k")
-
-
-def available() -> bool:
-    """True when the CPU extension builds (or is built) here."""
-    return raster_native.cpu_available()
 
 
 class _LayerWalkCPU(torch.autograd.Function):
@@ -65,21 +61,24 @@ class _LayerWalkCPU(torch.autograd.Function):
 
 
 def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
-              cfg: HLCConfig, layers: bool = True, per_entry: bool = False
+              running_mean: bool, footprint_alpha: bool, eps: float, sec_rel_scale: float,
+              layers: bool = True, per_entry: bool = False
               ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None]:
-    """Per-pixel fields (:data:`PIXEL_FIELDS`; the :data:`DIFFERENTIABLE` ones keep their graph,
-    the rest are detached) and, with ``per_entry``, the per-entry rows [K, P]
+    """Per-pixel fields (:data:`PIXEL_FIELDS` but the :data:`INTERNAL` ones; the
+    :data:`DIFFERENTIABLE` ones keep their graph, the rest are detached) and, with ``per_entry``, the per-entry rows [K, P]
     (:data:`ENTRY_FIELDS`), from contributor rows [K, P] or blocks [P / 256, K, 256] of one
     dtype (float32 or float64) and count [P] int64 (pixel p = lane p % 256 of block p // 256).
+    ``running_mean`` / ``footprint_alpha``: the layer grouping and footprint readings
+    (``HLCConfig.layer_grouping == "running_mean"``, ``footprint == "alpha"``).
     ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
-    raster_native.load_cpu()
-    pixel, entries = raster_native.clean_errors(
+    load_cpu()
+    pixel, entries = clean_errors(
         _LayerWalkCPU.apply, omega.contiguous(), h.contiguous(),
         alpha.detach().to(omega.dtype).contiguous(), count.to(torch.int64).contiguous(),
-        float(tau_h), cfg.layer_grouping == "running_mean", cfg.footprint == "alpha",
-        float(cfg.eps), float(cfg.sec_rel_scale), layers, per_entry, prefix="layer_statistics")
+        float(tau_h), bool(running_mean), bool(footprint_alpha), float(eps),
+        float(sec_rel_scale), layers, per_entry, prefix="layer_statistics")
     out = {name: pixel[i] if name in DIFFERENTIABLE else pixel[i].detach()
-           for i, name in enumerate(PIXEL_FIELDS)}
+           for i, name in enumerate(PIXEL_FIELDS) if name not in INTERNAL}
     if not per_entry:
         return out, None
     return out, {name: entries[i] for i, name in enumerate(ENTRY_FIELDS)}
