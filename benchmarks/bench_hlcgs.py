@@ -29,11 +29,12 @@ import time
 import pytest
 import torch
 
-import methods.hlcgs.method  # noqa: F401  (registers hlcgs)
-from methods.registry import get
 from methods.eogs.raster_torch import random_scene
 from methods.eogs.rasterizer import contributor_weights, rasterize
-from methods.hlcgs import HLCConfig, hlc_losses, layer_statistics
+from methods.hlcgs.objective import hlc_losses
+from methods.layers.config import HLCConfig
+from methods.layers.statistics import layer_statistics
+from methods.registry import get
 
 torch.set_num_threads(2)
 

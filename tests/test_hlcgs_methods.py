@@ -9,21 +9,18 @@ import numpy as np
 import pytest
 import torch
 
-import methods.dispersion_reg.method  # noqa: F401  (registers dispersion-reg)
-import methods.hlcgs.method  # noqa: F401  (registers hlcgs and its variants)
-import methods.replacement.method  # noqa: F401  (registers eogs-replacement)
 from bench.scene import DSMGrid, Scene, SceneFrame, View
-from methods.registry import get
 from methods.dispersion_reg.loss import dispersion_loss
 from methods.eogs.config import EOGSConfig
 from methods.eogs.export import nadir_camera
 from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, rgb_to_sh
-from methods.hlcgs.backbone import HLCGSConfig
-from methods.hlcgs.diagnostics import contributor_statistics, layer_rasters
-from methods.hlcgs.config import HLCConfig
-from methods.hlcgs.layers import hlc_losses
-from methods.hlcgs.schedule import eta
+from methods.hlcgs.objective import hlc_losses
+from methods.layers.backbone import HLCGSConfig
+from methods.layers.config import HLCConfig
+from methods.layers.diagnostics import contributor_statistics, layer_rasters
+from methods.layers.schedule import eta
+from methods.registry import get
 from methods.replacement.readout import dominant_readout
 
 E0, N0, SCALE = 431000.0, 3358000.0, 40.0

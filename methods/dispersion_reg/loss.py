@@ -1,7 +1,7 @@
-"""The height-dispersion penalty of the same-backbone baseline (HLC-GS paper, "Comparison with Height-Dispersion
-Regularization").
+"""The height-dispersion penalty of the same-backbone baseline (HLC-GS paper, "Comparison with
+Height-Dispersion Regularization").
 
-DESIGN.md reading: the O(u)-weighted mean of sigma_h (eq. 2) over the valid pixels Omega of the
+Reading (docs/paper-readings.md, "Baselines"): the O(u)-weighted mean of sigma_h (eq. 2) over the valid pixels Omega of the
 training view (O(u) >= valid_opacity, the same set as HLC-GS's quantiles), with the weights O(u)
 detached like HLC-GS's R_HLC, so the gradient flows through sigma_h only.
 """
@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from methods.hlcgs.config import HLCConfig
-from methods.hlcgs.layers import height_dispersion, valid_pixels
+from methods.layers.config import HLCConfig
+from methods.layers.risk_map import valid_pixels
+from methods.layers.statistics import height_dispersion
 
 
 def dispersion_loss(omega: Tensor, h: Tensor, valid: Tensor, cfg: HLCConfig) -> Tensor:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 
 from methods.eogs.rasterizer import listed_contributors
-from methods.hlcgs.backbone import LayerBackbone
-from methods.hlcgs.schedule import eta, hlc_active
+from methods.layers.backbone import LayerBackbone
+from methods.layers.schedule import eta, hlc_active
 
 from .loss import dispersion_loss
 

@@ -1,7 +1,9 @@
-"""HLC-GS: height-layer consistency on the EOGS backbone (paper section 3)."""
-from .config import HLCConfig
-from .layers import HLCLosses, LayerStats, assign_layers, height_dispersion, hlc_losses, layer_statistics
-from .schedule import eta, hlc_active
+"""HLC-GS: height-layer consistency on the EOGS backbone (paper section 3), built on the layer
+library :mod:`methods.layers` (statistics, risk map, diagnostics, backbone hooks).
 
-__all__ = ["HLCConfig", "HLCLosses", "LayerStats", "assign_layers", "eta", "height_dispersion",
-           "hlc_active", "hlc_losses", "layer_statistics"]
+* :mod:`.method` -- ``hlcgs`` and its ablations ``hlcgs-no-rm``, ``hlcgs-no-drc``,
+  ``hlcgs-no-sls`` (Algorithm 1);
+* :mod:`.objective` -- L_HLC (eq. 14) and its eta(t)-weighted terms (eq. 15), from
+  :mod:`.dominant_correction` (DRC, eq. 8) and :mod:`.secondary_suppression` (SLS, eqs. 11,
+  13), each weighted by the risk map (:mod:`.risk_weighting`).
+"""

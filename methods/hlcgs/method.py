@@ -25,12 +25,13 @@ import numpy as np
 import torch
 
 from bench.scene import DSMGrid
+from methods.layers.backbone import LayerBackbone
+from methods.layers.diagnostics import contributor_statistics
+from methods.layers.layer_stats import LayerStats
+from methods.layers.schedule import eta, hlc_active
 from methods.names import R_HLC, R_HLC_PRE
 
-from .backbone import LayerBackbone
-from .diagnostics import contributor_statistics
-from .layers import HLCLosses, LayerStats, hlc_losses
-from .schedule import eta, hlc_active
+from .objective import HLCLosses, hlc_losses, weighted_terms
 
 
 class HLCGSMethod(LayerBackbone):
@@ -62,9 +63,7 @@ class HLCGSMethod(LayerBackbone):
                                        main["gsd"], hc, image_order=False)
         losses = hlc_losses(stats, hc)
         self._accumulate(stats, losses, main["opacity"])
-        e = eta(step, hc)
-        return {"hlc_dom": (e * hc.lambda_dom) * losses.dom, "hlc_sec": (e * hc.lambda_sec) * losses.sec,
-                "hlc_far": (e * hc.lambda_far) * losses.far}
+        return weighted_terms(losses.dom, losses.sec, losses.far, hc, eta(step, hc))
 
     @torch.no_grad()
     def _accumulate(self, stats: LayerStats, losses: HLCLosses, rendered_opacity: torch.Tensor) -> None:

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from methods.base import DSMResult
-from methods.hlcgs.backbone import LayerBackbone
-from methods.hlcgs.layers import LayerStats
+from methods.layers.backbone import LayerBackbone
+from methods.layers.layer_stats import LayerStats
 from methods.names import REPLACED
 
 from .readout import dominant_readout

@@ -1,5 +1,5 @@
 """Post-hoc dominant-height readout (HLC-GS paper, "Role of Training-time Height-Layer
-Optimization"; DESIGN.md): per nadir pixel,
+Optimization"; docs/paper-readings.md, "Baselines"): per nadir pixel,
 H_dom where C_dom >= tau_c and G_dom >= tau_g (and the pixel has a layer), else the model's own
 alpha-weighted altitude."""
 from __future__ import annotations

@@ -8,8 +8,10 @@ import dataclasses
 import pytest
 import torch
 
-from methods.hlcgs import HLCConfig, height_dispersion, hlc_losses, layer_statistics
-from methods.hlcgs.layers import resolve_backend
+from methods.hlcgs.objective import hlc_losses
+from methods.layers.backend import resolve_backend
+from methods.layers.config import HLCConfig
+from methods.layers.statistics import height_dispersion, layer_statistics
 
 PIXEL = ("opacity", "sigma_h", "rho_sigma", "rho_tail", "H_dom", "C_dom", "G_dom", "q_foot_bar",
          "q_rel", "U_dom", "R_hlc", "B_sec", "F_far", "n_layers", "m", "dominant_entry", "valid")

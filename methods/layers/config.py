@@ -1,4 +1,5 @@
-"""HLC-GS hyper-parameters (paper section 3; DESIGN.md "Reading of the paper where it is silent").
+"""HLC-GS hyper-parameters (paper section 3; the readings where the paper is silent are
+docs/paper-readings.md), shared by every method on the layer library as its ``hlc`` config.
 
 Every threshold, weight and schedule point is a field so that the paper's sensitivity sweeps
 (tau_c, tau_g, tau_u, eta_max) and the ablations are runs with overrides:
@@ -23,11 +24,11 @@ class HLCConfig:
     tau_h_min: float = 0.5
     tau_h_max: float = 1.5
     # "running_mean": a contributor joins the current layer when |h_i - running omega-weighted
-    # mean of the layer| <= tau_h (DESIGN.md default); "previous": compare with the previous
+    # mean of the layer| <= tau_h (the default reading); "previous": compare with the previous
     # contributor's altitude instead (single-linkage chain).
     layer_grouping: str = "running_mean"
     # Footprint support of a contributor (Q_foot, eqs. 4, 6): "alpha" = its pixel opacity
-    # alpha_i(u) (DESIGN.md default); "none" = 1 (S_k = W_k, footprint cue switched off).
+    # alpha_i(u) (the default reading); "none" = 1 (S_k = W_k, footprint cue switched off).
     footprint: str = "alpha"
 
     # Dispersion responses (eq. 3): quantiles of sigma_h over valid pixels O(u) >= valid_opacity.

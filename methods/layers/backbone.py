@@ -3,7 +3,7 @@ height-dispersion baseline and the post-hoc replacement (paper section 3 and its
 
 * :class:`HLCGSConfig` -- :class:`EOGSConfig` plus an :class:`HLCConfig` under ``hlc``;
 * :class:`LayerBackbone` -- an (unregistered) EOGS subclass that lists the nadir view's
-  contributors at export and adds the layer diagnostics of :mod:`methods.hlcgs.diagnostics`,
+  contributors at export and adds the layer diagnostics of :mod:`methods.layers.diagnostics`,
   splatted onto the DSM grid exactly like the elevation, to the exported diagnostics.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from methods.eogs.method import EOGSMethod, image_gsd
 
 from .config import HLCConfig
 from .diagnostics import contributor_statistics, splat_layer_rasters
-from .layers import LayerStats
+from .layer_stats import LayerStats
 from .schedule import hlc_active
 
 

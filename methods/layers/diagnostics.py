@@ -1,5 +1,6 @@
-"""DSM-level height-layer diagnostics of any Gaussian model's render (DESIGN.md: the statistics
-"rendered in the nadir DSM view and rasterised onto the DSM grid like the elevation").
+"""DSM-level height-layer diagnostics of any Gaussian model's render: the layer statistics of the
+nadir DSM view, rasterised onto the DSM grid like the elevation (docs/paper-readings.md,
+"Training view and DSM view").
 
 Imports only the rasterizer front-end and the layer statistics, so any EOGS-based method
 (``eogs`` itself included) can export them: render the nadir view with
@@ -18,7 +19,8 @@ from methods.eogs.rasterizer import listed_contributors
 from methods.names import LAYER_DIAGNOSTICS
 
 from .config import HLCConfig
-from .layers import LayerStats, layer_statistics
+from .layer_stats import LayerStats
+from .statistics import layer_statistics
 
 
 def contributor_statistics(result, projection, opacities: torch.Tensor, gsd: float,

@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from methods.hlcgs import HLCConfig, assign_layers, hlc_losses, layer_statistics
-from methods.hlcgs.layers import entry_mask
+from methods.hlcgs.objective import hlc_losses
+from methods.layers.config import HLCConfig
+from methods.layers.contributors import entry_mask
+from methods.layers.statistics import layer_statistics
+from methods.layers.walk_torch import assign_layers
 
 D = torch.float64
 GSD = 0.5  # tau_h = clip(2 * 0.5, 0.5, 1.5) = 1.0 m

@@ -1,7 +1,8 @@
 """eta(t) of eq. 15 at its breakpoints, and the iteration scaling of the schedule."""
 import pytest
 
-from methods.hlcgs import HLCConfig, eta, hlc_active
+from methods.layers.config import HLCConfig
+from methods.layers.schedule import eta, hlc_active
 
 
 def test_eta_at_breakpoints_paper_schedule():

@@ -1,0 +1,55 @@
+"""The layer library's front-end to the native walk: which implementation runs
+(:func:`resolve_backend`), the layout the native op reads (:func:`native_rows`) and the call
+itself (:func:`walk_native`). The only module of the library that imports native code."""
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import Tensor
+
+from methods.native import build, layer_ops
+
+from .config import HLCConfig
+from .contributors import entry_rows
+
+BACKENDS = ("auto", "torch", "cpu")
+_warned: set[str] = set()
+
+
+def resolve_backend(backend: str, x: Tensor) -> str:
+    """"cpu" (the native walk, csrc/layers_cpu.cpp) or "torch" for contributor tensor ``x``:
+    "auto" takes the native one for float32/float64 CPU tensors when the extension builds (with a
+    one-time warning when it does not), "torch" and "cpu" force one."""
+    if backend not in BACKENDS:
+        raise ValueError(f"layer_statistics: backend must be one of {BACKENDS}, got {backend!r}")
+    native_ok = x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
+    if backend == "cpu" and not native_ok:
+        raise ValueError(f"layer_statistics: backend 'cpu' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
+    if backend == "torch" or not native_ok:
+        return "torch"
+    if backend == "cpu" or build.cpu_available():
+        return "cpu"
+    if "cpu" not in _warned:
+        _warned.add("cpu")
+        warnings.warn("layer_statistics: native CPU backend unavailable "
+                      f"({build.build_error('cpu')}); using PyTorch", RuntimeWarning, stacklevel=3)
+    return "torch"
+
+
+def native_rows(x: Tensor) -> Tensor:
+    """[..., K] -> the native walk's input, without a copy where the storage allows: the blocks
+    [tiles, K, 256] of which x is a [tiles, 256, K] view (the native render's lists, see
+    ``rasterizer.ListedContributors``), else [K, P] rows (free for entry-major storage)."""
+    if x.dim() == 3 and x.shape[1] == layer_ops.BLOCK_LANES and x.transpose(1, 2).is_contiguous():
+        return x.transpose(1, 2)
+    return entry_rows(x, x.shape[-1])
+
+
+def walk_native(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
+                cfg: HLCConfig, layers: bool = True, per_entry: bool = False):
+    """The native walk (:func:`methods.native.layer_ops.walk_rows`) of :func:`native_rows`
+    inputs with ``cfg``'s readings; the same fields as :func:`methods.layers.walk_torch.walk_torch`."""
+    return layer_ops.walk_rows(omega, h, alpha, count, tau_h, cfg.layer_grouping == "running_mean",
+                               cfg.footprint == "alpha", cfg.eps, cfg.sec_rel_scale, layers,
+                               per_entry)
