@@ -1,8 +1,8 @@
 // Height-layer statistics of HLC-GS (paper eqs. 2, 4, 5, 9, 10, 12) per rendered pixel on the
 // CPU, forward and backward, fused into one op each.
 //
-// Same readings, values and gradients as the PyTorch reference (methods/hlcgs/layers.py, whose
-// module docstring states them): the centred eq. 2; layers grouped front to back against the
+// Same readings, values and gradients as the PyTorch reference (methods/layers/walk_torch.py;
+// docs/paper-readings.md states them): the centred eq. 2; layers grouped front to back against the
 // running omega-weighted mean (or the previous contributor); a contributor exactly tau_h away
 // joins; argmax ties go to the front-most layer; B_sec and F_far carry their gradient through
 // omega and O(u) with the layer coefficients detached.
