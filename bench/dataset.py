@@ -1,4 +1,4 @@
-"""Reader for AOIs in the EOGS / EO-NeRF on-disk layout (eogs-spec.md section 1)::
+"""Reader for AOIs in the EOGS / EO-NeRF on-disk layout (docs/eogs.md section 1)::
 
     <root>/images/<AOI>/<name>.tif
     <root>/rpcs/<AOI>/<name>.json, train.txt, test.txt

@@ -1,7 +1,7 @@
 """Runs ONE job: load the AOI, set the method up, train with a progress line, export the DSM and
 its diagnostics as GeoTIFFs, evaluate against the truth, and commit the run record.
 
-Data path (DESIGN.md "Layout and where data flows"): AOI on disk -> ``Scene`` ->
+Data path (docs/design.md, "Data flow of one job"): AOI on disk -> ``Scene`` ->
 ``Method.setup(scene.for_training())`` -> ``train_step`` x T -> ``export_dsm(grid)`` ->
 ``metrics.evaluate`` -> one immutable run record (:mod:`bench.records`).
 

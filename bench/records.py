@@ -1,6 +1,6 @@
 """Run records: one folder per run, ``<out>/<AOI>/<method>/<seed>-<hash8>/``.
 
-A run folder holds ``record.json`` (the run record, DESIGN.md "Conventions") next to the DSM
+A run folder holds ``record.json`` (the run record, docs/data.md "Run records") next to the DSM
 GeoTIFF, the diagnostic GeoTIFFs, the error map and the checkpoint. It is built in a hidden
 staging folder beside its final place (``.<seed>-<hash8>.tmp-<host>-<pid>-<random>``) and moved
 into place with one ``rename`` once ``record.json`` is written, so a killed run leaves no partial

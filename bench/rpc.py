@@ -1,5 +1,5 @@
 """RPC cameras (rpcm dict form, as in EOGS / EO-NeRF JSONs) through GDAL's RPC transformer, and the
-RPC-to-affine fit of eogs-spec.md section 2.
+RPC-to-affine fit of docs/eogs.md section 2.
 
 Pixel convention, in this one place: an RPC's (col, row) is a pixel *centre* at integers (rpcm,
 EOGS). GDAL answers in its own pixel coordinates, whose origin is the first pixel's corner, so
@@ -113,7 +113,8 @@ class CameraGeometry:
 
 
 def corner_vertices(cam: CameraGeometry, crs: CRS, altitudes) -> np.ndarray:
-    """UTM (E, N, h) of the 4 image corners at each altitude (eogs-spec 2.1), shape (4*len, 3)."""
+    """UTM (E, N, h) of the 4 image corners at each altitude (docs/eogs.md 2.1), shape
+    (4*len, 3)."""
     xs = np.array([0.0, cam.width - 1.0]) + 0.5
     ys = np.array([0.0, cam.height - 1.0]) + 0.5
     X, Y, Hh = np.meshgrid(xs, ys, np.asarray(altitudes, dtype=np.float64), indexing="ij")
@@ -123,7 +124,7 @@ def corner_vertices(cam: CameraGeometry, crs: CRS, altitudes) -> np.ndarray:
 
 
 def scene_frame(cams: list[CameraGeometry], crs: CRS) -> SceneFrame:
-    """EOGS normalisation (eogs-spec 2.1): c = mean of the ground (h = 0) corner vertices, z = 0;
+    """EOGS normalisation (docs/eogs.md 2.1): c = mean of the ground (h = 0) corner vertices, z = 0;
     s = max distance of any min/max-altitude corner vertex from c."""
     ground = np.concatenate([corner_vertices(c, crs, [0.0]) for c in cams])
     center = ground.mean(axis=0)
@@ -143,7 +144,7 @@ class AffineFit:
 def fit_affine(cam: CameraGeometry, crs: CRS, frame: SceneFrame,
                samples: tuple[int, int, int] = (31, 37, 29)) -> AffineFit:
     """Least-squares affine camera ``(u, v, a) = A x_w + b`` from a (col, row, h) grid localised
-    through the RPC (eogs-spec 2.2); the residual is measured in pixels on the same grid."""
+    through the RPC (docs/eogs.md 2.2); the residual is measured in pixels on the same grid."""
     nc, nr, nh = samples
     cols = np.linspace(0, cam.width - 1, nc)
     rows = np.linspace(0, cam.height - 1, nr)
@@ -164,6 +165,6 @@ def fit_affine(cam: CameraGeometry, crs: CRS, frame: SceneFrame,
 
 
 def sun_direction(elevation_deg: float, azimuth_deg: float) -> np.ndarray:
-    """Unit vector toward the sun in (E, N, Up) (eogs-spec 2.3): azimuth clockwise from north."""
+    """Unit vector toward the sun in (E, N, Up) (docs/eogs.md 2.3): azimuth clockwise from north."""
     el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
     return np.array([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])

@@ -3,7 +3,7 @@
 A leaf module: it imports nothing else of this project, so `methods` can use it without
 depending on the rest of `bench`.
 
-Conventions (EOGS, see DESIGN.md and eogs-spec.md section 2), stated once here:
+Conventions (EOGS; docs/conventions.md and docs/eogs.md section 2), stated once here:
 
 * UTM metres (E, N, h); scene centre ``c = (E0, N0, 0)``, isotropic scale ``s`` (metres).
 * World (normalised) coordinates ``x_w = ((E, N, h) - c) / s``.

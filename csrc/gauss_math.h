@@ -3,7 +3,7 @@
 // std:: containers) so that nvcc compiles it for the device and g++ auto-vectorises it inside
 // `#pragma omp simd` loops.
 //
-// Conventions (eogs-spec.md section 3.2, methods/eogs/rasterizer.py):
+// Conventions (docs/eogs.md section 3.2, methods/eogs/rasterizer.py):
 //   * continuous pixel coordinates, pixel (x, y) has its centre at (x + 0.5, y + 0.5);
 //   * conic (a, b, c) = inverse 2-D covariance [[a, b], [b, c]];
 //     power = 0.5 (a dx^2 + c dy^2) + b dx dy with (dx, dy) = centre - mean;
@@ -172,7 +172,7 @@ HD inline void conic_vjp(float a, float b, float c, float ga, float gb, float gc
   *gsxy = -2.0f * (m00 * b + m01 * c);  // both off-diagonal entries of dL/dSigma
 }
 
-// ---- projection (eogs-spec 3.2 item 3): 2-D covariance = top-left 2x2 of J A Sigma A^T J ----
+// ---- projection (docs/eogs.md 3.2 item 3): 2-D covariance = top-left 2x2 of J A Sigma A^T J ----
 // M is that top-left 2 x 3 block of J A (row-major), Sigma = R S S^T R^T, S = diag(s).
 
 // Row-major rotation matrix of the quaternion q = (w, x, y, z) after normalisation; writes the

@@ -49,7 +49,7 @@ __global__ void k_project(ProjectArgs a) {
   gm::project_factor(M, R, s, L);
   float sxx, sxy, syy;
   gm::cov2d_from_factor(L, &sxx, &sxy, &syy);
-  sxx += 0.3f;  // eogs-spec 3.2 item 3
+  sxx += 0.3f;  // docs/eogs.md 3.2 item 3
   syy += 0.3f;
   float ca, cb, cc;
   const bool ok = gm::conic_from_cov(sxx, sxy, syy, &ca, &cb, &cc);

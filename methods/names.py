@@ -14,7 +14,7 @@ A run folder (``<out>/<AOI>/<method>/<seed>-<run hash, 8 hex>/``, :mod:`bench.re
 """
 
 # Diagnostic rasters of the height-layer methods (methods/layers/diagnostics.py), per DSM cell.
-H_DOM = "H_dom"  # dominant-layer height, metres (HLC-GS eq. 5)
+H_DOM = "H_dom"  # dominant-layer height h_bar_m, metres (HLC-GS sec. 3.2, after eq. 4)
 C_DOM = "C_dom"  # dominant-layer confidence (eq. 5)
 G_DOM = "G_dom"  # dominant-layer gap to the runner-up (eq. 5)
 R_HLC = "R_HLC"  # risk map (eq. 7)

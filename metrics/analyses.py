@@ -198,7 +198,7 @@ CLASS_NAMES = {2: "ground", 6: "building", 5: "tree", 9: "water"}
 
 
 def class_breakdown(error, cls, valid, classes: dict[int, str] = CLASS_NAMES) -> pd.DataFrame:
-    """Signed bias, MAE and cell count of the error per class raster code (DESIGN.md: the overall
+    """Signed bias, MAE and cell count of the error per class raster code (docs/design.md: the overall
     MAE hides a flattened relief, roofs and crowns too low and ground too high). Classes with no
     valid cell get a count of 0 and NaN statistics."""
     valid = np.asarray(valid)

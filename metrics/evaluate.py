@@ -1,4 +1,4 @@
-"""Scoring a predicted DSM against an AOI's ground truth (eogs-spec.md 6.2, paper 4.2).
+"""Scoring a predicted DSM against an AOI's ground truth (docs/eogs.md 6.2, paper 4.2).
 
 :func:`evaluate` puts the prediction on the truth grid, masks, registers and clips it following
 a :mod:`metrics.protocols` recipe, and computes the metrics over the evaluated cells.

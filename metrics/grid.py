@@ -1,4 +1,4 @@
-"""Putting a prediction raster onto the truth grid (eogs-spec.md 6.2.2).
+"""Putting a prediction raster onto the truth grid (docs/eogs.md 6.2.2).
 
 EOGS maps the truth's upper-left and lower-right corners through the inverse of the
 prediction's transform and reads that pixel window. When the offsets are integers and the

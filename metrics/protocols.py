@@ -3,7 +3,7 @@
 Every :class:`~metrics.evaluate.Evaluation` records ``{"id", "version"}`` of the protocol that
 produced it; bump ``version`` whenever a change could move a number.
 
-``eogs`` (default) reproduces EOGS's ``scripts/eval/eval_dsm.py`` + ``dsmr.py`` (eogs-spec.md
+``eogs`` (default) reproduces EOGS's ``scripts/eval/eval_dsm.py`` + ``dsmr.py`` (docs/eogs.md
 section 6.2):
 
 1. the prediction is cropped to the truth grid;

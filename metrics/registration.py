@@ -1,4 +1,4 @@
-"""Rigid DSM registration: multi-scale NCC shift search and vertical offset (eogs-spec.md 6.2.4).
+"""Rigid DSM registration: multi-scale NCC shift search and vertical offset (docs/eogs.md 6.2.4).
 
 Shift convention (EOGS ``dsmr.apply_shift``): the registered prediction is
 ``reg(j, i) = pred(j + dy, i + dx) + dz``, NaN where ``(j + dy, i + dx)`` falls outside the array.
@@ -28,7 +28,7 @@ _REL_VAR_TOL = 1e-9
 def downsample2x(u: np.ndarray, mode: str = "eogs_quirk") -> np.ndarray:
     """2x NaN-aware mean downsampling, output shape ``ceil(H/2) x ceil(W/2)``.
 
-    ``mode="eogs_quirk"`` reproduces EOGS's ``downsample2x_`` (eogs-spec.md 6.2.4, last bullet):
+    ``mode="eogs_quirk"`` reproduces EOGS's ``downsample2x_`` (docs/eogs.md 6.2.4, last bullet):
     it visits every fine pixel and overwrites ``out[j//2, i//2]`` with the mean of the block that
     starts at ``(j, i)``, so coarse ``(J, I)`` ends up holding the block starting at fine
     ``(min(2J+1, H-1), min(2I+1, W-1))``; cells outside the array count as NaN.

@@ -1,4 +1,4 @@
-"""Sun and random virtual views on planted points (eogs-spec 2.3, 2.4, 3.4), pixel grids,
+"""Sun and random virtual views on planted points (docs/eogs.md 2.3, 2.4, 3.4), pixel grids,
 resampling and the scene box."""
 import math
 

@@ -1,4 +1,4 @@
-"""DSM export (eogs-spec 5): nadir camera over the grid, 3x3-block splat, planted Gaussians land
+"""DSM export (docs/eogs.md 5): nadir camera over the grid, 3x3-block splat, planted Gaussians land
 in the right cell with the right height, opacity and sigma_h diagnostics."""
 import dataclasses
 import math

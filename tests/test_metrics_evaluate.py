@@ -356,7 +356,7 @@ def test_eogs_pipeline_equals_a_direct_transcription_of_eval_dsm():
     t = Affine(RES, 0, X0, 0, -RES, Y0)
     ev = evaluate(Raster(pred.astype(np.float32), t, CRS),
                   truth_from_arrays(gt, t, CRS, cls=cls, tree_keep=keep))
-    # reference, step by step as eogs-spec.md 6.2
+    # reference, step by step as docs/eogs.md 6.2
     pm = pred.astype(np.float32)
     pm[cls == 9] = np.nan
     pm[keep <= 0.5] = np.nan

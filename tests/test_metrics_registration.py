@@ -7,7 +7,7 @@ from metrics.registration import (downsample2x, multiscale_shift, ncc_at, ncc_wi
                                   parabolic_offset, register, shift_bilinear, shift_integer)
 
 
-# ---- slow reference: a direct transcription of the definitions (eogs-spec.md 6.2.4) ----------
+# ---- slow reference: a direct transcription of the definitions (docs/eogs.md 6.2.4) ----------
 
 def ref_valnan(u, i, j):
     h, w = u.shape

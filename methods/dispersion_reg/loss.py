@@ -1,8 +1,8 @@
 """The height-dispersion penalty of the same-backbone baseline (HLC-GS paper, "Comparison with
 Height-Dispersion Regularization").
 
-Reading (docs/paper-readings.md, "Baselines"): the O(u)-weighted mean of sigma_h (eq. 2) over the valid pixels Omega of the
-training view (O(u) >= valid_opacity, the same set as HLC-GS's quantiles), with the weights O(u)
+Reading (docs/paper-readings.md, "Baselines"): the O(u)-weighted mean of sigma_h (eq. 2) over
+the valid pixels Omega of the training view (O(u) >= valid_opacity, the same set as HLC-GS's quantiles), with the weights O(u)
 detached like HLC-GS's R_HLC, so the gradient flows through sigma_h only.
 """
 from __future__ import annotations

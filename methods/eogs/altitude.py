@@ -4,9 +4,9 @@ Renders carry altitudes relative to a pivot ``a0`` (better float32 precision tha
 the datum): channel ``m1 = sum_i w_i (a_i - a0)`` and optionally ``m2 = sum_i w_i (a_i - a0)^2``,
 rendered with a zero background, plus the accumulated opacity ``O = sum_i w_i``.
 
-* EOGS's altitude (eogs-spec.md 3.3): composited with the background altitude ``bg``
+* EOGS's altitude (docs/eogs.md 3.3): composited with the background altitude ``bg``
   (``min_alt``), not divided by ``O``: ``Alt = sum_i w_i a_i + (1 - O) bg``.
-* Normalised altitude (HLC-GS paper eq. 1; a named fix, DESIGN.md):
+* Normalised altitude (HLC-GS paper eq. 1; a named fix, docs/design.md):
   ``(sum_i w_i a_i + eps bg) / (O + eps)``, i.e. eq. 1 with the background as an ``eps``-weight
   prior so that empty pixels read ``bg`` rather than 0.
 * Dispersion ``sigma_h`` (HLC-GS paper eq. 2): the ``w``-weighted standard deviation of ``a_i``.

@@ -1,4 +1,4 @@
-"""Affine cameras as torch tensors, and EOGS's virtual views (eogs-spec.md sections 2.3, 2.4, 3.4).
+"""Affine cameras as torch tensors, and EOGS's virtual views (docs/eogs.md sections 2.3, 2.4, 3.4).
 
 A camera maps normalised world points to view coordinates, ``(u, v, a) = A x + b``. A *view map*
 ``(L, t)`` maps the view coordinates of a main camera to those of a virtual camera,
@@ -11,7 +11,7 @@ A camera maps normalised world points to view coordinates, ``(u, v, a) = A x + b
 * Random view (spec 2.4): the shear ``u' = u + delta_u (a - a0)``, ``v' = v + delta_v (a - a0)``
   with ``delta = eps clip(N(0, I), -1, 1)``.
 
-EOGS pivots both at ``a0 = 0``; the default here pivots at the scene's mid altitude (DESIGN.md:
+EOGS pivots both at ``a0 = 0``; the default here pivots at the scene's mid altitude (docs/design.md:
 with terrain at 30-50 m a pivot at 0 moves the views by tens of pixels).
 
 Pixel convention (bench/scene.py): pixel ``k`` has its centre at ``u = (2k + 1) / W - 1``, which

@@ -1,12 +1,12 @@
 """EOGS configuration: nested dataclasses with the spec's defaults, and presets.
 
-Every default below is EOGS's (eogs-spec.md sections 2.3-2.4, 3-5) unless its comment says
+Every default below is EOGS's (docs/eogs.md sections 2.3-2.4, 3-5) unless its comment says
 otherwise. Two geometric adaptations are on by default because EOGS's choices only work for
-altitudes near 0 (DESIGN.md, "Measured here"): virtual views are sheared about the scene's mid
-altitude, and the 1.1x initialisation box grows about its centre. Both are fields, so the exact
+altitudes near 0 (docs/design.md, "The named EOGS fixes"): virtual views are sheared about the
+scene's mid altitude, and the 1.1x initialisation box grows about its centre. Both are fields, so the exact
 EOGS behaviour stays reachable.
 
-The named "fixes" (DESIGN.md, "Measured here") are all off here; the registered variant
+The named "fixes" (docs/design.md, same section) are all off here; the registered variant
 ``eogs-fixed`` turns them on. A preset (:func:`apply_preset`) changes only the schedule and sizes,
 never the method.
 """
@@ -43,7 +43,7 @@ class InitConfig:
 
     density: float = 0.13  # Gaussians per cubic metre
     box_margin: float = 1.1  # keep points inside margin x the scene box
-    box_about_centre: bool = True  # DESIGN.md: grow the box about its centre (EOGS: about 0)
+    box_about_centre: bool = True  # docs/design.md: grow the box about its centre (EOGS: about 0)
     colour: float = 1.1  # initial RGB on every channel
     opacity: float = 0.01
     knn: int = 3  # scale from the mean squared distance to the k nearest neighbours
@@ -56,7 +56,7 @@ class ViewConfig:
 
     sun_view_factor: int = 2  # sun view is f W x f H covering f times the footprint
     random_shear: float = 0.01  # epsilon of the random-view shear
-    shear_about_mid_altitude: bool = True  # DESIGN.md: pivot at (min_alt+max_alt)/2 (EOGS: 0 m)
+    shear_about_mid_altitude: bool = True  # docs/design.md: pivot at mid altitude (EOGS: 0 m)
     shadow_sharpness: float = 0.4  # varsigma = exp(k min(Delta, 0)), k per metre
     out_of_view_altitude: float = -100.0  # resampled altitude outside a virtual view
     random_background: bool = True  # RGB background ~ U(0,1)^3 each step (spec 3.3)
@@ -105,7 +105,7 @@ class RadiometryConfig:
 
 @dataclass
 class FixesConfig:
-    """Named fixes from DESIGN.md "Measured here"; all off in the faithful ``eogs``."""
+    """Named fixes (docs/design.md, "The named EOGS fixes"); all off in the faithful ``eogs``."""
 
     normalised_altitude: bool = False  # altitude / accumulated opacity in shadows and consistency
     bounded_ambient: bool = False  # gamma = lo + (hi - lo) sigmoid(theta), init at the midpoint

@@ -1,4 +1,4 @@
-"""DSM export geometry (eogs-spec.md section 5): the nadir view over the DSM grid,
+"""DSM export geometry (docs/eogs.md section 5): the nadir view over the DSM grid,
 back-projection of its pixels to UTM, and EOGS's 3x3-block splat onto the grid.
 
 The nadir camera is north-up (``u`` along easting, ``v`` down the northing) and covers the grid

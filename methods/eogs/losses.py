@@ -1,4 +1,4 @@
-"""EOGS loss terms (eogs-spec.md 4.2), one small function each. Images are [H, W, C].
+"""EOGS loss terms (docs/eogs.md 4.2), one small function each. Images are [H, W, C].
 
 Weights and start iterations live in :mod:`methods.eogs.config`; these functions are unweighted.
 """
@@ -105,5 +105,5 @@ def shadow_binarisation(shadow: torch.Tensor, clip: float = 0.05) -> torch.Tenso
 
 
 def altitude_variance_penalty(variance: torch.Tensor) -> torch.Tensor:
-    """Mean per-pixel weighted altitude variance (m^2): the named fix of DESIGN.md."""
+    """Mean per-pixel weighted altitude variance (m^2): a named fix (docs/design.md)."""
     return variance.mean()

@@ -1,4 +1,4 @@
-"""EOGS behind the :class:`methods.base.Method` interface (eogs-spec.md sections 3-5).
+"""EOGS behind the :class:`methods.base.Method` interface (docs/eogs.md sections 3-5).
 
 One training step (spec 4.4): pop a camera from a shuffled stack; draw the RGB background; render
 the main view (RGB + altitude); after ``shadow_start`` render the sun view (f W x f H, altitude
@@ -370,7 +370,7 @@ class EOGSMethod(Method):
 
 
 class EOGSFixedMethod(EOGSMethod):
-    """EOGS with every named fix of DESIGN.md on: normalised altitude in the shadow test and the
+    """EOGS with every named fix (docs/design.md) on: normalised altitude in the shadow test and the
     consistency losses, bounded ambient factor, altitude-variance penalty, half initial scale."""
 
     name = "eogs-fixed"

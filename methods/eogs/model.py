@@ -1,4 +1,4 @@
-"""The Gaussian scene model: parameters, EOGS initialisation, Adam and pruning (eogs-spec.md 3.1,
+"""The Gaussian scene model: parameters, EOGS initialisation, Adam and pruning (docs/eogs.md 3.1,
 4.1, 4.3, 4.4).
 
 Parameters per Gaussian (normalised world units): mean (3), SH degree-0 colour ``f_dc`` (3),
@@ -32,7 +32,7 @@ def init_box(min_world: np.ndarray, max_world: np.ndarray, margin: float,
 
     EOGS keeps points inside ``(margin min_world, margin max_world)``, which grows the box only
     when ``min < 0 < max`` (spec 4.1); ``about_centre`` grows it about its centre instead
-    (DESIGN.md).
+    (docs/design.md).
     """
     lo, hi = np.asarray(min_world, np.float64), np.asarray(max_world, np.float64)
     if about_centre:

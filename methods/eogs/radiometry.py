@@ -1,11 +1,11 @@
-"""Per-image radiometric model (eogs-spec.md 3.6) and end-of-training colour normalisation (4.5).
+"""Per-image radiometric model (docs/eogs.md 3.6) and end-of-training colour normalisation (4.5).
 
 For training camera ``i``: colour correction ``CC_i(x) = W_i x + beta_i`` (3x3 + bias, identity
 and 0 at start) and an ambient (in-shadow) factor ``gamma_i`` in R^3 (0.05 at start). Shading
 uses the corrected image: ``I = s I_cc + (1 - s) gamma_i * I_cc`` with the shadow factor ``s``.
 
 With ``bounded`` the ambient factor is ``lo + (hi - lo) sigmoid(theta_i)``, starting at the
-middle of the bounds (a named fix, DESIGN.md); otherwise ``gamma_i`` is a free parameter.
+middle of the bounds (a named fix, docs/design.md); otherwise ``gamma_i`` is a free parameter.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Pure-PyTorch reference rasterizer: the specification and test oracle of the native backends.
 
-Implements the rasterisation rule of eogs-spec.md section 3.2 (vanilla 3DGS compositing with an
+Implements the rasterisation rule of docs/eogs.md section 3.2 (vanilla 3DGS compositing with an
 affine camera) as "packed pairs": every candidate (Gaussian, pixel) pair is enumerated, tested,
 sorted by pixel in front-to-back order, and composited with a segmented cumulative sum in log
 space. Autograd provides the backward pass. Memory grows with the number of candidate pairs, so
@@ -41,7 +41,7 @@ def gaussian_power(conics: Tensor, dx: Tensor, dy: Tensor) -> Tensor:
 
 
 def pair_alpha(opacities: Tensor, power: Tensor) -> Tensor:
-    """alpha = min(0.99, o exp(-power)) (eogs-spec 3.2 item 5)."""
+    """alpha = min(0.99, o exp(-power)) (docs/eogs.md 3.2 item 5)."""
     return (opacities * torch.exp(-power)).clamp(max=ALPHA_MAX)
 
 

@@ -1,6 +1,6 @@
 """Differentiable Gaussian rasterizer for affine satellite cameras (public front-end).
 
-EOGS's renderer is vanilla 3DGS with an affine projection (eogs-spec.md section 3.2):
+EOGS's renderer is vanilla 3DGS with an affine projection (docs/eogs.md section 3.2):
 
 * ``project_gaussians``: 3-D Gaussians -> 2-D means (pixels), conics, altitude sort key, radii;
 * ``rasterize``: front-to-back compositing of C-channel features by decreasing altitude, with
@@ -35,7 +35,7 @@ __all__ = ["Projection", "RasterResult", "project_gaussians", "rasterize", "rend
            "contributor_weights", "BACKENDS"]
 
 BACKENDS = ("auto", "torch", "cpu", "cuda")
-COV2D_DILATION = 0.3  # eogs-spec 3.2 item 3 (vanilla 3DGS low-pass filter)
+COV2D_DILATION = 0.3  # docs/eogs.md 3.2 item 3 (vanilla 3DGS low-pass filter)
 
 _warned: set[str] = set()
 
@@ -137,7 +137,7 @@ def _quat_to_rotmat(quats: Tensor) -> Tensor:
 def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | None, A: Tensor,
                       b: Tensor, width: int, height: int, covariances: Tensor | None = None,
                       backend: str = "auto") -> Projection:
-    """Project 3-D Gaussians through the affine camera (u, v, a) = A x + b (eogs-spec 3.2).
+    """Project 3-D Gaussians through the affine camera (u, v, a) = A x + b (docs/eogs.md 3.2).
 
     means [N, 3] world; log_scales [N, 3]; quats [N, 4] (w, x, y, z); A [3, 3], b [3]. The
     2-D covariance is the top-left 2 x 2 of J A Sigma A^T J, J = diag(W/2, H/2, 1), plus 0.3 on
@@ -243,7 +243,7 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
               altitude: Tensor, width: int, height: int, background: Tensor | None = None,
               num_contributors: int = 0, backend: str = "auto",
               contributor_ids: bool = True) -> RasterResult:
-    """Composite N 2-D Gaussians front to back by decreasing ``altitude`` (eogs-spec 3.2, 3.3).
+    """Composite N 2-D Gaussians front to back by decreasing ``altitude`` (docs/eogs.md 3.2, 3.3).
 
     means2d [N, 2] pixels, conics [N, 3], opacities [N] in (0, 1) (already sigmoid-ed),
     features [N, C] (any C), altitude [N] sort key, background [C] (None: zeros). The rule is

@@ -1,4 +1,4 @@
-"""Shadow mapping from the sun view (eogs-spec.md 3.5).
+"""Shadow mapping from the sun view (docs/eogs.md 3.5).
 
 The sun view's altitude map, read at a main pixel through the main-to-sun view map, is the
 altitude ``Alt_sun`` of the first surface the sun ray through that pixel's point meets.

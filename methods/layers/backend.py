@@ -49,7 +49,8 @@ def native_rows(x: Tensor) -> Tensor:
 def walk_native(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
                 cfg: HLCConfig, layers: bool = True, per_entry: bool = False):
     """The native walk (:func:`methods.native.layer_ops.walk_rows`) of :func:`native_rows`
-    inputs with ``cfg``'s readings; the same fields as :func:`methods.layers.walk_torch.walk_torch`."""
+    inputs with ``cfg``'s readings; the same fields as
+    :func:`methods.layers.walk_torch.walk_torch`."""
     return layer_ops.walk_rows(omega, h, alpha, count, tau_h, cfg.layer_grouping == "running_mean",
                                cfg.footprint == "alpha", cfg.eps, cfg.sec_rel_scale, layers,
                                per_entry)

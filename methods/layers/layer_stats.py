@@ -25,9 +25,9 @@ class LayerStats:
     rho_tail: Tensor  # eq. 3
     quantiles: Tensor  # (4,) Q at q_sigma_lo, q_sigma_hi, q_tail_lo, q_tail_hi (zeros: no valid pixel)
     n_layers: Tensor  # int64, candidate layers per pixel
-    m: Tensor  # int64, dominant layer index m(u) (eq. 5; 0 where no layer)
+    m: Tensor  # int64, dominant layer index m(u) = argmax_k S_k (after eq. 4; 0 where no layer)
     dominant_entry: Tensor  # float index of the entry closing the dominant layer
-    H_dom: Tensor  # eq. 5 (0 where no layer)
+    H_dom: Tensor  # h_bar_m(u) (after eq. 4; 0 where no layer)
     C_dom: Tensor  # eq. 5
     G_dom: Tensor  # eq. 5
     q_foot_bar: Tensor  # eq. 6

@@ -65,7 +65,8 @@ def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: flo
               layers: bool = True, per_entry: bool = False
               ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None]:
     """Per-pixel fields (:data:`PIXEL_FIELDS` but the :data:`INTERNAL` ones; the
-    :data:`DIFFERENTIABLE` ones keep their graph, the rest are detached) and, with ``per_entry``, the per-entry rows [K, P]
+    :data:`DIFFERENTIABLE` ones keep their graph, the rest are detached) and, with
+    ``per_entry``, the per-entry rows [K, P]
     (:data:`ENTRY_FIELDS`), from contributor rows [K, P] or blocks [P / 256, K, 256] of one
     dtype (float32 or float64) and count [P] int64 (pixel p = lane p % 256 of block p // 256).
     ``running_mean`` / ``footprint_alpha``: the layer grouping and footprint readings
