@@ -36,9 +36,9 @@ def register(sub) -> None:
 
 def _data_source(args):
     """(data root or None for the built-in AOIs, selected AOI names, data preset)."""
-    from bench.errors import UsageError
     from bench.cli_data import _select
     from bench.dataset import list_aois
+    from bench.errors import UsageError
 
     if args.data_root is not None:
         if args.data_preset is not None:
@@ -61,10 +61,10 @@ def _data_source(args):
 
 def plan(args):
     """Validate everything and expand the jobs; raises UsageError before any work."""
-    from bench.errors import UsageError
     from bench.cli_data import _select
-    from bench.harness import resolve_device
-    from bench.jobs import JobError, expand_jobs, method_configs, parse_seeds
+    from bench.errors import JobError, UsageError
+    from bench.jobs import expand_jobs, method_configs, parse_seeds
+    from bench.provenance import resolve_device
     from methods.registry import available
 
     methods = _select(args.methods, available(), "method")

@@ -25,7 +25,7 @@ def _run_after(job: Job, out, force: bool, _after: list) -> dict:
 def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     """id(job) -> the jobs of this batch whose checkpoint it can reuse (same AOI, seed and
     inputs; method = its class's ``checkpoint_source``; agreeing configs)."""
-    from bench.harness import can_reuse
+    from bench.checkpoints import can_reuse
     from methods.registry import get
 
     out: dict[int, list[Job]] = {}

@@ -15,20 +15,15 @@ A failing job (any exception) commits a record with ``status: "failed"`` and its
 other jobs go on and the next run retries it; an interrupt (Ctrl-C, SIGKILL) leaves only a
 staging folder, removed by the next attempt.
 
-Checkpoint reuse: a method class with ``checkpoint_source = "<method>"`` (e.g. the post-hoc
-``eogs-replacement`` on ``eogs``) starts from a finished run of that method on the same inputs
-and seed whose config agrees on every shared field, loads its checkpoint and skips training
-(``num_steps`` steps otherwise). The class may define
-``accepts_checkpoint(source_config: dict, config) -> bool`` to decide instead.
+The job's other parts: its record header (:mod:`bench.provenance`), the progress line
+(:mod:`bench.progress`), starting from another run's checkpoint instead of training
+(:mod:`bench.checkpoints`) and the dominant-height evaluation of the layer methods
+(:mod:`bench.dominant_height`).
 """
 from __future__ import annotations
 
 import functools
-import os
-import platform
 import random
-import subprocess
-import sys
 import time
 import traceback
 from pathlib import Path
@@ -36,60 +31,15 @@ from pathlib import Path
 import numpy as np
 
 from bench import records
-from bench.jobs import HASH_EXCLUDED, Job, fingerprint, leaf_paths, to_plain
-from methods.names import (CHECKPOINT_FILE, DSM_FILE, ERROR_FILE, H_DOM, RECORD_FILE,
-                           diagnostic_error_file, diagnostic_file)
+from bench.checkpoints import find_checkpoint
+from bench.dominant_height import evaluate_dominant_height
+from bench.hashing import fingerprint, to_plain
+from bench.jobs import Job
+from bench.progress import Progress
+from bench.provenance import base_record
+from methods.names import CHECKPOINT_FILE, DSM_FILE, ERROR_FILE, RECORD_FILE, diagnostic_file
 
 HISTORY_POINTS = 50
-
-
-# ---------------------------------------------------------------------------- environment
-def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is an
-    error."""
-    if device not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"--device {device!r}: choose auto, cpu or cuda")
-    if device == "cpu":
-        return "cpu"
-    import torch
-
-    if torch.cuda.is_available():
-        return "cuda"
-    if device == "cuda":
-        raise ValueError("--device cuda: torch sees no CUDA device (torch "
-                         f"{torch.__version__}, CUDA build {torch.version.cuda})")
-    return "cpu"
-
-
-@functools.lru_cache(maxsize=1)
-def code_version() -> dict:
-    """``git describe --always --dirty`` of the source tree (None outside git) and the package
-    version."""
-    from importlib import metadata
-
-    repo = Path(__file__).resolve().parents[1]
-    git = None
-    try:
-        res = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=repo,
-                             capture_output=True, text=True, timeout=10)
-        if res.returncode == 0:
-            git = res.stdout.strip() or None
-    except (OSError, subprocess.TimeoutExpired):
-        pass
-    try:
-        package = metadata.version("hlc-bench")
-    except metadata.PackageNotFoundError:
-        package = None
-    return {"git": git, "package": package}
-
-
-def device_info(device: str) -> dict:
-    info = {"kind": device, "name": platform.processor() or platform.machine()}
-    if device == "cuda":
-        import torch
-
-        info["name"] = torch.cuda.get_device_name()
-    return info
 
 
 def seed_everything(seed: int) -> None:
@@ -101,123 +51,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-# ---------------------------------------------------------------------------- progress
-def _fmt_secs(s: float) -> str:
-    s = max(0, int(round(s)))
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
-
-
-class Progress:
-    """One progress line per job on ``stream``: iteration, losses, rate and ETA.
-
-    On a terminal the line is redrawn in place (at most ``interval`` s apart); elsewhere (logs,
-    Dask workers) a line is written every ~10 % of the steps.
-    """
-
-    def __init__(self, label: str, total: int, stream=None, interval: float = 0.5):
-        self.label, self.total = label, max(int(total), 0)
-        self.stream = sys.stderr if stream is None else stream
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.interval = interval
-        self.t0 = time.perf_counter()
-        self.last = -1.0
-        self.every = max(1, self.total // 10)
-
-    def line(self, step: int, losses: dict) -> str:
-        el = time.perf_counter() - self.t0
-        rate = step / el if el > 0 else 0.0
-        eta = (self.total - step) / rate if rate > 0 else 0.0
-        keys = sorted(losses, key=lambda k: (k not in ("total", "loss"), k))[:4]
-        ls = " ".join(f"{k} {losses[k]:.4g}" for k in keys
-                      if isinstance(losses[k], (int, float)))
-        return (f"{self.label}: it {step}/{self.total} {ls} | {rate:.2f} it/s "
-                f"ETA {_fmt_secs(eta)}")
-
-    def update(self, step: int, losses: dict) -> None:
-        now = time.perf_counter()
-        done = step >= self.total
-        if self.tty:
-            if done or now - self.last >= self.interval:
-                # carriage return + erase to the end of the line: redraw in place
-                self.stream.write("\r" + self.line(step, losses) + "\x1b[K" + ("\n" if done else ""))
-                self.stream.flush()
-                self.last = now
-        elif done or step % self.every == 0:
-            self.stream.write(self.line(step, losses) + "\n")
-            self.stream.flush()
-
-    def note(self, text: str) -> None:
-        self.stream.write(f"{self.label}: {text}\n")
-        self.stream.flush()
-
-
-# ---------------------------------------------------------------------------- checkpoint reuse
-def configs_agree(source_cfg: dict, config) -> bool:
-    """Every field of the source config that ``config`` also has (by full dotted path, or as
-    the unique tail of one of its paths) holds the same value; at least one field is shared."""
-    mine = {p: to_plain(v) for p, v in leaf_paths(config).items()}
-    theirs = {}
-
-    def walk(d, prefix=""):
-        for k, v in d.items():
-            if isinstance(v, dict):
-                walk(v, f"{prefix}{k}.")
-            else:
-                theirs[f"{prefix}{k}"] = v
-    walk(source_cfg)
-    shared = 0
-    for p, v in theirs.items():
-        if p in HASH_EXCLUDED:
-            continue
-        match = p if p in mine else None
-        if match is None:
-            tails = [q for q in mine if q.endswith("." + p)]
-            match = tails[0] if len(tails) == 1 else None
-        if match is None:
-            continue
-        shared += 1
-        if mine[match] != v:
-            return False
-    return shared > 0
-
-
-def can_reuse(cls, source_config: dict, config) -> bool:
-    """Whether a run of ``cls`` with ``config`` may start from a source run with
-    ``source_config`` (the class's ``accepts_checkpoint`` if it has one, else
-    :func:`configs_agree`)."""
-    accepts = getattr(cls, "accepts_checkpoint", None)
-    if accepts is not None:
-        return bool(accepts(source_config, config))
-    return configs_agree(source_config, config)
-
-
-def find_checkpoint(out, job: Job, cls) -> Path | None:
-    """The run folder of a finished ``cls.checkpoint_source`` run this job can start from."""
-    source = getattr(cls, "checkpoint_source", None)
-    if not source:
-        return None
-    base = Path(out) / job.aoi / source
-    if not base.is_dir():
-        return None
-    fp = fingerprint(job.inputs)
-    best, best_time = None, ""
-    for folder in sorted(base.iterdir()):
-        if folder.name.startswith(".") or not (folder / CHECKPOINT_FILE).is_file():
-            continue
-        try:
-            rec = records.read_record(folder)
-        except records.RecordError:
-            continue
-        if (rec is None or rec.get("status") != records.STATUS_OK or rec.get("seed") != job.seed
-                or rec.get("inputs", {}).get("fingerprint") != fp):
-            continue
-        finished = rec.get("finished", "")
-        if can_reuse(cls, rec["config"], job.config) and finished >= best_time:
-            best, best_time = folder, rec.get("finished", "")
-    return best
-
-
-# ---------------------------------------------------------------------------- the job
 def _utc() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
@@ -254,16 +87,7 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
             folder / DSM_FILE, truth, job.protocol, use_forest_mask=False)
         out["class_breakdown"] = class_breakdown(ev_all.error, truth.cls,
                                                  ev_all.valid).to_dict(orient="records")
-    if H_DOM in diagnostics:
-        try:
-            evd = evaluate(folder / diagnostic_file(H_DOM), truth, job.protocol,
-                           use_forest_mask=True)
-        except ValueError as exc:  # e.g. an all-NaN dominant height: the DSM's metrics stand
-            out["dominant"] = {"error": str(exc)}
-        else:
-            write_raster(folder / diagnostic_error_file(H_DOM), evd.error, truth.transform,
-                         truth.crs)
-            out["dominant"] = {"metrics": evd.metrics, "shift": evd.to_dict()["shift"]}
+    out["dominant"] = evaluate_dominant_height(folder, truth, job.protocol, diagnostics)
     return out
 
 
@@ -355,16 +179,6 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     return rec
 
 
-def base_record(job: Job) -> dict:
-    return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "preset": job.preset,
-            "config": job.config_dict, "config_hash": job.config_hash,
-            "run_hash": job.run_hash, "config_diff": job.diff,
-            "protocol": None, "protocol_requested": job.protocol,
-            "code_version": code_version(), "device": device_info(job.device),
-            "host": platform.node(), "pid": os.getpid(),
-            "python": platform.python_version(),
-            "data": {"root": job.data_root, "synthetic_preset": job.data_preset},
-            "inputs": {"fingerprint": fingerprint(job.inputs), "files": job.inputs}}
 
 
 def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
@@ -398,4 +212,3 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
     except records.RecordExists:
         return dict(records.read_record(final), skipped=True)
     return rec
-

@@ -67,7 +67,7 @@ def get(name: str) -> type[Method]:
     else:
         ep = _entry_points().get(name)
         if ep is None:
-            raise KeyError(f"unknown method {name!r}; available: {', '.join(available())}") from None
+            raise KeyError(f"unknown method {name!r}; available: {', '.join(available())}")
         cls, where = ep.load(), f"entry point {name!r} ({ep.value})"
     if not (isinstance(cls, type) and issubclass(cls, Method)):
         raise TypeError(f"{where} is not a Method subclass")

@@ -141,7 +141,7 @@ def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu",
     """Commit a run record with a given error map (and diagnostics) without training: what the
     harness writes, with metrics computed from ``error`` by :func:`metrics.error_metrics`."""
     from bench import records
-    from bench.jobs import canonical_json, sha256_text
+    from bench.hashing import canonical_json, sha256_text
     from metrics.raster_io import write_raster
     from metrics.scores import error_metrics
 

@@ -4,8 +4,11 @@ import dataclasses
 import pytest
 
 import test_cli_fakemethod  # noqa: F401  (registers the fake methods)
-from bench.jobs import (JobError, coerce, config_diff, config_hash, expand_jobs, method_configs,
-                        parse_seeds, resolve_key, split_values, to_plain, with_value)
+from bench.coercion import coerce, split_values
+from bench.config_paths import config_diff, resolve_key, with_value
+from bench.errors import JobError
+from bench.hashing import config_hash, to_plain
+from bench.jobs import expand_jobs, method_configs, parse_seeds
 from test_cli_fakemethod import FakeConfig
 
 

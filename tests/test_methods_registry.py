@@ -107,7 +107,8 @@ def test_cli_help_and_method_listing_import_no_torch_and_no_method():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert {"eogs", "hlcgs", "eogs-replacement"} <= set(out["names"])
-    assert all("usage: python -m bench" in h for h in out["helps"]) and "--methods" in out["helps"][1]
+    assert all("usage: python -m bench" in h for h in out["helps"])
+    assert "--methods" in out["helps"][1] and "--thresholds" in out["helps"][2]
     mods = out["modules"]
     assert [m for m in mods if m.split(".")[0] == "torch"] == []
     assert [m for m in mods if m.startswith("methods.")] == ["methods.base", "methods.builtin",

@@ -1,0 +1,79 @@
+"""Checkpoint reuse: a method class with ``checkpoint_source = "<method>"`` (e.g. the post-hoc
+``eogs-replacement`` on ``eogs``) starts from a finished run of that method on the same inputs
+and seed whose config agrees on every shared field, loads its checkpoint and skips training. The
+class may define ``accepts_checkpoint(source_config: dict, config) -> bool`` to decide instead.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from bench import records
+from bench.config_paths import leaf_paths
+from bench.hashing import HASH_EXCLUDED, fingerprint, to_plain
+from bench.jobs import Job
+from methods.names import CHECKPOINT_FILE
+
+
+def configs_agree(source_cfg: dict, config) -> bool:
+    """Every field of the source config that ``config`` also has (by full dotted path, or as
+    the unique tail of one of its paths) holds the same value; at least one field is shared."""
+    mine = {p: to_plain(v) for p, v in leaf_paths(config).items()}
+    theirs = {}
+
+    def walk(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                theirs[f"{prefix}{k}"] = v
+    walk(source_cfg)
+    shared = 0
+    for p, v in theirs.items():
+        if p in HASH_EXCLUDED:
+            continue
+        match = p if p in mine else None
+        if match is None:
+            tails = [q for q in mine if q.endswith("." + p)]
+            match = tails[0] if len(tails) == 1 else None
+        if match is None:
+            continue
+        shared += 1
+        if mine[match] != v:
+            return False
+    return shared > 0
+
+
+def can_reuse(cls, source_config: dict, config) -> bool:
+    """Whether a run of ``cls`` with ``config`` may start from a source run with
+    ``source_config`` (the class's ``accepts_checkpoint`` if it has one, else
+    :func:`configs_agree`)."""
+    accepts = getattr(cls, "accepts_checkpoint", None)
+    if accepts is not None:
+        return bool(accepts(source_config, config))
+    return configs_agree(source_config, config)
+
+
+def find_checkpoint(out, job: Job, cls) -> Path | None:
+    """The run folder of a finished ``cls.checkpoint_source`` run this job can start from."""
+    source = getattr(cls, "checkpoint_source", None)
+    if not source:
+        return None
+    base = Path(out) / job.aoi / source
+    if not base.is_dir():
+        return None
+    fp = fingerprint(job.inputs)
+    best, best_time = None, ""
+    for folder in sorted(base.iterdir()):
+        if folder.name.startswith(".") or not (folder / CHECKPOINT_FILE).is_file():
+            continue
+        try:
+            rec = records.read_record(folder)
+        except records.RecordError:
+            continue
+        if (rec is None or rec.get("status") != records.STATUS_OK or rec.get("seed") != job.seed
+                or rec.get("inputs", {}).get("fingerprint") != fp):
+            continue
+        finished = rec.get("finished", "")
+        if can_reuse(cls, rec["config"], job.config) and finished >= best_time:
+            best, best_time = folder, rec.get("finished", "")
+    return best

@@ -1,0 +1,66 @@
+"""Content hashes of jobs: a config's canonical JSON and its hash, the sha256 of an AOI's input
+files and their fingerprint.
+
+``config_hash`` is the sha256 of the config's canonical JSON without its ``device`` field (where
+to run is not what to compute); a job's ``run_hash`` (:func:`bench.jobs.expand_jobs`) also
+covers the method name, the evaluation protocol and the fingerprint of the AOI's input files, so
+the same AOI name from two data roots never shares a run folder.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+HASH_EXCLUDED = ("device",)  # top-level config fields left out of the config hash
+
+
+def to_plain(obj):
+    """JSON-able copy of a config value (dataclasses, tuples, paths, numpy scalars)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {str(k): to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    if hasattr(obj, "item"):  # numpy scalar
+        return obj.item()
+    return str(obj)
+
+
+def canonical_json(obj) -> str:
+    return json.dumps(to_plain(obj), sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def config_hash(config_dict: dict) -> str:
+    """sha256 of the canonical config JSON, without :data:`HASH_EXCLUDED` fields."""
+    return sha256_text(canonical_json({k: v for k, v in config_dict.items()
+                                       if k not in HASH_EXCLUDED}))
+
+
+def aoi_inputs(data_root, aoi: str) -> dict[str, str]:
+    """sha256 of each input file of an AOI (images, RPC JSONs and splits, truth, masks), keyed
+    by its path relative to the data root."""
+    from metrics.truth import file_digest
+
+    root = Path(data_root)
+    files = []
+    for sub in ("images", "rpcs", "truth"):
+        d = root / sub / aoi
+        if d.is_dir():
+            files += [p for p in d.rglob("*") if p.is_file() and not p.name.startswith(".")]
+    for rel in (f"masks/tree_masks/{aoi}.png", f"masks/vis_masks/{aoi}.tif"):
+        if (root / rel).is_file():
+            files.append(root / rel)
+    return {str(p.relative_to(root)): file_digest(p) for p in sorted(files)}
+
+
+def fingerprint(inputs: dict[str, str]) -> str:
+    return sha256_text(canonical_json(inputs))
