@@ -209,27 +209,9 @@ void backward_tiles(const BackwardArgs& a) {
   const bool listed = K > 0;
   const int F0 = listed ? 7 : 6, KG = F0 + C;  // per-rank record, as in backward_tile
   const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
-  const Rec* recs = a.recs;
-  const int32_t* order = a.order;
-  const float* fs = a.feats;
-  const int32_t* off = a.off;
-  const int32_t* ids = a.ids;
-  const float* Tf = a.T_final;
-  const int32_t* last = a.last;
-  const float* gout = a.g_out;
-  const float* gop = a.g_opacity;
-  const float* bg = a.bg;
-  const int32_t* ntaken = a.ntaken;
-  const float* gw = a.g_omega;
-  const float* gh = a.g_h;
   // One gradient record per rank and thread: tiles of one Gaussian run on different threads.
   std::unique_ptr<float[]> buf(new float[static_cast<size_t>(nth) * M * KG]);
   float* pbuf = buf.get();
-  float* pgm = a.g_means;
-  float* pgc = a.g_conics;
-  float* pgo = a.g_opacities;
-  float* pgf = a.g_features;
-  float* pga = a.g_altitude;
 #pragma omp parallel num_threads(nth)
   {
     DenormalsOff ftz;
@@ -242,28 +224,30 @@ void backward_tiles(const BackwardArgs& a) {
 #pragma omp for schedule(static, 1)
     for (int t = 0; t < nt; ++t)
       if (listed)
-        backward_tile<true>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, K,
-                            ntaken, gw, gh, G, gF.data(), accf.data());
+        backward_tile<true>(t, tw, W, H, C, a.recs, a.feats, a.off, a.ids, a.T_final, a.last,
+                            a.g_out, a.g_opacity, a.bg, K, a.ntaken, a.g_omega, a.g_h, G,
+                            gF.data(), accf.data());
       else
-        backward_tile<false>(t, tw, W, H, C, recs, fs, off, ids, Tf, last, gout, gop, bg, 0,
-                             ntaken, gw, gh, G, gF.data(), accf.data());
+        backward_tile<false>(t, tw, W, H, C, a.recs, a.feats, a.off, a.ids, a.T_final, a.last,
+                             a.g_out, a.g_opacity, a.bg, 0, a.ntaken, a.g_omega, a.g_h, G,
+                             gF.data(), accf.data());
     // (the implicit barrier of the loop above orders every thread's writes before this sum)
 #pragma omp for schedule(static)
     for (int64_t r = 0; r < M; ++r) {
-      const int64_t g = order[r];
+      const int64_t g = a.order[r];
       auto sum = [&](int j) {
         float v = 0.0f;
         for (int u = 0; u < nthr; ++u) v += pbuf[(static_cast<int64_t>(u) * M + r) * KG + j];
         return v;
       };
-      pgm[2 * g] = sum(0);
-      pgm[2 * g + 1] = sum(1);
-      pgc[3 * g] = sum(2);
-      pgc[3 * g + 1] = sum(3);
-      pgc[3 * g + 2] = sum(4);
-      pgo[g] = sum(5);
-      pga[g] = listed ? sum(6) : 0.0f;
-      for (int ch = 0; ch < C; ++ch) pgf[g * C + ch] = sum(F0 + ch);
+      a.g_means[2 * g] = sum(0);
+      a.g_means[2 * g + 1] = sum(1);
+      a.g_conics[3 * g] = sum(2);
+      a.g_conics[3 * g + 1] = sum(3);
+      a.g_conics[3 * g + 2] = sum(4);
+      a.g_opacities[g] = sum(5);
+      a.g_altitude[g] = listed ? sum(6) : 0.0f;
+      for (int ch = 0; ch < C; ++ch) a.g_features[g * C + ch] = sum(F0 + ch);
     }
   }
 }
