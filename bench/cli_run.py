@@ -29,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--scheduler", default=None,
                    help="Dask scheduler address (default: a LocalCluster)")
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda (default cpu)")
+    p.add_argument("--grid-gsd", type=float, default=None, metavar="METRES",
+                   help="DSM cell size for AOIs without truth (default: the median image GSD)")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
     p.set_defaults(func=cmd_run)
@@ -81,11 +83,26 @@ def plan(args):
         from bench.synthetic import ensure_cached
 
         root = ensure_cached(data_preset, 0, aois)
+    _check_grid_gsd(args.grid_gsd, root, aois)
     try:
         return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
-                           device)
+                           device, grid_gsd=args.grid_gsd)
     except JobError as exc:
         raise UsageError(str(exc)) from None
+
+
+def _check_grid_gsd(gsd, root, aois) -> None:
+    """--grid-gsd is for AOIs without truth: an AOI with truth is scored on the truth grid."""
+    from bench.errors import UsageError
+
+    if gsd is None:
+        return
+    if not gsd > 0:
+        raise UsageError(f"--grid-gsd {gsd:g}: must be > 0 metres")
+    with_truth = [a for a in aois if (Path(root) / "truth" / a / f"{a}_DSM.tif").exists()]
+    if with_truth:
+        raise UsageError(f"--grid-gsd: AOI(s) with truth ({', '.join(with_truth)}) are "
+                         "exported on the truth grid; select AOIs without truth")
 
 
 def cmd_run(args) -> int:

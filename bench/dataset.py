@@ -1,7 +1,7 @@
 """Reader for AOIs in the EOGS / EO-NeRF on-disk layout (docs/eogs.md section 1)::
 
     <root>/images/<AOI>/<name>.tif
-    <root>/rpcs/<AOI>/<name>.json, train.txt, test.txt
+    <root>/rpcs/<AOI>/<name>.json, train.txt, test.txt, aoi.geojson (optional bounds box)
     <root>/truth/<AOI>/<AOI>_DSM.tif, <AOI>_DSM.txt (optional), <AOI>_CLS[_v2].tif (optional)
     <masks>/tree_masks/<AOI>.png, <masks>/vis_masks/<AOI>.tif   (optional; <masks> = <root>/masks)
 
@@ -20,6 +20,7 @@ import rasterio
 from rasterio.crs import CRS
 
 from bench import rpc as rpcmod
+from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
 from bench.scene import DSMGrid, Scene, View
 from metrics.truth import Truth, TruthError, read_truth
 
@@ -119,8 +120,10 @@ def _grid_from_truth(truth: Truth) -> DSMGrid:
                    height=h, width=w)
 
 
-def _grid_from_views(views: list[View], frame, crs: CRS) -> DSMGrid:
-    """Without truth: the bounding box of the ground footprints at the median image GSD."""
+def _grid_from_views(views: list[View], frame, crs: CRS, gsd: float | None = None,
+                     bounds: Bounds | None = None) -> tuple[DSMGrid, str]:
+    """Without truth: the AOI's bounds box (``aoi.geojson``) or else the bounding box of the
+    images' ground footprints, at ``gsd`` or else the median image GSD; and which extent."""
     corners, gsds = [], []
     for v in views:
         cam = v.camera
@@ -131,15 +134,21 @@ def _grid_from_views(views: list[View], frame, crs: CRS) -> DSMGrid:
         corners.append(frame.to_utm(np.concatenate([xw, np.zeros((4, 1))], axis=1))[:, :2])
         px = np.linalg.inv(M) @ np.array([2.0 / cam.width, 0.0])
         gsds.append(np.linalg.norm(px) * frame.scale)
-    pts = np.concatenate(corners)
-    res = float(np.round(np.median(gsds), 2))
+    if bounds is not None:
+        pts = np.stack(rpcmod.lonlat_to_utm(crs, *bounds.edge_points()), axis=1)
+        extent = BOUNDS_FILE
+    else:
+        pts, extent = np.concatenate(corners), "image footprints"
+    res = float(gsd) if gsd else float(np.round(np.median(gsds), 2))
     left, bottom = np.floor(pts.min(axis=0) / res) * res
     right, top = np.ceil(pts.max(axis=0) / res) * res
     w, h = int(round((right - left) / res)), int(round((top - bottom) / res))
-    return DSMGrid(crs=crs.to_wkt(), transform=(res, 0.0, left, 0.0, -res, top), height=h, width=w)
+    return DSMGrid(crs=crs.to_wkt(), transform=(res, 0.0, left, 0.0, -res, top), height=h,
+                   width=w), extent
 
 
-def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems) -> Scene | None:
+def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
+          grid_gsd: float | None = None) -> Scene | None:
     root = Path(data_root)
     rdir, idir, tdir = root / "rpcs" / aoi, root / "images" / aoi, root / "truth" / aoi
     if not rdir.is_dir():
@@ -162,6 +171,12 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems) 
                 problems.add(f"{rdir / split_name}: names {n}.json, which does not exist")
     if train is not None and not train:
         problems.add(f"{rdir / 'train.txt'}: no training images")
+    bounds = None
+    if (rdir / BOUNDS_FILE).exists():
+        try:
+            bounds = read_bounds(rdir / BOUNDS_FILE)
+        except BoundsError as exc:
+            problems.add(str(exc))
 
     truth = None
     if with_truth and (tdir / f"{aoi}_DSM.tif").exists():
@@ -217,16 +232,23 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems) 
                           sun_dir=rpcmod.sun_direction(meta["sun_elevation"], meta["sun_azimuth"]),
                           acquisition_date=str(meta["acquisition_date"]), split=split,
                           fit_residual_px=fit.rms_px))
-    grid = _grid_from_truth(truth) if truth is not None else _grid_from_views(views, frame, crs)
+    if truth is not None:
+        grid, extent = _grid_from_truth(truth), "truth"
+    else:
+        grid, extent = _grid_from_views(views, frame, crs, grid_gsd, bounds)
     return Scene(name=aoi, views=tuple(views), frame=frame, min_alt=min_alt, max_alt=max_alt,
                  grid=grid, truth=truth, source=str(root),
-                 info={"crs": crs.to_string(), "fit_max_px": max(v.fit_residual_px for v in views)})
+                 info={"crs": crs.to_string(), "fit_max_px": max(v.fit_residual_px for v in views),
+                       "grid_extent": extent})
 
 
-def read_aoi(data_root, aoi: str, masks_dir=None, with_truth: bool = True) -> Scene:
-    """Read one AOI as a :class:`Scene`; raises :class:`DatasetError` on the first problem."""
+def read_aoi(data_root, aoi: str, masks_dir=None, with_truth: bool = True,
+             grid_gsd: float | None = None) -> Scene:
+    """Read one AOI as a :class:`Scene`; raises :class:`DatasetError` on the first problem.
+    ``grid_gsd`` (metres) sets the DSM grid's cell size of an AOI without truth (an AOI with
+    truth is always on the truth grid)."""
     problems = Problems()
-    scene = _load(data_root, aoi, masks_dir, with_truth, problems)
+    scene = _load(data_root, aoi, masks_dir, with_truth, problems, grid_gsd)
     if problems.items:
         more = f" (+{len(problems.items) - 1} more problems; run 'bench data verify')" \
             if len(problems.items) > 1 else ""

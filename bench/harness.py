@@ -108,12 +108,12 @@ def _train(method, job: Job, progress: Progress, history: list) -> dict:
 
 
 @functools.lru_cache(maxsize=2)
-def load_scene(data_root: str, aoi: str, inputs_fingerprint: str):
+def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: float | None = None):
     """The AOI's Scene, cached by input fingerprint (jobs run AOI by AOI, so consecutive jobs on
     one AOI read it once); methods receive ``scene.for_training()`` and must not modify it."""
     from bench.dataset import read_aoi
 
-    return read_aoi(data_root, aoi)
+    return read_aoi(data_root, aoi, grid_gsd=grid_gsd)
 
 
 def execute(job: Job, folder: Path, out, stream=None) -> dict:
@@ -131,7 +131,10 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
         reset_peak_cuda()
     timer = PhaseTimer(cuda_sync=None)
     with timer("load"):
-        scene = load_scene(job.data_root, job.aoi, fingerprint(job.inputs))
+        scene = load_scene(job.data_root, job.aoi, fingerprint(job.inputs), job.grid_gsd)
+    g = scene.grid
+    rec["dsm_grid"] = {"crs": g.crs, "transform": list(g.transform), "shape": list(g.shape),
+                       "gsd": g.gsd, "extent": scene.info.get("grid_extent")}
     cls = get(job.method)
     method = cls()
     seed_everything(job.seed)

@@ -48,6 +48,7 @@ class Job:
     inputs: dict = field(default_factory=dict, repr=False)
     device: str = "cpu"
     protocol: str = "eogs"
+    grid_gsd: float | None = None  # DSM cell size of an AOI without truth (None: the reader's)
 
     @property
     def key(self) -> tuple[str, str, int, str]:
@@ -110,7 +111,8 @@ def method_configs(methods: list[str], preset: str, sets: list[str], device: str
 
 def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: str,
                 sets: list[str], data_root, data_preset: str | None = None,
-                device: str = "cpu", protocol: str = "eogs") -> list[Job]:
+                device: str = "cpu", protocol: str = "eogs",
+                grid_gsd: float | None = None) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
     by seed; duplicates removed."""
@@ -122,13 +124,16 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
         for m, cfg, diff in configs:
             cdict = to_plain(cfg)
             chash = config_hash(cdict)
+            # a grid_gsd enters the hash only when set, so the hashes of other runs stay
             rhash = sha256_text(canonical_json({"method": m, "config": chash, "inputs": fp,
-                                                "protocol": protocol}))
+                                                "protocol": protocol}
+                                               | ({"grid_gsd": grid_gsd} if grid_gsd else {})))
             for seed in seeds:
                 job = Job(method=m, aoi=aoi, seed=int(seed), preset=preset, config=cfg,
                           config_dict=cdict, config_hash=chash, run_hash=rhash, diff=diff,
                           data_root=str(data_root), data_preset=data_preset,
-                          inputs=inputs[aoi], device=device, protocol=protocol)
+                          inputs=inputs[aoi], device=device, protocol=protocol,
+                          grid_gsd=grid_gsd)
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)

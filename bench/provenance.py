@@ -68,5 +68,6 @@ def base_record(job: Job) -> dict:
             "code_version": code_version(), "device": device_info(job.device),
             "host": platform.node(), "pid": os.getpid(),
             "python": platform.python_version(),
-            "data": {"root": job.data_root, "synthetic_preset": job.data_preset},
+            "data": {"root": job.data_root, "synthetic_preset": job.data_preset,
+                     "grid_gsd": job.grid_gsd},
             "inputs": {"fingerprint": fingerprint(job.inputs), "files": job.inputs}}

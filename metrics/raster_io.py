@@ -80,15 +80,17 @@ def write_raster(path, data: np.ndarray, transform, crs, nodata=None) -> Path:
     return path
 
 
-def write_rgb(path, image: np.ndarray, tags: dict | None = None) -> Path:
-    """Write an (H, W, 3) uint8 image as an ungeoreferenced 3-band GeoTIFF, atomically."""
+def write_rgb(path, image: np.ndarray, tags: dict | None = None, rpcs=None) -> Path:
+    """Write an (H, W, bands) uint8 image as an ungeoreferenced GeoTIFF (with ``rpcs``, a
+    rasterio RPC, in its RPC tags), atomically."""
     path = Path(path)
     image = np.asarray(image)
     with _atomic(path) as tmp:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             ds = rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0],
-                               width=image.shape[1], count=image.shape[2], dtype=image.dtype)
+                               width=image.shape[1], count=image.shape[2], dtype=image.dtype,
+                               rpcs=rpcs)
         with ds:
             ds.write(np.moveaxis(image, -1, 0))
             if tags:
