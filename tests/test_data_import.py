@@ -2,6 +2,7 @@
 cameras written as RPCs): crops and exact shifted RPCs, sidecars and metadata, the altitude
 range, the split, dropped views, bad input, and an AOI without truth run end to end."""
 import json
+import shlex
 import warnings
 from pathlib import Path
 
@@ -53,7 +54,8 @@ def tags_import(views, box, tmp_path_factory):
     """RPCs in the TIFF tags, sun and date in NITF tags; 2 views held out."""
     tmp = tmp_path_factory.mktemp("imp")
     paths = write_vendor(views, tmp / "vendor")
-    code = main(["data", "import", "--images", str(tmp / "vendor"), "--aoi", NAME, "--bounds=" + ",".join(map(repr, box[0])), alt_range(views), "--test", "2",
+    code = main(["data", "import", "--images", str(tmp / "vendor"), "--aoi", NAME,
+                 "--bounds=" + ",".join(map(repr, box[0])), alt_range(views), "--test", "2",
                  "--out", str(tmp / "root")])
     assert code == 0
     return tmp / "root", paths
@@ -339,7 +341,8 @@ def test_bad_input_one_line_exit_2(views, box, tmp_path, capsys):
     code, _, err = do_import(capsys, [tmp_path / "nosun"], tmp_path / "r3", box[0], *alt,
                              "--sun", tmp_path / "sun.csv")
     assert code == 2
-    _one_error_line(err, f"{stems[0]}.tif", "no sun elevation", f"not in --sun {tmp_path / 'sun.csv'}")
+    _one_error_line(err, f"{stems[0]}.tif", "no sun elevation",
+                    f"not in --sun {tmp_path / 'sun.csv'}")
     # bad bounds, bad altitude range, a DEM that misses the bounds
     code, _, err = do_import(capsys, [good], tmp_path / "r4", [1.0, 2.0, 0.5, 3.0], *alt)
     assert code == 2
@@ -372,35 +375,51 @@ def test_grid_gsd_refused_for_an_aoi_with_truth(tiny_root, capsys):
     _one_error_line(capsys.readouterr().err, "--grid-gsd", AOI, "truth")
 
 
-def test_own_images_to_dsm_end_to_end(views, box, tmp_path, capsys):
-    """The README's path: import, then run EOGS on the AOI without truth."""
-    write_vendor(views, tmp_path / "images")
-    code, _, err = do_import(capsys, [tmp_path / "images"], tmp_path / "data", box[0],
-                             alt_range(views), "--test", "1")
-    assert code == 0, err
-    code = main(["run", "--data-root", str(tmp_path / "data"), "--aois", NAME, "--methods",
-                 "eogs", "--preset", "tiny", "--set", "iterations=4", "--grid-gsd", "1.0",
-                 "--out", str(tmp_path / "runs")])
+def readme_commands() -> list[list[str]]:
+    """The `python -m bench` commands of the README's "Your own images" section."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("### Your own images", 1)[1].split("\n#", 1)[0]
+    joined = section.replace("\\\n", " ")
+    return [shlex.split(ln.strip())[3:] for ln in joined.splitlines()
+            if ln.strip().startswith("python -m bench ")]
+
+
+def test_own_images_to_dsm_end_to_end(views, tmp_path, capsys, monkeypatch):
+    """The README's commands, as they stand there (run in a scratch folder, with a short
+    schedule): images -> imported AOI -> EOGS and HLC-GS runs -> DSMs, no truth."""
+    imp, run = readme_commands()
+    assert imp[:2] == ["data", "import"] and run[0] == "run"
+    write_vendor(views, tmp_path / "scenes")
+    monkeypatch.chdir(tmp_path)
+    assert main(imp) == 0, capsys.readouterr().err
+    name = imp[imp.index("--aoi") + 1]
+    assert "--test" in imp and len(read_aoi("data", name).test_views) == 1
+    code = main(run + ["--preset", "tiny", "--set", "iterations=4"])
     cap = capsys.readouterr()
     assert code == 0, cap.err
-    (r,) = records.load_records(tmp_path / "runs")
-    rec = r.record
-    assert rec["status"] == "ok" and rec["steps"] == 4 and rec["metrics"] is None
-    assert rec["metrics_note"] == f"no ground truth for {NAME}: DSM exported, no metrics computed"
-    assert f"| {NAME} | eogs iterations=4 | no truth |" in cap.out
-    assert rec["data"]["grid_gsd"] == 1.0 and rec["dsm_grid"]["extent"] == "aoi.geojson"
-    dsm = read_raster(r.folder / "dsm.tif")
-    assert dsm.transform.a == 1.0 and list(dsm.data.shape) == rec["dsm_grid"]["shape"]
-    lon, lat = edge_points(box[0])
-    e, n = rpcmod.lonlat_to_utm(UTM, lon, lat)
-    assert dsm.transform.c <= e.min() < dsm.transform.c + 1.0
-    assert np.isfinite(dsm.data).mean() > 0.5
-    for diag in ("opacity", "sigma_h"):
-        d = read_raster(r.folder / f"diag_{diag}.tif")
-        assert d.data.shape == dsm.data.shape
-    assert not (r.folder / "error.tif").exists()
-    # the same AOI at the default grid is another job (the grid is part of the run hash)
-    assert main(["run", "--data-root", str(tmp_path / "data"), "--aois", NAME, "--methods",
-                 "eogs", "--preset", "tiny", "--set", "iterations=4", "--out",
-                 str(tmp_path / "runs"), "--dry-run"]) == 0
-    assert "1 job(s): 1 to run, 0 already finished" in capsys.readouterr().err
+    recs = {r.record["method"]: r for r in records.load_records(tmp_path / "runs")}
+    assert sorted(recs) == ["eogs", "hlcgs"]
+    gsd = float(run[run.index("--grid-gsd") + 1])
+    bounds = Bounds(*map(float, next(a for a in imp if a.startswith("--bounds="))
+                        .split("=", 1)[1].split(",")))
+    e, n = rpcmod.lonlat_to_utm(UTM, *bounds.edge_points())
+    for method, r in recs.items():
+        rec = r.record
+        assert rec["status"] == "ok" and rec["steps"] == 4 and rec["metrics"] is None
+        assert rec["metrics_note"] == \
+            f"no ground truth for {name}: DSM exported, no metrics computed"
+        assert f"| {name} | {method} iterations=4 | no truth |" in cap.out
+        assert rec["data"]["grid_gsd"] == gsd and rec["dsm_grid"]["extent"] == "aoi.geojson"
+        dsm = read_raster(r.folder / "dsm.tif")
+        assert dsm.transform.a == gsd and list(dsm.data.shape) == rec["dsm_grid"]["shape"]
+        left, top = dsm.transform.c, dsm.transform.f
+        assert left <= e.min() < left + gsd and top - gsd < n.max() <= top
+        assert np.isfinite(dsm.data).mean() > 0.5
+        for diag in rec["diagnostics"]:
+            assert read_raster(r.folder / f"diag_{diag}.tif").data.shape == dsm.data.shape
+        assert not (r.folder / "error.tif").exists()
+    assert {"opacity", "sigma_h", "R_HLC"} <= set(recs["hlcgs"].record["diagnostics"])
+    # the same AOI on the default grid is another job (the grid is part of the run hash)
+    default = [a for i, a in enumerate(run) if "--grid-gsd" not in (a, run[i - 1])]
+    assert main(default + ["--preset", "tiny", "--set", "iterations=4", "--dry-run"]) == 0
+    assert "2 job(s): 2 to run, 0 already finished" in capsys.readouterr().err
