@@ -303,6 +303,34 @@ def test_uint16_images_are_stretched_to_8_bit():
     np.testing.assert_array_equal(to_uint8(u8, np.ones(u8.shape, bool)), u8)
 
 
+def test_multiband_uint16_images_need_bands_and_are_stretched(views, box, tmp_path, capsys):
+    """4-band 16-bit images without colour interpretation: --bands picks R,G,B; the crop is
+    the 8-bit stretch of those bands over the crop."""
+    write_vendor(views, tmp_path / "u16", dtype=np.uint16)
+    for p in sorted((tmp_path / "u16").glob("*.tif")):  # add a fourth band
+        with rasterio.open(p) as ds:
+            data, rpc, tags = ds.read(), ds.rpcs, ds.tags()
+        with rasterio.open(p, "w", driver="GTiff", width=data.shape[2], height=data.shape[1],
+                           count=4, dtype="uint16", rpcs=rpc) as ds:
+            ds.write(np.concatenate([data, data[:1] // 2]))
+            ds.update_tags(**tags)
+    code, _, err = do_import(capsys, [tmp_path / "u16"], tmp_path / "r0", box[0],
+                             alt_range(views))
+    assert code == 2
+    _one_error_line(err, "4 bands", "--bands")
+    code, _, err = do_import(capsys, [tmp_path / "u16"], tmp_path / "root", box[0],
+                             alt_range(views), "--bands", "3,2,1")
+    assert code == 0, err
+    for name, meta in imported(tmp_path / "root").items():
+        src = next(v for v in views if v["img"] == meta["img"])
+        x0, y0, w, h = meta["import"]["window"]
+        raw = src["pixels"][::-1, y0:y0 + h, x0:x0 + w].astype(np.uint16) * 100
+        with rasterio.open(tmp_path / "root" / "images" / NAME / meta["img"]) as ds:
+            got = ds.read()
+        np.testing.assert_array_equal(got, to_uint8(raw, np.ones(raw.shape, bool)))
+        assert meta["import"]["bands"] == [3, 2, 1] and meta["import"]["source_dtype"] == "uint16"
+
+
 def test_held_out_views_spread_over_dates():
     rows = [ViewRow(f"v{i}", "", True, date=f"2015{i:02d}01000000") for i in range(1, 11)]
     assert held_out(rows, 0) == set()

@@ -1,9 +1,9 @@
 """Where the AOI lies in one image, the crop window around it, and the crop's RPC.
 
 The footprint is the AOI's outline projected through the RPC at the lowest and the highest
-altitude (every ground point of the AOI in the altitude range lands inside the hull of those
-two outlines for any camera without folds); the crop is its pixel bounding box grown by a few
-pixels. Cropping at integer offsets ``(x0, y0)`` changes only the RPC's ``col_offset`` /
+altitude: for an affine camera the image of the box over the altitude range is exactly the hull
+of those two outlines, and an RPC departs from affine by far less than the few pixels of padding
+that grow the footprint's pixel bounding box into the crop. Cropping at integer offsets ``(x0, y0)`` changes only the RPC's ``col_offset`` /
 ``row_offset`` (``col' = col - x0``), so the crop's RPC is exact, not refitted.
 """
 from __future__ import annotations
