@@ -1,4 +1,5 @@
-"""`bench report`: paper-style tables (Markdown or LaTeX) and figures from run records only."""
+"""`bench report`: paper-style tables (Markdown or LaTeX), figures, a static HTML page and the
+records as CSV / parquet, from run records only."""
 from __future__ import annotations
 
 import sys
@@ -14,12 +15,19 @@ def register(sub) -> None:
                      help="Markdown tables (default)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run folder (default ./runs)")
     p.add_argument("--out", type=Path, default=None, help="write the report here (default stdout)")
-    p.add_argument("--figures", type=Path, default=None, help="write PNG figures into this folder")
+    p.add_argument("--figures", type=Path, default=None,
+                   help="write PNG figures into this folder (the text report links them)")
+    p.add_argument("--html", type=Path, default=None, metavar="DIR",
+                   help="write a static HTML page (DIR/index.html, figures beside it)")
+    p.add_argument("--csv", type=Path, default=None, metavar="FILE",
+                   help="write the records as a table (one row per run record) as CSV")
+    p.add_argument("--parquet", type=Path, default=None, metavar="FILE",
+                   help="the same as parquet (needs pyarrow: the [parquet] extra)")
     p.add_argument("--preset", default=None,
                    help="method preset of the records to use (default: the most common)")
     p.add_argument("--roi", action="append", default=[], metavar="AOI=COL,ROW,WIDTH,HEIGHT",
                    help="a region of interest on the truth grid (pixels); repeatable")
-    p.set_defaults(func=cmd_report, fmt="markdown")
+    p.set_defaults(func=cmd_report, fmt=None)
 
 
 def parse_roi(items) -> dict:
@@ -42,7 +50,8 @@ def parse_roi(items) -> dict:
 def cmd_report(args) -> int:
     from bench.errors import UsageError
     from bench.records import RecordError, iter_run_dirs
-    from bench.report import report_from_dir
+    from bench.report import build, to_text
+    from bench.report.runs import load_selection
     from metrics.raster_io import atomic_write_text
 
     rois = parse_roi(args.roi)
@@ -50,15 +59,45 @@ def cmd_report(args) -> int:
         raise UsageError(f"--runs {args.runs}: not a folder")
     if next(iter_run_dirs(args.runs), None) is None:
         raise UsageError(f"{args.runs}: no run records (expected <AOI>/<method>/<run>/record.json)")
+    exports = [(f, kind) for f, kind in ((args.csv, "csv"), (args.parquet, "parquet")) if f]
+    # the text report: with --out or --markdown / --latex, or when nothing else is asked for
+    text_report = args.out is not None or args.fmt is not None or not (exports or args.html)
+    if args.figures is not None and not text_report:
+        raise UsageError("--figures goes with the text report (--out FILE, --markdown or "
+                         "--latex); the HTML page writes its own figures")
     try:
-        text, figures = report_from_dir(args.runs, args.fmt, args.preset, rois, args.figures)
+        sel = load_selection(args.runs, args.preset)
+        frame = None
+        if exports or args.html:
+            from bench.results import load
+
+            frame = load(args.runs)
     except RecordError as exc:
         raise UsageError(str(exc)) from None
-    if args.out is None:
-        sys.stdout.write(text)
-    else:
-        atomic_write_text(args.out, text)
-        print(f"wrote {args.out}", file=sys.stderr)
-    for f in figures:
+    written = []
+    for path, kind in exports:
+        from bench.results import ExportError, write_frame
+
+        try:
+            written.append(write_frame(frame, path, kind))
+        except ExportError as exc:
+            raise UsageError(str(exc)) from None
+    report = build(sel, rois, str(args.runs))
+    if args.html:
+        from bench.report.html import write_html
+
+        files = write_html(report, args.html, frame)
+        print(f"wrote {args.html / 'index.html'} ({len(files) - 1} files beside it)",
+              file=sys.stderr)
+    if text_report:
+        link_dir = args.out.resolve().parent if args.out is not None else None
+        text, figures = to_text(report, args.fmt or "markdown", args.figures, link_dir)
+        if args.out is None:
+            sys.stdout.write(text)
+        else:
+            atomic_write_text(args.out, text)
+            print(f"wrote {args.out}", file=sys.stderr)
+        written += figures
+    for f in written:
         print(f"wrote {f}", file=sys.stderr)
     return 0

@@ -111,7 +111,6 @@ def cmd_run(args) -> int:
     from bench.executors import make_executor
     from bench.report.runs import Run
     from bench.report.sections import summary_table
-    from bench.report.tables import to_markdown
     from methods.names import RECORD_FILE
 
     jobs = plan(args)
@@ -162,7 +161,7 @@ def cmd_run(args) -> int:
         if rec is not None and rec.get("status") == records.STATUS_OK:
             runs.append(Run(rec, folder))
     if runs:
-        print(to_markdown(summary_table(runs)))
+        print(summary_table(runs).to_markdown())
     if failed:
         print(f"{len(failed)} job(s) failed:", file=sys.stderr)
         for job, rec in failed:

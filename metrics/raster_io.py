@@ -98,6 +98,25 @@ def write_rgb(path, image: np.ndarray, tags: dict | None = None, rpcs=None) -> P
     return path
 
 
+def write_png(path, image: np.ndarray) -> Path:
+    """Write an (H, W, 3) or (H, W, 4) uint8 image as PNG, atomically."""
+    from PIL import Image
+
+    path = Path(path)
+    with _atomic(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(
+            tmp, format="PNG", compress_level=1)
+    return path
+
+
+@contextmanager
+def atomic_output(path):
+    """A temporary path to write ``path`` through (any writer, e.g. ``DataFrame.to_parquet``);
+    renamed onto ``path`` when the block succeeds, removed when it fails."""
+    with _atomic(Path(path)) as tmp:
+        yield tmp
+
+
 def atomic_write_text(path, text: str) -> Path:
     """Write a text file atomically."""
     path = Path(path)

@@ -1,10 +1,6 @@
-"""Qualitative figures as PNG (matplotlib, Agg): per AOI, the DSM, absolute-error and risk maps
-of each method side by side with one colour range per AOI and kind (paper figures 5-7).
-
-Ranges: DSM 2nd-98th percentile of every shown DSM's finite cells; |error| 0 to the 98th
-percentile of every shown |error|; risk 0 to the 99th percentile of every shown risk (at most 1,
-the risk's own bound). Cells without a value are pale blue. One run per method: its reference
-variant's lowest seed that every shown method ran (else each method's lowest seed).
+"""Qualitative figures as PNG (matplotlib, Agg): per AOI, the truth and each method's DSM, the
+absolute-error maps and the risk maps side by side, one colour range per AOI and row (paper
+figures 5-7). What the rows hold and how their ranges are chosen: :mod:`bench.report.panels`.
 """
 from __future__ import annotations
 
@@ -13,11 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from bench.report.maps import RasterCache
+from bench.report.panels import NODATA_COLOUR, AOIPanels, PanelRow, aoi_panels
 from bench.report.runs import Selection
-from methods.names import R_HLC, R_HLC_PRE
 
-RISK_NAMES = (R_HLC_PRE, R_HLC)
-NODATA_COLOUR = "#9ecae1"  # cells outside the evaluation (masked, holes): pale blue
+COMBINED_KINDS = ("dsm", "abs_error", "risk")  # one figure each: <AOI>_<kind>.png
 
 
 def _panel(fig_path: Path, title: str, panels: list[tuple[str, np.ndarray]], vmin, vmax,
@@ -40,53 +35,45 @@ def _panel(fig_path: Path, title: str, panels: list[tuple[str, np.ndarray]], vmi
         ax.set_yticks([])
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label=label)
     fig.suptitle(title, fontsize=10)
-    fig_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = fig_path.with_name(f".{fig_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    return save(fig, fig_path)
+
+
+def save(fig, path) -> Path:
+    """Write a matplotlib figure as PNG atomically and close it (what a section's
+    :class:`~bench.report.items.Figure` ``draw`` calls)."""
+    import matplotlib.pyplot as plt
+
+    from metrics.raster_io import atomic_output
+
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(fig_path)
-    return fig_path
-
-
-def _runs_for(sel: Selection, aoi: str):
-    methods = [m for m in sel.methods if aoi in sel.by_aoi(m, with_metrics=False)]
-    per = {m: {r.seed: r for r in sel.by_aoi(m, with_metrics=False)[aoi]} for m in methods}
-    common = set.intersection(*[set(p) for p in per.values()]) if per else set()
-    return {m: per[m][min(common)] if common else per[m][min(per[m])] for m in methods}
+    return Path(path)
 
 
 def figure_panels(sel: Selection, aoi: str, cache: RasterCache) -> dict:
-    """kind -> (panels [(name, array)], vmin, vmax) for ``dsm``, ``abs_error`` and ``risk``
-    (kinds without any raster left out), the range shared by the panels of a kind."""
-    runs = _runs_for(sel, aoi)
-    out = {}
-    dsms = [(m, cache.dsm(r)) for m, r in runs.items() if cache.dsm(r) is not None]
-    vals = _finite(dsms)
-    if vals.size:
-        lo, hi = np.percentile(vals, [2, 98])
-        out["dsm"] = (dsms, float(lo), float(hi))
-    errs = [(m, np.abs(cache.error(r))) for m, r in runs.items() if cache.error(r) is not None]
-    vals = _finite(errs)
-    if vals.size:
-        out["abs_error"] = (errs, 0.0, max(float(np.percentile(vals, 98)), 1e-3))
-    risks = [(f"{m} {name}", cache.diagnostic(r, name)) for m, r in runs.items()
-             for name in RISK_NAMES if cache.diagnostic(r, name) is not None]
-    vals = _finite(risks)
-    if vals.size:
-        hi = float(np.clip(np.percentile(vals, 99), 1e-6, 1.0))
-        out["risk"] = (risks, 0.0, hi)
+    """kind -> (panels [(name, array)], vmin, vmax) for ``dsm`` (the truth first when its file
+    is found), ``abs_error`` and ``risk`` (kinds without any raster left out)."""
+    rows = aoi_panels(sel, aoi, cache).rows
+    return {r.kind: ([(p.name, p.array) for p in r.panels], r.lo, r.hi)
+            for r in rows if r.kind in COMBINED_KINDS}
+
+
+def combined_path(out_dir, aoi: str, kind: str) -> Path:
+    return Path(out_dir) / f"{aoi}_{kind}.png"
+
+
+def write_combined(panels: AOIPanels, out_dir) -> list[tuple[PanelRow, Path]]:
+    """One figure per row of :data:`COMBINED_KINDS` present; (row, file) each."""
+    out = []
+    for row in panels.rows:
+        if row.kind not in COMBINED_KINDS:
+            continue
+        path = _panel(combined_path(out_dir, panels.aoi, row.kind), f"{panels.aoi}: {row.title}",
+                      [(p.name, p.array) for p in row.panels], row.lo, row.hi, row.cmap,
+                      row.label)
+        out.append((row, path))
     return out
-
-
-def _finite(panels) -> np.ndarray:
-    if not panels:
-        return np.zeros(0)
-    return np.concatenate([a[np.isfinite(a)] for _, a in panels])
-
-
-TITLES = {"dsm": ("DSM", "terrain", "elevation (m)"),
-          "abs_error": ("absolute error (white small, black large)", "gray_r", "|error| (m)"),
-          "risk": ("risk maps", "magma", "risk")}
 
 
 def write_figures(sel: Selection, out_dir, cache: RasterCache | None = None,
@@ -96,8 +83,5 @@ def write_figures(sel: Selection, out_dir, cache: RasterCache | None = None,
     cache = cache or RasterCache()
     written = []
     for aoi in aois or sel.aois(with_metrics=False):
-        for kind, (panels, lo, hi) in figure_panels(sel, aoi, cache).items():
-            title, cmap, label = TITLES[kind]
-            written.append(_panel(Path(out_dir) / f"{aoi}_{kind}.png", f"{aoi}: {title}",
-                                  panels, lo, hi, cmap, label))
+        written += [p for _, p in write_combined(aoi_panels(sel, aoi, cache), out_dir)]
     return written

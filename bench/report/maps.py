@@ -16,6 +16,8 @@ from methods.names import DSM_FILE, ERROR_FILE, H_DOM, diagnostic_error_file, di
 class RasterCache:
     def __init__(self):
         self._data: dict[str, np.ndarray] = {}
+        self._transforms: dict[str, object] = {}
+        self._memo: dict = {}
 
     def read(self, run: Run, name: str) -> np.ndarray | None:
         path = run.file(name)
@@ -25,8 +27,20 @@ class RasterCache:
                 return None
             from metrics.raster_io import read_raster
 
-            self._data[key] = read_raster(path).data.astype(np.float64)
+            r = read_raster(path)
+            self._data[key] = r.data.astype(np.float64)
+            self._transforms[key] = r.transform
         return self._data[key]
+
+    def transform(self, run: Run, name: str):
+        """The geotransform of a raster :meth:`read` has read (None before)."""
+        return self._transforms.get(str(run.file(name)))
+
+    def memo(self, key, make):
+        """``make()`` once per key for this report (e.g. an AOI's truth and view)."""
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
 
     def dsm(self, run: Run):
         return self.read(run, DSM_FILE)

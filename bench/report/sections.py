@@ -1,8 +1,9 @@
 """The report's sections, each built only from run records (and the rasters they name).
 
 Every builder takes a :class:`~bench.report.runs.Selection` (and a raster cache) and returns a
-list of :class:`~bench.report.tables.Table` and note strings; a section whose runs are missing
-returns a single one-line note saying what it needs. Tables follow the HLC-GS paper (section 4-5):
+list of :class:`~bench.report.tables.Table` (each a DataFrame built once) and note strings; a
+section whose runs are missing returns a single one-line note saying what it needs. The report's
+list of sections is :data:`bench.report.document.SECTIONS`. Tables follow the HLC-GS paper (section 4-5):
 ``tab:dsm_results_*``, ``tab:ablation``, ``tab:replacement``, ``tab:dispersion_regularization``,
 ``tab:runtime``, ``tab:threshold_sensitivity`` / ``tab:weight_sensitivity``,
 ``tab:confidence_accuracy``, ``tab:error_quartile``, the pre-HLC risk localisation and
@@ -17,7 +18,7 @@ import numpy as np
 
 from bench.report.maps import RasterCache, common_valid
 from bench.report.runs import GROUP_ORDER, Selection, aoi_group, metric_stats
-from bench.report.tables import Cell, Table, bold_best, fmt, fmt_ms
+from bench.report.tables import Col, Table, fmt
 from methods.names import C_DOM, R_HLC_PRE
 
 MAIN_METRICS = (("mae", "MAE ↓", False), ("rmse", "RMSE ↓", False),
@@ -30,6 +31,10 @@ ABLATION = (("(a) EOGS", "eogs", (False, False, False)),
             ("(d) w/o SLS", "hlcgs-no-sls", (True, True, False)),
             ("(e) HLC-GS", "hlcgs", (True, True, True)))
 BASELINE, CANDIDATE = "eogs", "hlcgs"
+
+
+def metric_cols(metrics=MAIN_METRICS, group: str = "") -> list[Col]:
+    return [Col(label, group, best="max" if hb else "min") for _, label, hb in metrics]
 
 
 def _mean_over_aois(sel: Selection, method: str, aois: list[str], key: str) -> float | None:
@@ -59,31 +64,24 @@ def results_tables(sel: Selection) -> list:
         methods = [m for m in sel.methods if any(a in sel.by_aoi(m) for a in g_aois)]
         show_mean = len(g_aois) > 1
         blocks = g_aois + (["Mean"] if show_mean else [])
-        cols = ["Method"] + [label for _ in blocks for _, label, _ in MAIN_METRICS]
-        groups = [("Method", 1)] + [(b, len(MAIN_METRICS)) for b in blocks]
-        t = Table(f"Quantitative DSM results on the {group} scenes (preset {sel.preset})",
-                  f"dsm_results_{group.lower()}", cols, groups=groups, wide=len(blocks) > 2)
-        grid_vals: dict[tuple[int, int], list] = {}
-        rows = []
+        cols = [Col("Method", digits=None)] + [c for b in blocks for c in metric_cols(group=b)]
+        rows, stds = [], []
         for m in methods:
             by = sel.by_aoi(m)
-            cells, vals = [Cell(m)], [None]
+            row, sd = [m], [None]
             for a in g_aois:
                 for key, _, _ in MAIN_METRICS:
-                    mean, std, n = metric_stats(by.get(a, []), key)
-                    cells.append(Cell(fmt_ms(mean, std, n)))
-                    vals.append(mean)
+                    mean, std, _ = metric_stats(by.get(a, []), key)
+                    row.append(mean)
+                    sd.append(std)
             if show_mean:
                 for key, _, _ in MAIN_METRICS:
-                    v = _mean_over_aois(sel, m, g_aois, key)
-                    cells.append(Cell(fmt(v)))
-                    vals.append(v)
-            rows.append((cells, vals))
-        for j in range(1, len(cols)):
-            hb = MAIN_METRICS[(j - 1) % len(MAIN_METRICS)][2]
-            bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
-        for cells, _ in rows:
-            t.add(cells)
+                    row.append(_mean_over_aois(sel, m, g_aois, key))
+                    sd.append(None)
+            rows.append(row)
+            stds.append(sd)
+        t = Table.build(f"Quantitative DSM results on the {group} scenes (preset {sel.preset})",
+                        f"dsm_results_{group.lower()}", cols, rows, stds, wide=len(blocks) > 2)
         seeds = sorted({r.seed for m in methods for a in g_aois for r in sel.by_aoi(m).get(a, [])})
         t.notes.append(f"Mean ± std over seeds {', '.join(map(str, seeds))} where several; best "
                        "in bold; the Mean columns only for methods with every AOI of the group.")
@@ -111,35 +109,25 @@ def summary_table(runs: list) -> Table:
     """Per (AOI, method variant) mean ± std over seeds: the table ``bench run`` prints."""
     from bench.report.runs import method_sort_key
 
-    t = Table("Results", "results", ["AOI", "Method", "MAE ↓", "RMSE ↓", "PAG_2.5 ↑",
-                                     "PAG_7.5 ↑", "Seeds"])
     groups: dict[tuple, list] = {}
     for r in runs:
         groups.setdefault((r.aoi, r.method, variant_label(r)), []).append(r)
+    rows, stds, blocks = [], [], []
     for aoi in sorted({k[0] for k in groups}):
         keys = sorted((k for k in groups if k[0] == aoi),
                       key=lambda k: (method_sort_key(k[1]), k[2]))
-        rows = []
+        blocks.append(len(rows))
         for k in keys:
             rs = groups[k]
-            cells, vals = [Cell(aoi), Cell(k[2])], [None, None]
-            if all(r.metrics is None for r in rs):
-                cells += [Cell("no truth")] + [Cell("–")] * 3
-                vals += [None] * 4
-            else:
-                for key, _, _ in MAIN_METRICS:
-                    mean, std, n = metric_stats(rs, key)
-                    cells.append(Cell(fmt_ms(mean, std, n)))
-                    vals.append(mean)
-            cells.append(Cell(",".join(str(s) for s in sorted(r.seed for r in rs))))
-            rows.append((cells, vals + [None]))
-        for j, (_, _, hb) in enumerate(MAIN_METRICS, start=2):
-            bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
-        if t.rows:
-            t.rules.add(len(t.rows))
-        for cells, _ in rows:
-            t.add(cells)
-    return t
+            stats = [metric_stats(rs, key) for key, _, _ in MAIN_METRICS]
+            no_truth = all(r.metrics is None for r in rs)
+            means = ["no truth", None, None, None] if no_truth else [s[0] for s in stats]
+            rows.append([aoi, k[2]] + means
+                        + [",".join(str(s) for s in sorted(r.seed for r in rs))])
+            stds.append([None] * 2 + [s[1] for s in stats] + [None])
+    cols = ([Col("AOI", digits=None), Col("Method", digits=None)] + metric_cols()
+            + [Col("Seeds", digits=None)])
+    return Table.build("Results", "results", cols, rows, stds, blocks=blocks)
 
 
 # ---------------------------------------------------------------------------- ablation
@@ -151,29 +139,14 @@ def ablation_table(sel: Selection) -> list:
     aois = _common_aois(sel, [m for _, m, _ in present])
     if not aois:
         return ["Ablation: omitted — the ablation variants share no AOI"]
-    cols = ["Variant", "RM", "DRC", "SLS"] + [label for _, label, _ in MAIN_METRICS]
-    t = Table("Ablation of the HLC-GS modules (deltas against the full HLC-GS)", "ablation",
-              cols)
-    full = {k: _mean_over_aois(sel, CANDIDATE, aois, k) for k, _, _ in MAIN_METRICS}
-    rows = []
-    for lbl, m, comp in present:
-        cells = [Cell(f"{lbl} [{m}]")] + [Cell("✓" if c else "×") for c in comp]
-        vals = [None] * 4
-        for key, _, hb in MAIN_METRICS:
-            v = _mean_over_aois(sel, m, aois, key)
-            cell = Cell(fmt(v))
-            if m != CANDIDATE and v is not None and full[key] is not None:
-                d = v - full[key]
-                if abs(d) >= 0.005:
-                    cell.delta = f"{'↑' if d > 0 else '↓'}{abs(d):.2f}"
-                    cell.delta_bad = (d < 0) if hb else (d > 0)
-            cells.append(cell)
-            vals.append(v)
-        rows.append((cells, vals))
-    for j, (_, _, hb) in enumerate(MAIN_METRICS, start=4):
-        bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
-    for cells, _ in rows:
-        t.add(cells)
+    cols = ([Col("Variant", digits=None)] + [Col(c, digits=None) for c in ("RM", "DRC", "SLS")]
+            + metric_cols())
+    rows = [[f"{lbl} [{m}]"] + ["✓" if c else "×" for c in comp]
+            + [_mean_over_aois(sel, m, aois, key) for key, _, _ in MAIN_METRICS]
+            for lbl, m, comp in present]
+    ref = next(i for i, (_, m, _) in enumerate(present) if m == CANDIDATE)
+    t = Table.build("Ablation of the HLC-GS modules (deltas against the full HLC-GS)",
+                    "ablation", cols, rows, delta_ref=ref)
     t.notes.append(f"Means over the AOIs all variants ran on: {', '.join(aois)}; arrows: change "
                    "against HLC-GS, red = worse.")
     return [t]
@@ -232,15 +205,8 @@ def replacement_table(sel: Selection, cache: RasterCache) -> list:
 
 
 def _metric_rows_table(title, label, methods, labels, vals, metrics, note) -> Table:
-    t = Table(title, label, ["Method"] + [lbl for _, lbl, _ in metrics])
-    rows = []
-    for m in methods:
-        cells = [Cell(labels.get(m, m))] + [Cell(fmt(vals[m][k])) for k, _, _ in metrics]
-        rows.append((cells, [None] + [vals[m][k] for k, _, _ in metrics]))
-    for j, (_, _, hb) in enumerate(metrics, start=1):
-        bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
-    for cells, _ in rows:
-        t.add(cells)
+    rows = [[labels.get(m, m)] + [vals[m][k] for k, _, _ in metrics] for m in methods]
+    t = Table.build(title, label, [Col("Method", digits=None)] + metric_cols(metrics), rows)
     t.notes.append(note)
     return t
 
@@ -266,9 +232,11 @@ def runtime_table(sel: Selection) -> list:
     methods = [m for m in sel.methods if sel.reference(m)]
     if not methods:
         return ["Runtime: omitted — no run records"]
-    t = Table("Runtime per scene", "runtime",
-              ["Method", "Runs", "Steps", "Train (min)", "s / step", "Export (s)", "Eval (s)",
-               "Total (min)", "Peak RSS (MiB)", "Peak GPU (MiB)", "Device"])
+    cols = [Col("Method", digits=None), Col("Runs", digits=0), Col("Steps", digits=0),
+            Col("Train (min)"), Col("s / step", digits=3), Col("Export (s)"), Col("Eval (s)"),
+            Col("Total (min)"), Col("Peak RSS (MiB)", digits=0),
+            Col("Peak GPU (MiB)", digits=0), Col("Device", digits=None)]
+    rows = []
     for m in methods:
         runs = sel.reference(m)
         ts = [r.rec.get("times_s") or {} for r in runs]
@@ -283,12 +251,12 @@ def runtime_table(sel: Selection) -> list:
         rss = [x["peak_rss_bytes"] for x in mem if x.get("peak_rss_bytes")]
         gpu = [x["peak_cuda_bytes"] for x in mem if x.get("peak_cuda_bytes")]
         devices = sorted({(r.rec.get("device") or {}).get("kind", "?") for r in runs})
-        t.add([m, str(len(runs)), str(int(np.mean(steps))) if steps else "–",
-               fmt(None if train is None else train / 60.0),
-               fmt(per_step, 3), fmt(mean("export")), fmt(mean("eval")),
-               fmt(None if mean("total") is None else mean("total") / 60.0),
-               fmt(max(rss) / 2**20, 0) if rss else "–",
-               fmt(max(gpu) / 2**20, 0) if gpu else "–", ", ".join(devices)])
+        rows.append([m, len(runs), int(np.mean(steps)) if steps else None,
+                     None if train is None else train / 60.0, per_step, mean("export"),
+                     mean("eval"), None if mean("total") is None else mean("total") / 60.0,
+                     max(rss) / 2**20 if rss else None, max(gpu) / 2**20 if gpu else None,
+                     ", ".join(devices)])
+    t = Table.build("Runtime per scene", "runtime", cols, rows)
     t.notes.append("Means over the runs of each method; peak memory is the process's peak over "
                    "the run.")
     return [t]
@@ -312,10 +280,7 @@ def _value_order(v: str):
 def sensitivity_tables(sel: Selection) -> list:
     """One detailed table per swept field (paper tab:weight_sensitivity) and a summary of MAE
     ranges (tab:threshold_sensitivity)."""
-    summary = Table("Sensitivity: MAE range over the tested values", "threshold_sensitivity",
-                    ["Parameter", "Method", "Tested values", "MAE range (m)", "AOIs",
-                     "EOGS MAE (m)"])
-    details = []
+    summary_rows, details = [], []
     for m in sel.methods:
         for field, vals in sorted(sel.sweeps(m).items()):
             by_val = {}
@@ -331,34 +296,32 @@ def sensitivity_tables(sel: Selection) -> list:
             order = sorted(by_val, key=_value_order)
             ref_runs = sel.reference(m)
             ref_val = json.dumps(ref_runs[0].config_value(field)) if ref_runs else None
-            t = Table(f"Sensitivity of {m} to {field} ({', '.join(aois)})",
-                      f"sensitivity_{m}_{field}".replace(".", "_").replace("-", "_"),
-                      [field] + [lbl for _, lbl, _ in MAIN_METRICS])
             rows, maes = [], []
             for v in order:
-                cells = [Cell(_value_text(v) + (" (default)" if v == ref_val else ""))]
-                vv = [None]
+                row = [_value_text(v) + (" (default)" if v == ref_val else "")]
                 for key, _, _ in MAIN_METRICS:
                     per_aoi = [metric_stats(by_val[v][a], key)[0] for a in aois]
                     x = float(np.mean(per_aoi)) if None not in per_aoi else None
-                    cells.append(Cell(fmt(x)))
-                    vv.append(x)
+                    row.append(x)
                     if key == "mae" and x is not None:
                         maes.append(x)
-                rows.append((cells, vv))
-            for j, (_, _, hb) in enumerate(MAIN_METRICS, start=1):
-                bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
-            for cells, _ in rows:
-                t.add(cells)
+                rows.append(row)
+            t = Table.build(f"Sensitivity of {m} to {field} ({', '.join(aois)})",
+                            f"sensitivity_{m}_{field}".replace(".", "_").replace("-", "_"),
+                            [Col(field, digits=None)] + metric_cols(), rows)
             t.notes.append("Other fields at the reference configuration; means over the AOIs "
                            "every value ran on.")
             details.append(t)
             base = _mean_over_aois(sel, BASELINE, aois, "mae") if m != BASELINE else None
-            summary.add([field, m, ", ".join(_value_text(v) for v in order),
-                         f"{fmt(min(maes))}–{fmt(max(maes))}" if maes else "–", ", ".join(aois),
-                         fmt(base)])
+            summary_rows.append([field, m, ", ".join(_value_text(v) for v in order),
+                                 f"{fmt(min(maes))}–{fmt(max(maes))}" if maes else "–",
+                                 ", ".join(aois), base])
     if not details:
         return ["Sensitivity: omitted — no sweep (--set key=v1,v2,...) with finished runs"]
+    summary = Table.build("Sensitivity: MAE range over the tested values", "threshold_sensitivity",
+                          [Col(c, digits=None) for c in ("Parameter", "Method", "Tested values",
+                                                         "MAE range (m)", "AOIs")]
+                          + [Col("EOGS MAE (m)")], summary_rows)
     return [summary] + details
 
 
@@ -382,12 +345,11 @@ def confidence_table(sel: Selection, cache: RasterCache) -> list:
         if cs and sum(a.size for a in cs) > 0:
             c, em, ed = (np.concatenate(x) for x in (cs, ems, eds))
             df = confidence_bins(c, em, ed, np.ones(c.shape, bool))
-            t = Table(f"Accuracy of dominant-height hypotheses by C_dom ({m} model)",
-                      "confidence_accuracy", ["Confidence", "Coverage (%)", f"{m} MAE (m)",
-                                              "Dominant MAE (m)"])
-            for _, row in df.iterrows():
-                t.add([row["confidence"], fmt(row["coverage_pct"]), fmt(row["method_mae"]),
-                       fmt(row["dominant_mae"])])
+            cols = [Col("Confidence", digits=None), Col("Coverage (%)"), Col(f"{m} MAE (m)"),
+                    Col("Dominant MAE (m)")]
+            rows = df[["confidence", "coverage_pct", "method_mae", "dominant_mae"]]
+            t = Table.build(f"Accuracy of dominant-height hypotheses by C_dom ({m} model)",
+                            "confidence_accuracy", cols, rows.values.tolist())
             t.notes.append(f"Cells pooled over {len(cs)} run(s) on {', '.join(sorted(aois))}; "
                            "C_dom moved by each run's registration shift.")
             return [t]
@@ -415,27 +377,30 @@ def quartile_tables(sel: Selection, cache: RasterCache) -> list:
             per_aoi[aoi] = dfs
     if not per_aoi:
         return ["Error quartiles: omitted — needs eogs and hlcgs runs on the same AOI and seed"]
-    t = Table("Error-stratified comparison (EOGS error quartiles)", "error_quartile",
-              ["Quartile", "EOGS MAE (m)", "HLC-GS MAE (m)", "ΔMAE (m)"])
     allq = [df for dfs in per_aoi.values() for df in dfs]
+    rows = []
     for q in range(4):
         # mean over seeds per AOI, then over AOIs
         b, c = (np.mean([np.mean([df.iloc[q][col] for df in dfs]) for dfs in per_aoi.values()])
                 for col in ("baseline_mae", "candidate_mae"))
-        t.add([allq[0].iloc[q]["quartile"], fmt(b), fmt(c), fmt(b - c)])
+        rows.append([allq[0].iloc[q]["quartile"], b, c, b - c])
+    t = Table.build("Error-stratified comparison (EOGS error quartiles)", "error_quartile",
+                    [Col("Quartile", digits=None), Col("EOGS MAE (m)"), Col("HLC-GS MAE (m)"),
+                     Col("ΔMAE (m)")], rows)
     t.notes.append(f"Strict common mask; mean over seeds then AOIs ({', '.join(per_aoi)}); "
                    "positive ΔMAE = HLC-GS better.")
-    t2 = Table("Per-AOI MAE change by EOGS error quartile (positive = HLC-GS better)",
-               "error_quartile_aoi", ["AOI", "ΔQ1 (m)", "ΔQ2 (m)", "ΔQ3 (m)", "ΔQ4 (m)"])
-    for aoi, dfs in per_aoi.items():
-        t2.add([aoi] + [fmt(np.mean([df.iloc[q]["delta_mae"] for df in dfs])) for q in range(4)])
+    t2 = Table.build("Per-AOI MAE change by EOGS error quartile (positive = HLC-GS better)",
+                     "error_quartile_aoi",
+                     [Col("AOI", digits=None)] + [Col(f"ΔQ{q} (m)") for q in range(1, 5)],
+                     [[aoi] + [np.mean([df.iloc[q]["delta_mae"] for df in dfs]) for q in range(4)]
+                      for aoi, dfs in per_aoi.items()])
     return [t, t2]
 
 
 def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list:
     from metrics.analyses import risk_localisation
 
-    rows, used = [], []
+    per_aoi = []
     for aoi in _common_aois(sel, [BASELINE, CANDIDATE]):
         dfs = []
         for _, _, c, eb, ec in _pair_errors(sel, cache, aoi):
@@ -446,31 +411,30 @@ def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list
             if valid.sum() >= 2:
                 dfs.append(risk_localisation(risk, eb, ec, valid, fractions))
         if dfs:
-            used.append(aoi)
-            rows.append((aoi, dfs))
-    if not rows:
+            per_aoi.append((aoi, dfs))
+    if not per_aoi:
         return [f"Risk localisation: omitted — needs eogs and hlcgs runs on the same AOI and "
                 f"seed, the hlcgs run with a {R_HLC_PRE} diagnostic"]
-    t = Table("Pre-HLC risk localisation (cells ranked by the HLC-GS run's pre-activation risk)",
-              "risk_localization", ["AOI", "Region", "EOGS MAE (m)", "HLC-GS MAE (m)",
-                                    "MAE reduction (m)", "EOGS PAG_2.5", "HLC-GS PAG_2.5",
-                                    "PAG_2.5 gain", "Ratio top / rest"])
     cols = ("baseline_mae", "candidate_mae", "mae_reduction", "baseline_pag", "candidate_pag",
             "pag_gain")
-    pooled = {}
-    for aoi, dfs in rows:
-        t.rules.add(len(t.rows))
-        n_reg = len(dfs[0])
-        for k in range(n_reg):
+    rows, blocks, pooled = [], [], {}
+    for aoi, dfs in per_aoi:
+        blocks.append(len(rows))
+        for k in range(len(dfs[0])):
             vals = [float(np.mean([df.iloc[k][c] for df in dfs])) for c in cols]
             region = dfs[0].iloc[k]["region"]
             ratio = (vals[2] / _rest_reduction(dfs, k)) if k % 2 == 0 else None
             pooled.setdefault(region, []).append(vals)
-            t.add([aoi, region] + [fmt(v) for v in vals] + [fmt(ratio)])
-    t.rules.add(len(t.rows))
+            rows.append([aoi, region] + vals + [ratio])
+    blocks.append(len(rows))
     for region, vs in pooled.items():
-        m = np.mean(vs, axis=0)
-        t.add(["Mean", region] + [fmt(v) for v in m] + ["–"])
+        rows.append(["Mean", region] + list(np.mean(vs, axis=0)) + [None])
+    t = Table.build("Pre-HLC risk localisation (cells ranked by the HLC-GS run's pre-activation "
+                    "risk)", "risk_localization",
+                    [Col("AOI", digits=None), Col("Region", digits=None)]
+                    + [Col(c) for c in ("EOGS MAE (m)", "HLC-GS MAE (m)", "MAE reduction (m)",
+                                        "EOGS PAG_2.5", "HLC-GS PAG_2.5", "PAG_2.5 gain",
+                                        "Ratio top / rest")], rows, blocks=blocks)
     t.notes.append("Strict common mask per AOI and seed, mean over seeds; ratio = MAE reduction "
                    "in the top region / in its complement.")
     return [t]
@@ -487,9 +451,7 @@ def roi_table(sel: Selection, cache: RasterCache, rois: dict) -> list:
 
     if not rois:
         return ["ROI: omitted — no ROI given (bench report --roi AOI=col,row,width,height)"]
-    t = Table("Local ROI comparison (same cells for every method)", "local_roi",
-              ["Scene", "Method"] + [lbl for _, lbl, _ in ROI_METRICS])
-    missing = []
+    rows, blocks, missing = [], [], []
     for aoi, window in rois.items():
         methods = [m for m in sel.methods if aoi in sel.by_aoi(m)]
         if not methods:
@@ -506,17 +468,15 @@ def roi_table(sel: Selection, cache: RasterCache, rois: dict) -> list:
         if not acc[methods[0]]:
             missing.append(aoi)
             continue
-        t.rules.add(len(t.rows))
-        rows = []
+        blocks.append(len(rows))
         for m in methods:
-            vals = [float(np.mean([d[k] for d in acc[m]])) for k, _, _ in ROI_METRICS]
-            rows.append(([Cell(aoi), Cell(m)] + [Cell(fmt(v)) for v in vals], [None, None] + vals))
-        for j, (_, _, hb) in enumerate(ROI_METRICS, start=2):
-            bold_best([r[0][j] for r in rows], [r[1][j] for r in rows], hb)
-        for cells, _ in rows:
-            t.add(cells)
-    if not t.rows:
+            rows.append([aoi, m] + [float(np.mean([d[k] for d in acc[m]]))
+                                    for k, _, _ in ROI_METRICS])
+    if not rows:
         return [f"ROI: omitted — no runs with error maps on {', '.join(missing)}"]
+    t = Table.build("Local ROI comparison (same cells for every method)", "local_roi",
+                    [Col("Scene", digits=None), Col("Method", digits=None)]
+                    + metric_cols(ROI_METRICS), rows, blocks=blocks)
     t.notes.append("Window (col, row, width, height) on the truth grid: " + "; ".join(
         f"{a} {tuple(w)}" for a, w in rois.items()) + ". Mean over the seeds all methods ran.")
     if missing:

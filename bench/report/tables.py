@@ -1,48 +1,244 @@
-"""A small table model and its two renderings: Markdown (pipe tables) and LaTeX (booktabs).
+"""The report's table model: a pandas DataFrame of values built once, with its caption and the
+metadata the renderings need (column groups, digits, which direction is best, seed spreads,
+deltas against a reference row, row blocks), rendered to Markdown (tabulate), LaTeX (pandas'
+Styler, booktabs), HTML (``DataFrame.to_html``) and CSV from there.
 
 Text in a :class:`Table` is neutral: plain words plus a few symbols (``↓ ↑ ± Δ ✓ × %``) and
-metric names such as ``PAG_2.5``; each renderer maps them (e.g. ``PAG$_{2.5}$``, ``$\\pm$``).
+metric names such as ``PAG_2.5``; each format maps them (e.g. ``PAG$_{2.5}$``, ``$\\pm$``).
 """
 from __future__ import annotations
 
+import html
 import math
 import re
 from dataclasses import dataclass, field
 
-LATEX_PACKAGES = "booktabs, multirow, xcolor, amssymb"
+import numpy as np
+import pandas as pd
+
+LATEX_PACKAGES = "booktabs, multirow, xcolor, amssymb, graphicx"
+
+
+@dataclass(frozen=True)
+class Col:
+    """One column: header ``name`` under the spanning header ``group`` (``""``: none);
+    ``digits`` for numbers (``None``: a text column); ``best`` ``"min"`` / ``"max"`` bolds the
+    best value of each row block (ties all bold; nothing when all shown values are equal)."""
+
+    name: str
+    group: str = ""
+    digits: int | None = 2
+    best: str | None = None
 
 
 @dataclass
 class Cell:
+    """A rendered cell, before a format's markup."""
+
     text: str
     bold: bool = False
     delta: str | None = None  # e.g. "↑0.28", shown after the value
-    delta_bad: bool = False  # a degradation (red in LaTeX)
-
-    def __str__(self) -> str:
-        return self.text
+    delta_bad: bool = False  # a degradation (red in LaTeX and HTML)
 
 
 @dataclass
 class Table:
-    """``groups``: optional spanning header above ``columns`` as (label, span) pairs covering
-    every column; ``rules``: row indices that get a rule above them."""
+    """``frame``: one column per :class:`Col` (a (group, name) MultiIndex when any column has a
+    group), numbers as floats (NaN = no value) or text. ``std``: the seed spread of the numbers
+    (NaN where single-seed), shown as ``mean ± std``. ``blocks``: first rows of the row blocks
+    (a rule above each; best values are per block). ``delta_ref``: the row the other rows'
+    numbers are compared with (shown as ``↑0.28``; red when worse by the column's ``best``).
+    ``text``: words shown instead of a number (e.g. ``no truth``), None elsewhere."""
 
     title: str
     label: str
-    columns: list[str]
-    rows: list[list[Cell]] = field(default_factory=list)
-    groups: list[tuple[str, int]] | None = None
+    columns: list[Col]
+    frame: pd.DataFrame
+    std: pd.DataFrame | None = None
+    blocks: list[int] = field(default_factory=list)
+    delta_ref: int | None = None
+    text: pd.DataFrame | None = None
     notes: list[str] = field(default_factory=list)
-    rules: set[int] = field(default_factory=set)
     wide: bool = False
 
-    def add(self, cells) -> None:
-        row = [c if isinstance(c, Cell) else Cell(str(c)) for c in cells]
-        if len(row) != len(self.columns):
-            raise ValueError(f"table {self.label}: row of {len(row)} cells, "
-                             f"{len(self.columns)} columns")
-        self.rows.append(row)
+    @classmethod
+    def build(cls, title: str, label: str, columns: list[Col], rows: list[list],
+              std: list[list] | None = None, **kw) -> "Table":
+        """A table from rows of values (numbers, None or text), one per column."""
+        for row in rows:
+            if len(row) != len(columns):
+                raise ValueError(f"table {label}: row of {len(row)} cells, {len(columns)} "
+                                 "columns")
+        index = _column_index(columns)
+        data, words = {}, {}
+        for j, c in enumerate(columns):
+            vals = [r[j] for r in rows]
+            if c.digits is None:
+                data[j] = pd.Series(["" if v is None else str(v) for v in vals], dtype=object)
+            else:
+                data[j] = pd.Series([math.nan if isinstance(v, str) else _num(v) for v in vals],
+                                    dtype="float64")
+                words[j] = pd.Series([v if isinstance(v, str) else None for v in vals],
+                                     dtype=object)
+        frame = pd.DataFrame(data, index=range(len(rows)))
+        frame.columns = index
+        text = None
+        if any(w.notna().any() for w in words.values()):
+            text = pd.DataFrame({j: words.get(j, pd.Series([None] * len(rows), dtype=object))
+                                 for j in range(len(columns))}, index=range(len(rows)))
+            text.columns = index
+        kw.setdefault("text", text)
+        sd = None
+        if std is not None:
+            sd = pd.DataFrame([[_num(v) for v in r] for r in std], columns=index, dtype="float64")
+        return cls(title, label, list(columns), frame, sd, **kw)
+
+    # ------------------------------------------------------------------ neutral cells
+    def headers(self) -> list[str]:
+        """Flat header labels: ``group name`` (``name`` when ungrouped)."""
+        return [f"{c.group} {c.name}".strip() if c.group else c.name for c in self.columns]
+
+    def cells(self) -> list[list[Cell]]:
+        n = len(self.frame)
+        out = [[None] * len(self.columns) for _ in range(n)]
+        starts = sorted({0, *[b for b in self.blocks if 0 < b < n]})
+        for j, c in enumerate(self.columns):
+            col = self.frame.iloc[:, j]
+            if c.digits is None:
+                for i in range(n):
+                    out[i][j] = Cell(str(col.iloc[i]))
+                continue
+            vals = col.to_numpy(dtype=float)
+            sds = (self.std.iloc[:, j].to_numpy(dtype=float) if self.std is not None
+                   else np.full(n, np.nan))
+            words = self.text.iloc[:, j] if self.text is not None else None
+            for i in range(n):
+                if words is not None and isinstance(words.iloc[i], str):
+                    out[i][j] = Cell(words.iloc[i])
+                    continue
+                out[i][j] = Cell(fmt_ms(vals[i], sds[i], 2 if math.isfinite(sds[i]) else 1,
+                                        c.digits))
+            if c.best:
+                for a, b in zip(starts, starts[1:] + [n]):
+                    for i in _best_rows(vals[a:b], c.best == "max", c.digits):
+                        out[a + i][j].bold = True
+            if self.delta_ref is not None:
+                ref = vals[self.delta_ref]
+                for i in range(n):
+                    if i == self.delta_ref or not (math.isfinite(vals[i]) and math.isfinite(ref)):
+                        continue
+                    d = vals[i] - ref
+                    if abs(d) >= 0.5 * 10 ** -c.digits:
+                        out[i][j].delta = f"{'↑' if d > 0 else '↓'}{abs(d):.{c.digits}f}"
+                        out[i][j].delta_bad = (d < 0) if c.best == "max" else (d > 0)
+        return out
+
+    def values(self) -> pd.DataFrame:
+        """The numbers and text with flat headers, each seed spread as a ``<column> std``
+        column after its column (the CSV rendering)."""
+        out = {}
+        for j, h in enumerate(self.headers()):
+            out[h] = self.frame.iloc[:, j].to_numpy()
+            if self.std is not None and self.std.iloc[:, j].notna().any():
+                out[f"{h} std"] = self.std.iloc[:, j].to_numpy()
+        return pd.DataFrame(out)
+
+    # ------------------------------------------------------------------ renderings
+    def to_markdown(self, level: int = 3) -> str:
+        rows = [[_md_cell(c) for c in r] for r in self.cells()]
+        body = pd.DataFrame(rows, columns=[_md(h) for h in self.headers()])
+        align = ["left" if j == 0 or c.digits is None else "right"
+                 for j, c in enumerate(self.columns)]
+        lines = [f"{'#' * level} {self.title}", "",
+                 body.to_markdown(index=False, disable_numparse=True, colalign=align,
+                                  tablefmt="pipe")]
+        for n in self.notes:
+            lines += ["", f"_{n}_"]
+        return "\n".join(lines) + "\n"
+
+    def to_latex(self) -> str:
+        rows = [[_tex_cell(c) for c in r] for r in self.cells()]
+        grouped = isinstance(self.frame.columns, pd.MultiIndex)
+        cols = (pd.MultiIndex.from_tuples([(tex_escape(c.group), tex_escape(c.name))
+                                           for c in self.columns]) if grouped
+                else [tex_escape(c.name) for c in self.columns])
+        n = len(self.columns)
+        styler = pd.DataFrame(rows, columns=cols).style.hide(axis="index")
+        styler.set_table_styles([{"selector": "footnotesize", "props": ":;"}], overwrite=True)
+        text = styler.to_latex(
+            hrules=True, multicol_align="c", position="t", position_float="centering",
+            column_format=f"l*{{{n - 1}}}{{c}}" if n > 1 else "l",
+            environment="table*" if self.wide else "table",
+            caption=tex_escape(self.title), label=f"tab:{self.label}")
+        lines = text.splitlines()
+        top = lines.index("\\toprule")
+        if grouped:  # a rule under each spanning header
+            rules, col = [], 1
+            for group, span in _spans(self.columns):
+                if group and span > 1:
+                    rules.append(f"\\cmidrule(lr){{{col}-{col + span - 1}}}")
+                col += span
+            lines[top + 2:top + 2] = rules
+        first = lines.index("\\midrule") + 1
+        for b in sorted(self.blocks, reverse=True):
+            if 0 < b < len(rows):
+                lines.insert(first + b, "\\midrule")
+        end = lines.index("\\end{tabular}") + 1
+        lines[end:end] = [f"% {tex_escape(note)}" for note in self.notes]
+        return "\n".join(lines) + "\n"
+
+    def to_html(self) -> str:
+        """The table as an HTML fragment (class ``sortable``; best in ``<strong>``)."""
+        rows = [[_html_cell(c) for c in r] for r in self.cells()]
+        if isinstance(self.frame.columns, pd.MultiIndex):
+            cols = pd.MultiIndex.from_tuples([(html.escape(c.group), html.escape(c.name))
+                                              for c in self.columns])
+        else:
+            cols = [html.escape(c.name) for c in self.columns]
+        body = pd.DataFrame(rows, columns=cols)
+        table = body.to_html(index=False, escape=False, border=0, classes="sortable",
+                             table_id=f"tab-{self.label}")
+        notes = "".join(f'<p class="note">{html.escape(n)}</p>' for n in self.notes)
+        return f'<h3 id="h-{self.label}">{html.escape(self.title)}</h3>\n{table}\n{notes}\n'
+
+    def to_csv(self) -> str:
+        return self.values().to_csv(index=False)
+
+    def _repr_html_(self) -> str:  # notebooks
+        return self.to_html()
+
+    def __repr__(self) -> str:
+        return f"Table({self.label!r}, {len(self.frame)} rows)\n{self.to_markdown()}"
+
+
+def _column_index(columns: list[Col]):
+    if any(c.group for c in columns):
+        return pd.MultiIndex.from_tuples([(c.group, c.name) for c in columns])
+    return pd.Index([c.name for c in columns])
+
+
+def _spans(columns: list[Col]) -> list[tuple[str, int]]:
+    out: list[list] = []
+    for c in columns:
+        if out and out[-1][0] == c.group and c.group:
+            out[-1][1] += 1
+        else:
+            out.append([c.group, 1])
+    return [(g, s) for g, s in out]
+
+
+def _num(v) -> float:
+    if v is None:
+        return math.nan
+    return float(v)
+
+
+def _best_rows(vals: np.ndarray, higher_better: bool, digits: int) -> list[int]:
+    shown = [(i, round(float(v), digits)) for i, v in enumerate(vals) if math.isfinite(v)]
+    if len(shown) < 2 or len({v for _, v in shown}) == 1:
+        return []
+    best = (max if higher_better else min)(v for _, v in shown)
+    return [i for i, v in shown if v == best]
 
 
 def fmt(v, digits: int = 2) -> str:
@@ -58,19 +254,6 @@ def fmt_ms(mean, std=None, n: int = 1, digits: int = 2) -> str:
     return fmt(mean, digits)
 
 
-def bold_best(cells: list[Cell], values: list[float | None], higher_better: bool,
-              digits: int = 2) -> None:
-    """Bold every cell whose value, at the shown precision, equals the best finite one (ties
-    all bold; nothing when all shown values are equal)."""
-    vals = [round(v, digits) for v in values if v is not None and math.isfinite(v)]
-    if len(vals) < 2 or len(set(vals)) == 1:
-        return
-    best = max(vals) if higher_better else min(vals)
-    for c, v in zip(cells, values):
-        if v is not None and math.isfinite(v) and round(v, digits) == best:
-            c.bold = True
-
-
 # ---------------------------------------------------------------------------- Markdown
 def _md(text: str) -> str:
     return text.replace("|", "\\|")
@@ -83,22 +266,6 @@ def _md_cell(c: Cell) -> str:
     if c.delta:
         t += f" ({_md(c.delta)})"
     return t
-
-
-def to_markdown(t: Table, level: int = 3) -> str:
-    cols, i = [], 0
-    for label, span in (t.groups or [("", len(t.columns))]):
-        for name in t.columns[i:i + span]:
-            cols.append((label or name) if span == 1 else f"{label} {name}".strip())
-        i += span
-    lines = [f"{'#' * level} {t.title}", ""]
-    lines.append("| " + " | ".join(_md(c) for c in cols) + " |")
-    lines.append("|" + "|".join(":---" if k == 0 else "---:" for k in range(len(cols))) + "|")
-    for row in t.rows:
-        lines.append("| " + " | ".join(_md_cell(c) for c in row) + " |")
-    for n in t.notes:
-        lines += ["", f"_{n}_"]
-    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------------- LaTeX
@@ -138,45 +305,20 @@ def _tex_cell(c: Cell) -> str:
     return t
 
 
-def to_latex(t: Table) -> str:
-    env = "table*" if t.wide else "table"
-    n = len(t.columns)
-    lines = [f"\\begin{{{env}}}[t]", "\\centering", f"\\caption{{{tex_escape(t.title)}}}",
-             f"\\label{{tab:{t.label}}}", "\\footnotesize",
-             f"\\begin{{tabular}}{{l*{{{n - 1}}}{{c}}}}" if n > 1 else "\\begin{tabular}{l}",
-             "\\toprule"]
-    if t.groups:
-        heads, rules, col = [], [], 1
-        for label, span in t.groups:
-            if span == 1:
-                heads.append(f"\\multirow{{2}}{{*}}{{{tex_escape(label)}}}" if label else "")
-            else:
-                heads.append(f"\\multicolumn{{{span}}}{{c}}{{{tex_escape(label)}}}")
-                rules.append(f"\\cmidrule(lr){{{col}-{col + span - 1}}}")
-            col += span
-        lines.append(" & ".join(heads) + " \\\\")
-        lines.extend(rules)
-        sub, i = [], 0
-        for label, span in t.groups:
-            for _ in range(span):
-                sub.append("" if span == 1 and label else tex_escape(t.columns[i]))
-                i += 1
-        lines.append(" & ".join(sub) + " \\\\")
-    else:
-        lines.append(" & ".join(tex_escape(c) for c in t.columns) + " \\\\")
-    lines.append("\\midrule")
-    for k, row in enumerate(t.rows):
-        if k in t.rules and k > 0:
-            lines.append("\\midrule")
-        lines.append(" & ".join(_tex_cell(c) for c in row) + " \\\\")
-    lines += ["\\bottomrule", "\\end{tabular}"]
-    lines += [f"% {tex_escape(note)}" for note in t.notes]
-    lines.append(f"\\end{{{env}}}")
-    return "\n".join(lines) + "\n"
+# ---------------------------------------------------------------------------- HTML
+def _html_cell(c: Cell) -> str:
+    t = html.escape(c.text)
+    if c.bold and c.text not in ("", "–"):
+        t = f"<strong>{t}</strong>"
+    if c.delta:
+        cls = "delta bad" if c.delta_bad else "delta"
+        t += f' <span class="{cls}">({html.escape(c.delta)})</span>'
+    return t
 
 
+# ---------------------------------------------------------------------------- notes
 def render(t: Table, fmt_name: str) -> str:
-    return to_latex(t) if fmt_name == "latex" else to_markdown(t)
+    return t.to_latex() if fmt_name == "latex" else t.to_markdown()
 
 
 def note(text: str, fmt_name: str) -> str:
