@@ -98,14 +98,17 @@ def write_rgb(path, image: np.ndarray, tags: dict | None = None, rpcs=None) -> P
     return path
 
 
-def write_png(path, image: np.ndarray) -> Path:
-    """Write an (H, W, 3) or (H, W, 4) uint8 image as PNG, atomically."""
+def write_png(path, image: np.ndarray, palette: np.ndarray | None = None) -> Path:
+    """Write an (H, W, 3) or (H, W, 4) uint8 image as PNG, atomically; or, with ``palette``
+    ((N <= 256, 3) uint8), an (H, W) array of palette indices (a third of the bytes)."""
     from PIL import Image
 
     path = Path(path)
+    im = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    if palette is not None:  # an "L" image becomes "P"
+        im.putpalette(np.asarray(palette, dtype=np.uint8).ravel().tolist())
     with _atomic(path) as tmp:
-        Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(
-            tmp, format="PNG", compress_level=1)
+        im.save(tmp, format="PNG", compress_level=1)
     return path
 
 

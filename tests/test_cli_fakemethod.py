@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -137,9 +138,14 @@ class FakeReuse(_FakeBase):
 # ---------------------------------------------------------------------------- record fabricator
 def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu", times=None,
               transform=(0.5, 0.0, 1000.0, 0.0, -0.5, 2000.0), crs="EPSG:32617",
-              fingerprint="fp", dominant_error=None, finished="2026-01-01T00:00:00Z"):
+              fingerprint="fp", dominant_error=None, finished="2026-01-01T00:00:00Z",
+              data_root=None, extra=None):
     """Commit a run record with a given error map (and diagnostics) without training: what the
-    harness writes, with metrics computed from ``error`` by :func:`metrics.error_metrics`."""
+    harness writes, with metrics computed from ``error`` by :func:`metrics.error_metrics`.
+
+    ``data_root``: a data root with the AOI's truth (e.g. from :func:`fake_aoi_data`): the DSM
+    is then truth + error and the record lists the root's files and digests as its inputs, as
+    a real run's does; ``extra``: more record fields (e.g. ``class_breakdown``)."""
     from bench import records
     from bench.hashing import canonical_json, sha256_text
     from metrics.raster_io import write_raster
@@ -151,7 +157,16 @@ def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu",
     st = records.Staging(final)
     error = np.asarray(error, np.float32)
     write_raster(st.path / "error.tif", error, transform, crs)
-    write_raster(st.path / "dsm.tif", np.where(np.isfinite(error), 10 + error, np.nan),
+    base = 10.0
+    inputs = {"fingerprint": fingerprint}
+    if data_root is not None:
+        from bench.hashing import aoi_inputs
+        from metrics.raster_io import read_raster
+        from metrics.truth import dsm_path
+
+        base = read_raster(dsm_path(Path(data_root) / "truth" / aoi, aoi)).data
+        inputs["files"] = aoi_inputs(data_root, aoi)
+    write_raster(st.path / "dsm.tif", np.where(np.isfinite(error), base + error, np.nan),
                  transform, crs)
     outputs = {"error.tif": "x", "dsm.tif": "x"}
     for name, arr in (diag or {}).items():
@@ -176,10 +191,84 @@ def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu",
            "protocol": {"id": "eogs", "version": "1"}, "metrics": error_metrics(error[valid]),
            "evaluation": {"shift": {"dx": 0.0, "dy": 0.0, "dz": 0.0}}, "steps": 10,
            "times_s": t, "memory": {"peak_rss_bytes": 2**28, "peak_cuda_bytes": None},
-           "device": {"kind": "cpu"}, "inputs": {"fingerprint": fingerprint},
-           "data": {"synthetic_preset": "tiny"}, "outputs": outputs, "finished": finished}
+           "device": {"kind": "cpu"}, "inputs": inputs,
+           "data": {"synthetic_preset": "tiny",
+                    "root": None if data_root is None else str(data_root)},
+           "outputs": outputs, "finished": finished, **(extra or {})}
     st.commit(rec)
     return final
+
+
+TRANSFORM = (0.5, 0.0, 1000.0, 0.0, -0.5, 2000.0)
+
+
+def fake_aoi_data(root, aoi, shape, seed=0, transform=TRANSFORM, crs="EPSG:32617"):
+    """A minimal data root for ``aoi``: a truth DSM (ground, blocks and a slope), its class
+    raster and one RGB view, in the real layout (no RPCs: enough for reports, not training)."""
+    from metrics.raster_io import write_raster, write_rgb
+    from metrics.truth import dsm_path
+
+    rng = np.random.default_rng([seed, len(aoi)])
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    dsm = 20.0 + 0.05 * xx + 0.5 * _smooth_noise(rng, shape, 1.0)
+    cls = np.full(shape, 2, np.uint8)
+    for _ in range(max(2, h * w // 400)):
+        r, c = rng.integers(0, h - 4), rng.integers(0, w - 4)
+        bh, bw = rng.integers(3, max(4, h // 5)), rng.integers(3, max(4, w // 5))
+        dsm[r:r + bh, c:c + bw] += rng.uniform(4.0, 20.0)
+        cls[r:r + bh, c:c + bw] = 6
+    truth = Path(root) / "truth" / aoi
+    write_raster(dsm_path(truth, aoi), dsm.astype(np.float32), transform, crs)
+    write_raster(truth / f"{aoi}_CLS.tif", cls, transform, crs)
+    shade = (dsm - dsm.min()) / max(float(np.ptp(dsm)), 1e-6)
+    rgb = np.stack([shade * 200 + 30, shade * 170 + 50, (1 - shade) * 120 + 60], -1)
+    write_rgb(Path(root) / "images" / aoi / f"{aoi}_001_RGB.tif", rgb.astype(np.uint8))
+    return dsm
+
+
+STUDY_METHODS = {"eogs": 2.0, "eogs-fixed": 1.7, "eogs-replacement": 1.8, "dispersion-reg": 2.1,
+                 "hlcgs-no-rm": 1.2, "hlcgs-no-drc": 1.1, "hlcgs-no-sls": 1.5, "hlcgs": 1.0,
+                 "third-party-a": 1.9, "third-party-b": 1.4}
+
+
+def fabricate_study(out, data_root, aois, methods=STUDY_METHODS, seeds=(0, 1, 2),
+                    shape=(64, 64)) -> int:
+    """Fake records of a whole study without training: per AOI a data root (truth, classes, a
+    view), per (method, seed) an error map ``scale x`` a shared seeded field; the layer
+    methods carry C_dom / R_HLC diagnostics, eogs a dominant-height error, hlcgs a pre-HLC
+    risk; every record has a per-class breakdown. Returns the number of records."""
+    from metrics.analyses import class_breakdown
+
+    n = 0
+    for a, aoi in enumerate(aois):
+        fake_aoi_data(data_root, aoi, shape, seed=a)
+        from metrics.raster_io import read_raster
+
+        cls = read_raster(Path(data_root) / "truth" / aoi / f"{aoi}_CLS.tif").data
+        for seed in seeds:
+            rng = np.random.default_rng([a, seed])
+            base = rng.normal(0.0, 1.0, shape).astype(np.float32)
+            base[: max(1, shape[0] // 12)] = np.nan
+            c_dom = rng.uniform(0, 1, shape).astype(np.float32)
+            risk = np.abs(np.nan_to_num(base)) + rng.uniform(0, 0.5, shape).astype(np.float32)
+            for method, scale in methods.items():
+                err = (scale * base).astype(np.float32)
+                diag, dom = {}, None
+                if method.startswith("hlcgs") or method == "eogs-replacement":
+                    diag = {"C_dom": c_dom, "R_HLC": np.clip(risk / 4, 0, 1)}
+                if method == "hlcgs":
+                    diag["R_HLC_pre"] = np.clip(risk / 2, 0, 1)
+                if method == "eogs":
+                    diag = {"C_dom": c_dom}
+                    dom = 0.9 * err
+                valid = np.isfinite(err)
+                breakdown = class_breakdown(err, cls, valid).to_dict(orient="records")
+                fabricate(out, method, aoi, seed, err, diag=diag, dominant_error=dom,
+                          data_root=data_root, extra={"class_breakdown": breakdown},
+                          times={"train": 60.0 * scale, "export": 2.0, "eval": 1.0})
+                n += 1
+    return n
 
 
 # ---------------------------------------------------------------------------- tests of the fakes

@@ -95,12 +95,15 @@ def _link(path: Path, link_dir: Path | None) -> str:
     return Path(os.path.relpath(path, link_dir or Path.cwd())).as_posix()
 
 
-def _figure_text(caption: str, path: Path, fmt: str, link_dir) -> str:
+def _figure_text(title: str, path: Path, fmt: str, link_dir, details: str = "") -> str:
+    """A linked figure: ``title`` as its alt text (Markdown) or caption, ``details`` after."""
+    caption = f"{title}. {details}" if details else title
     if fmt == "latex":
         return ("\\begin{figure*}[t]\n\\centering\n"
                 f"\\includegraphics[width=\\linewidth]{{{_link(path, link_dir)}}}\n"
                 f"\\caption{{{tex_escape(caption)}}}\n\\end{{figure*}}\n")
-    return f"![{caption.replace(']', ')')}]({_link(path, link_dir)})\n"
+    text = f"![{title.replace(']', ')')}]({_link(path, link_dir)})\n"
+    return text + (f"\n_{details}_\n" if details else "")
 
 
 def _grids_text(item: FigureGrids, fmt: str, figures_dir, link_dir, written) -> list[str]:
@@ -115,9 +118,10 @@ def _grids_text(item: FigureGrids, fmt: str, figures_dir, link_dir, written) -> 
         out.append(f"% -- {aoi}\n" if fmt == "latex" else f"#### {aoi}\n")
         for row, path in write_combined(panels, figures_dir):
             written.append(path)
-            names = ", ".join(p.caption.split(": ", 1)[-1] for p in row.panels)
-            out.append(_figure_text(f"{aoi}: {row.title} (range {row.lo:.3g} to {row.hi:.3g}, "
-                                    f"{row.range_note}): {names}", path, fmt, link_dir))
+            names = "; ".join(p.caption.split(": ", 1)[-1] for p in row.panels)
+            out.append(_figure_text(f"{aoi}: {row.title}", path, fmt, link_dir,
+                                    f"One colour range, {row.lo:.3g} to {row.hi:.3g} "
+                                    f"({row.range_note}). Left to right: {names}."))
         out += [note(n, fmt) for n in panels.notes]
     return out
 

@@ -17,7 +17,8 @@ from bench.report.tables import Table
 PANEL_WIDTH = 220  # CSS pixels of one figure panel
 
 CSS = """
-body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;padding:0 1.5em 3em;max-width:110em;color:#222}
+body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;padding:0 1.5em 3em;max-width:110em;
+color:#222}
 header{border-bottom:1px solid #ccc;margin-bottom:1em}
 nav a{margin-right:.9em;white-space:nowrap}
 .scroll{overflow-x:auto}
@@ -26,7 +27,8 @@ th,td{padding:.2em .55em;border-bottom:1px solid #e3e3e3;text-align:right;white-
 td:first-child,th:first-child{text-align:left}
 thead th{background:#f3f3f3;position:sticky;top:0}
 table.sortable thead tr:last-child th{cursor:pointer}
-th[aria-sort=ascending]::after{content:" \\25B2"}th[aria-sort=descending]::after{content:" \\25BC"}
+th[aria-sort=ascending]::after{content:" \\25B2"}
+th[aria-sort=descending]::after{content:" \\25BC"}
 .delta{color:#555;font-size:90%}.delta.bad{color:#c00}
 .note{color:#555;font-style:italic;margin:.2em 0}
 .csv{font-size:85%;margin:0 0 1em}
@@ -35,10 +37,11 @@ summary{font-weight:600;cursor:pointer;font-size:110%}
 .row h4{margin:.8em 0 .3em;font-weight:600}
 .bar{vertical-align:middle;margin:0 .4em;border:1px solid #999}
 .grid{display:flex;flex-wrap:wrap;gap:.8em}
-figure{margin:0;width:%dpx}
-figure img{width:100%%;height:auto;image-rendering:pixelated;border:1px solid #ccc;background:#fafafa}
-figcaption{font-size:80%%;color:#444;overflow-wrap:anywhere}
-""".replace("%dpx", f"{PANEL_WIDTH}px").replace("%%", "%")
+figure{margin:0;width:PANEL_WIDTHpx}
+figure img{width:100%;height:auto;image-rendering:pixelated;border:1px solid #ccc;
+background:#fafafa}
+figcaption{font-size:80%;color:#444;overflow-wrap:anywhere}
+""".replace("PANEL_WIDTH", str(PANEL_WIDTH))
 
 JS = """
 document.querySelectorAll("table.sortable").forEach(function (table) {
@@ -115,32 +118,44 @@ class _Page:
         with Image.open(path) as im:
             size = im.size
         w = min(size[0], 900)
-        return (f'<figure style="width:{w}px">{_img(self.rel(path), w, round(w * size[1] / size[0]), f.caption)}'
+        img = _img(self.rel(path), w, round(w * size[1] / size[0]), f.caption)
+        return (f'<figure style="width:{w}px">{img}'
                 f"<figcaption>{_esc(f.caption)}</figcaption></figure>")
 
     def grids(self, item: FigureGrids) -> str:
-        from bench.report.panels import aoi_panels, write_panel_pngs
+        """One ``<details>`` per AOI (the first open); the AOIs are drawn on a thread pool
+        (raster reads and PNG encoding release the GIL)."""
+        import os
+        from concurrent.futures import ThreadPoolExecutor
 
+        with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+            blocks = list(pool.map(lambda a: self._grid(item, a), item.aois))
         out = []
-        for k, aoi in enumerate(item.aois):
-            panels = aoi_panels(item.sel, aoi, item.cache, item.rois)
-            body = [f'<p class="note">{_esc(n)}</p>' for n in panels.notes]
-            for row, files, bar in write_panel_pngs(panels, self.dir / "figures"):
-                self.written += [f.path for f in files] + ([bar] if bar else [])
-                head = _esc(row.title)
-                if bar is not None:
-                    head += (f" {_esc(f'{row.lo:.3g}')}"
-                             f"{_img(self.rel(bar), 128, 8, row.label + ' colour bar', 'bar')}"
-                             f"{_esc(f'{row.hi:.3g}')} {_esc(row.label)}"
-                             f' <span class="note">(one range for the row: '
-                             f"{_esc(row.range_note)})</span>")
-                figs = "".join(_figure(self.rel(f.path), f.size, f.panel.caption) for f in files)
-                body.append(f'<div class="row"><h4>{head}</h4><div class="grid">{figs}</div>'
-                            "</div>")
+        for k, (aoi, (body, files)) in enumerate(zip(item.aois, blocks)):
+            self.written += files
             opened = " open" if k == 0 else ""
             out.append(f'<details id="aoi-{_esc(aoi)}"{opened}><summary>{_esc(aoi)}</summary>'
-                       + "\n".join(body) + "</details>")
+                       + body + "</details>")
         return "\n".join(out)
+
+    def _grid(self, item: FigureGrids, aoi: str) -> tuple[str, list[Path]]:
+        from bench.report.panels import aoi_panels, write_panel_pngs
+
+        panels = aoi_panels(item.sel, aoi, item.cache, item.rois)
+        body = [f'<p class="note">{_esc(n)}</p>' for n in panels.notes]
+        written = []
+        for row, files, bar in write_panel_pngs(panels, self.dir / "figures"):
+            written += [f.path for f in files] + ([bar] if bar else [])
+            head = _esc(row.title)
+            if bar is not None:
+                head += (f" {_esc(f'{row.lo:.3g}')}"
+                         f"{_img(self.rel(bar), 128, 8, row.label + ' colour bar', 'bar')}"
+                         f"{_esc(f'{row.hi:.3g}')} {_esc(row.label)}"
+                         f' <span class="note">(one range for the row: '
+                         f"{_esc(row.range_note)})</span>")
+            figs = "".join(_figure(self.rel(f.path), f.size, f.panel.caption) for f in files)
+            body.append(f'<div class="row"><h4>{head}</h4><div class="grid">{figs}</div></div>')
+        return "\n".join(body), written
 
 
 def write_html(report: Report, out_dir, records=None) -> list[Path]:

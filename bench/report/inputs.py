@@ -44,10 +44,15 @@ def _verified(runs: list[Run], rel: str) -> tuple[Path | None, str | None]:
 
 
 def _read_view(path: Path, max_side: int) -> np.ndarray:
+    import warnings
+
     import rasterio
     from rasterio.enums import Resampling
 
-    with rasterio.open(path) as ds:
+    with warnings.catch_warnings():  # input views carry RPCs or nothing, no geotransform
+        warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+        ds = rasterio.open(path)
+    with ds:
         scale = max(1.0, max(ds.height, ds.width) / max_side)
         shape = (min(ds.count, 3), int(round(ds.height / scale)), int(round(ds.width / scale)))
         data = ds.read(list(range(1, shape[0] + 1)), out_shape=shape,

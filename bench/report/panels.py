@@ -189,26 +189,31 @@ def _roi_rows(aoi, window, runs, cache, ins) -> list[PanelRow]:
 
 
 # ---------------------------------------------------------------------------- PNG per panel
-def _lut(cmap: str) -> np.ndarray:
+NODATA_INDEX = 255  # palette entry of cells without a value; 0..254 span [lo, hi]
+
+
+def palette(cmap: str) -> np.ndarray:
+    """(256, 3) uint8: ``cmap`` in 255 steps, then the no-data colour."""
     import matplotlib
 
-    return (matplotlib.colormaps[cmap](np.linspace(0.0, 1.0, 256))[:, :3] * 255).astype(np.uint8)
+    lut = (matplotlib.colormaps[cmap](np.linspace(0.0, 1.0, NODATA_INDEX))[:, :3] * 255.0)
+    nodata = [int(NODATA_COLOUR[k:k + 2], 16) for k in (1, 3, 5)]
+    return np.vstack([np.round(lut), nodata]).astype(np.uint8)
 
 
-def colourise(arr: np.ndarray, lo: float, hi: float, cmap: str) -> np.ndarray:
-    """(H, W) values -> (H, W, 3) uint8 through ``cmap`` over [lo, hi]; NaN pale blue."""
+def colour_index(arr: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(H, W) values -> palette indices over [lo, hi] (clipped), NaN -> :data:`NODATA_INDEX`."""
     arr = np.asarray(arr, dtype=np.float64)
-    ok = np.isfinite(arr)
-    t = np.zeros(arr.shape)
-    t[ok] = (arr[ok] - lo) / max(hi - lo, 1e-12)
-    idx = np.clip(np.round(t * 255.0), 0, 255).astype(np.uint8)
-    rgb = _lut(cmap)[idx]
-    rgb[~ok] = [int(NODATA_COLOUR[k:k + 2], 16) for k in (1, 3, 5)]
-    return rgb
+    t = (arr - lo) * ((NODATA_INDEX - 1) / max(hi - lo, 1e-12))
+    idx = np.clip(np.round(np.nan_to_num(t, nan=0.0)), 0, NODATA_INDEX - 1).astype(np.uint8)
+    idx[~np.isfinite(arr)] = NODATA_INDEX
+    return idx
 
 
-def colour_bar(cmap: str, width: int = 256, height: int = 12) -> np.ndarray:
-    return np.repeat(_lut(cmap)[None, np.linspace(0, 255, width).astype(int)], height, axis=0)
+def colour_bar(width: int = 256, height: int = 12) -> np.ndarray:
+    """Palette indices of a horizontal colour bar, low to high."""
+    row = np.linspace(0, NODATA_INDEX - 1, width).round().astype(np.uint8)
+    return np.repeat(row[None], height, axis=0)
 
 
 def _display(arr: np.ndarray, max_side: int) -> np.ndarray:
@@ -237,13 +242,14 @@ def write_panel_pngs(panels: AOIPanels, out_dir, max_side: int = 512
     out = []
     for k, row in enumerate(panels.rows):
         files = []
+        pal = palette(row.cmap) if row.cmap else None
         for panel in row.panels:
-            img = (panel.array if row.cmap is None
-                   else colourise(_display(panel.array, max_side), row.lo, row.hi, row.cmap))
-            img = _display(img, max_side)
-            path = write_png(base / f"{k:02d}-{row.kind}-{slug(panel.name)}.png", img)
+            img = _display(panel.array, max_side)
+            if pal is not None:
+                img = colour_index(img, row.lo, row.hi)
+            path = write_png(base / f"{k:02d}-{row.kind}-{slug(panel.name)}.png", img, pal)
             files.append(PanelFile(panel, path, (img.shape[1], img.shape[0])))
-        bar = (write_png(base / f"{k:02d}-{row.kind}-colourbar.png", colour_bar(row.cmap))
-               if row.cmap else None)
+        bar = (write_png(base / f"{k:02d}-{row.kind}-colourbar.png", colour_bar(), pal)
+               if pal is not None else None)
         out.append((row, files, bar))
     return out

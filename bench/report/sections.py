@@ -3,7 +3,8 @@
 Every builder takes a :class:`~bench.report.runs.Selection` (and a raster cache) and returns a
 list of :class:`~bench.report.tables.Table` (each a DataFrame built once) and note strings; a
 section whose runs are missing returns a single one-line note saying what it needs. The report's
-list of sections is :data:`bench.report.document.SECTIONS`. Tables follow the HLC-GS paper (section 4-5):
+list of sections is :data:`bench.report.document.SECTIONS`. Tables follow the HLC-GS paper
+(section 4-5):
 ``tab:dsm_results_*``, ``tab:ablation``, ``tab:replacement``, ``tab:dispersion_regularization``,
 ``tab:runtime``, ``tab:threshold_sensitivity`` / ``tab:weight_sensitivity``,
 ``tab:confidence_accuracy``, ``tab:error_quartile``, the pre-HLC risk localisation and
