@@ -156,6 +156,20 @@ def test_markdown_links_its_figures(study, tmp_path):
     assert "_Figures: not written" in plain and "![" not in plain
 
 
+def test_cli_html_only_prints_nothing_and_figures_need_the_text_report(study, tmp_path, capsys):
+    runs, _ = study
+    assert main(["report", "--runs", str(runs), "--html", str(tmp_path / "h")]) == 0
+    out, err = capsys.readouterr()
+    assert out == "" and f"wrote {tmp_path / 'h' / 'index.html'}" in err
+    assert main(["report", "--runs", str(runs), "--html", str(tmp_path / "h2"),
+                 "--figures", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --figures goes with the text report") and err.count("\n") == 1
+    assert not (tmp_path / "h2").exists()
+    assert main(["report", "--runs", str(runs), "--html", str(tmp_path / "h3"), "--markdown"]) == 0
+    assert capsys.readouterr().out.startswith("# HLC-Bench report")
+
+
 def test_a_section_figure_renders_in_every_format(study, tmp_path, monkeypatch):
     """A section carrying a figure (e.g. a convergence plot): one entry in SECTIONS, rendered
     by the text and HTML renderings alike."""
@@ -176,6 +190,9 @@ def test_a_section_figure_renders_in_every_format(study, tmp_path, monkeypatch):
     assert tmp_path / "f" / "demo_plot.png" in written
     tex = to_text(report, "latex")[0]
     assert "% Figure (a demo plot of the runs): not written" in tex
+    tex = to_text(report, "latex", tmp_path / "f", tmp_path)[0]
+    assert ("\\includegraphics[width=\\linewidth]{f/demo_plot.png}\n"
+            "\\caption{a demo plot of the runs}") in tex
     files = write_html(report, tmp_path / "html")
     page = (tmp_path / "html" / "index.html").read_text()
     assert '<section id="s-demo"><h2>Demo</h2>' in page

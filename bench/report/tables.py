@@ -1,7 +1,7 @@
 """The report's table model: a pandas DataFrame of values built once, with its caption and the
 metadata the renderings need (column groups, digits, which direction is best, seed spreads,
-deltas against a reference row, row blocks), rendered to Markdown (tabulate), LaTeX (pandas'
-Styler, booktabs), HTML (``DataFrame.to_html``) and CSV from there.
+deltas against a reference row, row blocks), rendered to Markdown (pipe tables), LaTeX (pandas'
+Styler, booktabs), HTML (``DataFrame.to_html``) and CSV (``DataFrame.to_csv``) from there.
 
 Text in a :class:`Table` is neutral: plain words plus a few symbols (``↓ ↑ ± Δ ✓ × %``) and
 metric names such as ``PAG_2.5``; each format maps them (e.g. ``PAG$_{2.5}$``, ``$\\pm$``).
@@ -145,13 +145,14 @@ class Table:
 
     # ------------------------------------------------------------------ renderings
     def to_markdown(self, level: int = 3) -> str:
-        rows = [[_md_cell(c) for c in r] for r in self.cells()]
-        body = pd.DataFrame(rows, columns=[_md(h) for h in self.headers()])
-        align = ["left" if j == 0 or c.digits is None else "right"
+        """A pipe table under a ``###`` title. Cells are not padded to a common width (as
+        tabulate would): a row's line changes only when its own cells do."""
+        align = [":---" if j == 0 or c.digits is None else "---:"
                  for j, c in enumerate(self.columns)]
         lines = [f"{'#' * level} {self.title}", "",
-                 body.to_markdown(index=False, disable_numparse=True, colalign=align,
-                                  tablefmt="pipe")]
+                 "| " + " | ".join(_md(h) for h in self.headers()) + " |",
+                 "|" + "|".join(align) + "|"]
+        lines += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in self.cells()]
         for n in self.notes:
             lines += ["", f"_{n}_"]
         return "\n".join(lines) + "\n"
