@@ -142,7 +142,8 @@ def table(df: pd.DataFrame, section: str = "results", *, preset: str | None = No
     items = report.parts[0][1]
     tables = [it for it in items if isinstance(it, Table)]
     if not tables:
-        raise ValueError("; ".join(str(it) for it in items) or f"{section}: no table")
+        raise ValueError("; ".join(it for it in items if isinstance(it, str))
+                         or f"report section {section!r} has no table")
     return tables
 
 

@@ -107,6 +107,8 @@ def test_table_is_the_reports_table(runs):
     assert sens[0].label == "threshold_sensitivity" and len(sens) == 2
     with pytest.raises(ValueError, match="Ablation: omitted — needs runs of hlcgs"):
         results.table(df[df.method == "eogs"], "ablation")
+    with pytest.raises(ValueError, match="report section 'figures' has no table"):
+        results.table(df, "figures")
     with pytest.raises(KeyError, match="no report section 'nope'"):
         results.table(df, "nope")
 
