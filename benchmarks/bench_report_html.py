@@ -52,8 +52,11 @@ def test_html_report_of_300_records(benchmark, study, tmp_path):
         pytest.skip("chromium not installed: load time not measured")
     b = Browser(tmp_path / "profile")
     try:
-        b.load(files[-1].resolve().as_uri())
-        nav = b.evaluate("performance.getEntriesByType('navigation')[0].loadEventEnd")
+        navs = []
+        for _ in range(5):  # the first load also warms the browser up
+            b.load(files[-1].resolve().as_uri())
+            navs.append(b.evaluate("performance.getEntriesByType('navigation')[0].loadEventEnd"))
+        nav = sorted(navs)[len(navs) // 2]
         res = b.evaluate("""(async () => {
           const t0 = performance.now();
           document.querySelectorAll("details").forEach(d => { d.open = true; });
@@ -64,7 +67,8 @@ def test_html_report_of_300_records(benchmark, study, tmp_path):
           return [imgs.length, imgs.filter(i => i.naturalWidth > 0).length,
                   performance.now() - t0];
         })()""")
-        print(f"page load (load event) {nav:.0f} ms; all {res[0]} images open and decoded "
+        print(f"page load (load event) median {nav:.0f} ms of {', '.join(f'{v:.0f}' for v in navs)};"
+              f" all {res[0]} images open and decoded "
               f"{res[2]:.0f} ms later ({res[1]} loaded)")
         assert res[0] == res[1] == len(pngs) and b.console_errors() == []
     finally:

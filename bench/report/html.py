@@ -25,6 +25,7 @@ nav a{margin-right:.9em;white-space:nowrap}
 table{border-collapse:collapse;margin:.4em 0 .2em;font-variant-numeric:tabular-nums}
 th,td{padding:.2em .55em;border-bottom:1px solid #e3e3e3;text-align:right;white-space:nowrap}
 td:first-child,th:first-child{text-align:left}
+tbody td:first-child{position:sticky;left:0;background:#fff}
 thead th{background:#f3f3f3;position:sticky;top:0}
 table.sortable thead tr:last-child th{cursor:pointer}
 th[aria-sort=ascending]::after{content:" \\25B2"}
