@@ -10,6 +10,7 @@ import importlib
 import sys
 
 from bench.errors import UsageError
+from metrics.raster_io import OutputError
 
 COMMAND_MODULES = ("bench.cli_data", "bench.cli_run", "bench.cli_report", "bench.cli_check")
 
@@ -40,6 +41,6 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except UsageError as exc:
+    except (UsageError, OutputError) as exc:  # OutputError: an output the user asked for
         print(f"error: {exc}", file=sys.stderr)
         return 2

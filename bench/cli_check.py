@@ -27,6 +27,7 @@ reference variant of each method. A threshold for which no run exists falls shor
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from dataclasses import dataclass
@@ -124,7 +125,28 @@ def _aois(entry, where, all_aois) -> list[str]:
 def _number(v, where: str, key: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ThresholdError(f"{where}: {key} must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise ThresholdError(f"{where}: {key} must be finite, got {v!r}")
     return float(v)
+
+
+def metric_range(name: str) -> tuple[float, float]:
+    """The values a metric can take (a bound outside them can never be met or never fail)."""
+    if name.startswith("pag_"):
+        return 0.0, 100.0
+    if name == "completeness":
+        return 0.0, 1.0
+    if name == "bias":
+        return -math.inf, math.inf
+    return 0.0, math.inf  # mae, rmse, median_ae, n_holes
+
+
+def _bound(name: str, side: str, v: float, where: str, key: str) -> float:
+    lo, hi = metric_range(name)
+    if not lo <= v <= hi:
+        span = f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
+        raise ThresholdError(f"{where}: {key} = {v:g} is impossible ({name} is {span})")
+    return v
 
 
 def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> list[Check]:
@@ -145,9 +167,11 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
             if name is None:
                 raise ThresholdError(f"{where}: unknown key {key!r} (expected <metric>_max or "
                                      "<metric>_min, e.g. mae_max, pag_2_5_min)")
-            bounds.append((name, "<=" if side == "max" else ">=", _number(v, where, key)))
+            bounds.append((name, "<=" if side == "max" else ">=",
+                           _bound(name, side, _number(v, where, key), where, key)))
         if not bounds:
             raise ThresholdError(f"{where}: no <metric>_max / <metric>_min bound")
+        _consistent(bounds, where)
         for m in methods:
             _known(m, known_methods, where)
             for a in aois:
@@ -170,11 +194,52 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
             if not isinstance(entry[key], str):
                 raise ThresholdError(f"{where}: {key} must be a method name")
             _known(entry[key], known_methods, where)
+        if entry["method"] == entry["over"]:
+            raise ThresholdError(f"{where}: method and over are both {entry['method']!r} (a "
+                                 "method compared with itself)")
         bound = _number(entry["min_relative"], where, "min_relative")
+        if name in LOWER_BETTER and bound > 1.0:
+            raise ThresholdError(f"{where}: min_relative = {bound:g} is impossible (a lower "
+                                 f"{name} improves by at most 100 %)")
         for a in _aois(entry, where, all_aois):
             checks.append(Check("improvement", entry["method"], a, name, bound, ">=",
                                 over=entry["over"]))
     return checks
+
+
+def _consistent(bounds: list[tuple[str, str, float]], where: str) -> None:
+    """No metric with a lower bound above its upper bound (no run could pass both)."""
+    for name in {n for n, _, _ in bounds}:
+        lows = [b for n, op, b in bounds if n == name and op == ">="]
+        highs = [b for n, op, b in bounds if n == name and op == "<="]
+        if lows and highs and max(lows) > min(highs):
+            raise ThresholdError(f"{where}: {name} bounds contradict each other (min "
+                                 f"{max(lows):g} > max {min(highs):g})")
+
+
+def check_aois(data: dict, known_aois: set[str]) -> None:
+    """Every AOI named in the thresholds (``[select]``, and each entry's ``aois``) is known:
+    a built-in synthetic AOI, one with a record (of any status) under the run folder, or (for
+    the entries) one of ``[select] aois``."""
+    path = data["_path"]
+    select = data.get("select") or {}
+    named = select.get("aois") or []
+    if not isinstance(named, list) or not all(isinstance(a, str) for a in named):
+        raise ThresholdError(f"{path}: [select] aois must be a list of AOI names")
+    unknown = [a for a in named if a not in known_aois]
+    if unknown:
+        raise ThresholdError(f"{path}: [select] aois: unknown AOI(s) {', '.join(unknown)} (no "
+                             "record under the run folder and not a built-in AOI)")
+    known = known_aois | set(named)
+    for kind in ("limit", "improvement"):
+        for i, entry in enumerate(data.get(kind) or []):
+            val = entry.get("aois", "all") if isinstance(entry, dict) else "all"
+            names = [val] if isinstance(val, str) and val != "all" else \
+                val if isinstance(val, list) else []
+            unknown = [a for a in names if isinstance(a, str) and a not in known]
+            if unknown:
+                raise ThresholdError(f"{path}: {kind} #{i + 1}: aois: unknown AOI(s) "
+                                     f"{', '.join(unknown)}")
 
 
 def _known(method: str, known: set[str], where: str) -> None:
@@ -220,6 +285,8 @@ def register(sub) -> None:
                    help="thresholds file (TOML or JSON), or the name of a shipped one "
                         "(e.g. synthetic)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run folder (default ./runs)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse (exit 2) when a record is unusable instead of skipping it")
     p.set_defaults(func=cmd_check)
 
 
@@ -238,11 +305,20 @@ def cmd_check(args) -> int:
         raise UsageError(f"{data['_path']}: [select] takes preset, data_preset, aois")
     if not args.runs.is_dir():
         raise UsageError(f"--runs {args.runs}: not a folder")
+    bad: list[str] = []
     try:
-        recs = load_records(args.runs, status=STATUS_OK)
+        recs = load_records(args.runs, strict=args.strict, bad=bad)
     except RecordError as exc:
+        raise UsageError(f"{exc} (--strict)") from None
+    for line in bad:
+        print(f"warning: skipped {line}", file=sys.stderr)
+    from bench.synthetic import BUILTIN_AOIS
+
+    try:
+        check_aois(data, set(BUILTIN_AOIS) | {r.record["aoi"] for r in recs})
+    except ThresholdError as exc:
         raise UsageError(str(exc)) from None
-    runs = [Run(r.record, r.folder) for r in recs]
+    runs = [Run(r.record, r.folder) for r in recs if r.record.get("status") == STATUS_OK]
     if "data_preset" in select:
         runs = [r for r in runs
                 if (r.rec.get("data") or {}).get("synthetic_preset") == select["data_preset"]]
@@ -261,7 +337,8 @@ def cmd_check(args) -> int:
     for c, ok, msg in results:
         print(f"{'ok  ' if ok else 'FAIL'} {c.describe()}: {msg}")
     print(f"{len(results) - len(short)} of {len(results)} check(s) passed "
-          f"({len(sel.runs)} record(s) of preset {sel.preset} under {args.runs})")
+          f"({len(sel.runs)} record(s) of preset {sel.preset} under {args.runs}"
+          + (f"; {len(bad)} unusable record(s) skipped)" if bad else ")"))
     if short:
         print(f"{len(short)} check(s) fall short:", file=sys.stderr)
         for c, msg in short:

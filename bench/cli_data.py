@@ -85,8 +85,14 @@ def cmd_synth(args) -> int:
         raise UsageError(f"unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
     names = _select(args.aois, list(BUILTIN_AOIS), "AOI")
     out = args.out or cache_root() / f"{args.preset}-seed{args.seed}"
+    from metrics.raster_io import output_error
+
     t0 = time.perf_counter()
-    for s in generate(out, names, args.preset, args.seed, args.bend):
+    try:
+        summaries = generate(out, names, args.preset, args.seed, args.bend)
+    except OSError as exc:
+        raise output_error(exc, out) from None
+    for s in summaries:
         print(f"{s['aoi']}: {s['views']} views of {s['image_px']} px, DSM {s['dsm_px']} px")
     print(f"wrote {len(names)} AOI(s) to {out} in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -122,11 +128,20 @@ def cmd_list(args) -> int:
     return 0
 
 
-def cmd_verify(args) -> int:
-    aois = list_aois(args.data_root)
+def data_root_aois(root: Path) -> list[str]:
+    """The AOIs under ``--data-root``; a one-line UsageError (exit 2) when there are none."""
+    from bench.errors import UsageError
+
+    if not root.is_dir():
+        raise UsageError(f"--data-root {root}: not a folder")
+    aois = list_aois(root)
     if not aois:
-        print(f"{args.data_root}: no AOIs found (expected rpcs/<AOI>/*.json)", file=sys.stderr)
-        return 1
+        raise UsageError(f"{root}: no AOIs found (expected rpcs/<AOI>/*.json)")
+    return aois
+
+
+def cmd_verify(args) -> int:
+    aois = data_root_aois(args.data_root)
     n_bad = 0
     for aoi in _select(args.aois, aois, "AOI"):
         rep = verify_aoi(args.data_root, aoi, args.masks_dir)

@@ -27,6 +27,8 @@ def register(sub) -> None:
                    help="method preset of the records to use (default: the most common)")
     p.add_argument("--roi", action="append", default=[], metavar="AOI=COL,ROW,WIDTH,HEIGHT",
                    help="a region of interest on the truth grid (pixels); repeatable")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse (exit 2) when a record is unusable instead of skipping it")
     p.set_defaults(func=cmd_report, fmt=None)
 
 
@@ -66,14 +68,16 @@ def cmd_report(args) -> int:
         raise UsageError("--figures goes with the text report (--out FILE, --markdown or "
                          "--latex); the HTML page writes its own figures")
     try:
-        sel = load_selection(args.runs, args.preset)
+        sel = load_selection(args.runs, args.preset, args.strict)
         frame = None
         if exports or args.html:
             from bench.results import load
 
             frame = load(args.runs)
     except RecordError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(f"{exc} (--strict)") from None
+    for line in sel.bad:
+        print(f"warning: skipped {line}", file=sys.stderr)
     written = []
     for path, kind in exports:
         from bench.results import ExportError, write_frame

@@ -38,8 +38,7 @@ def register(sub) -> None:
 
 def _data_source(args):
     """(data root or None for the built-in AOIs, selected AOI names, data preset)."""
-    from bench.cli_data import _select
-    from bench.dataset import list_aois
+    from bench.cli_data import _select, data_root_aois
     from bench.errors import UsageError
 
     if args.data_root is not None:
@@ -47,18 +46,35 @@ def _data_source(args):
             raise UsageError("--data-preset applies to the built-in synthetic AOIs, not to "
                              "--data-root")
         root = args.data_root
-        if not root.is_dir():
-            raise UsageError(f"--data-root {root}: not a folder")
-        available = list_aois(root)
-        if not available:
-            raise UsageError(f"{root}: no AOIs found (expected rpcs/<AOI>/*.json)")
-        return root, _select(args.aois, available, "AOI"), None
+        return root, _select(args.aois, data_root_aois(root), "AOI"), None
     from bench.synthetic import BUILTIN_AOIS, PRESETS
 
     preset = args.data_preset or "small"
     if preset not in PRESETS:
         raise UsageError(f"--data-preset {preset!r}: choose from {', '.join(PRESETS)}")
     return None, _select(args.aois, list(BUILTIN_AOIS), "AOI"), preset
+
+
+def check_output_folder(folder: Path, option: str, create: bool = True) -> None:
+    """A one-line UsageError (exit 2) unless ``folder`` is (or, with ``create``, can be made) a
+    folder this process can write into."""
+    import os
+    import tempfile
+
+    from bench.errors import UsageError
+    from metrics.raster_io import output_error
+
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{option} {folder}: not a folder")
+    if not create and not folder.exists():
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{option}: {output_error(exc, folder)}") from None
 
 
 def plan(args):
@@ -79,6 +95,7 @@ def plan(args):
         raise UsageError(str(exc)) from None
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
+    check_output_folder(args.out, "--out", create=not args.dry_run)
     if root is None:
         from bench.synthetic import ensure_cached
 
@@ -137,7 +154,9 @@ def cmd_run(args) -> int:
         t0 = time.perf_counter()
         try:
             for k, (job, rec) in enumerate(executor.run(todo, out, args.force), start=1):
-                if rec.get("status") == records.STATUS_OK:
+                if rec.get("busy"):
+                    state = f"skipped: {rec['error']['message']}"
+                elif rec.get("status") == records.STATUS_OK:
                     m = rec.get("metrics") or {}
                     score = (f"MAE {m['mae']:.3f} m, PAG_2.5 {m['pag_2.5']:.1f} %"
                              if "mae" in m else (rec.get("metrics_note") or ""))
@@ -157,7 +176,11 @@ def cmd_run(args) -> int:
     runs = []
     for j in jobs:
         folder = records.run_dir(out, j.aoi, j.method, j.dirname)
-        rec = records.read_record(folder)
+        try:
+            rec = records.read_record(folder)
+        except records.RecordError as exc:
+            print(f"warning: {exc}", file=sys.stderr)
+            continue
         if rec is not None and rec.get("status") == records.STATUS_OK:
             runs.append(Run(rec, folder))
     if runs:
@@ -165,8 +188,9 @@ def cmd_run(args) -> int:
     if failed:
         print(f"{len(failed)} job(s) failed:", file=sys.stderr)
         for job, rec in failed:
-            where = records.run_dir(out, job.aoi, job.method, job.dirname)
+            where = records.run_dir(out, job.aoi, job.method, job.dirname) / RECORD_FILE
+            where = "no record written" if rec.get("committed") is False else where
             print(f"  {job.label}: {rec['error']['type']}: {rec['error']['message']} "
-                  f"({where / RECORD_FILE})", file=sys.stderr)
+                  f"({where})", file=sys.stderr)
         return 1
     return 0

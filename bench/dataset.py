@@ -21,7 +21,9 @@ from rasterio.crs import CRS
 
 from bench import rpc as rpcmod
 from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
+from bench.footprint import grid_placement, placement_problem
 from bench.scene import DSMGrid, Scene, View
+from metrics.raster_io import rasterio_message
 from metrics.truth import Truth, TruthError, read_truth
 
 REQUIRED_FIELDS = ("img", "width", "height", "sun_elevation", "sun_azimuth", "acquisition_date",
@@ -77,6 +79,17 @@ def _read_json(path: Path, problems: Problems) -> dict | None:
     except (TypeError, ValueError) as exc:
         problems.add(f"{path}: non-numeric width/height/sun/altitude field ({exc})")
         return None
+    nonfinite = [k for k in ("sun_elevation", "sun_azimuth", "min_alt", "max_alt")
+                 if not np.isfinite(meta[k])]
+    if nonfinite:
+        problems.add(f"{path}: non-finite {', '.join(nonfinite)}")
+        return None
+    if not 0.0 < meta["sun_elevation"] <= 90.0:
+        problems.add(f"{path}: sun_elevation {meta['sun_elevation']} is not in (0, 90] degrees")
+        return None
+    if meta["width"] < 1 or meta["height"] < 1:
+        problems.add(f"{path}: width x height {meta['width']}x{meta['height']} is empty")
+        return None
     if meta["max_alt"] <= meta["min_alt"]:
         problems.add(f"{path}: max_alt {meta['max_alt']} <= min_alt {meta['min_alt']}")
         return None
@@ -96,11 +109,14 @@ def read_image(path: Path) -> np.ndarray:
             with rasterio.open(path) as ds:
                 arr = ds.read()
     except rasterio.errors.RasterioError as exc:
-        raise DatasetError(f"{path}: not a readable image ({str(exc).splitlines()[0]})") from None
+        raise DatasetError(f"{path}: not a readable image ({rasterio_message(exc)})") from None
     if arr.shape[0] == 1:
         arr = np.repeat(arr, 3, axis=0)
     elif arr.shape[0] < 3:
         raise DatasetError(f"{path}: {arr.shape[0]} bands, expected 1 or 3")
+    elif arr.shape[0] > 3:
+        warnings.warn(f"{path}: {arr.shape[0]} bands; the first 3 are used as RGB",
+                      stacklevel=2)
     arr = np.moveaxis(arr[:3], 0, -1)
     if arr.dtype == np.uint8:
         img = arr.astype(np.float32) / 255.0
@@ -145,6 +161,23 @@ def _grid_from_views(views: list[View], frame, crs: CRS, gsd: float | None = Non
     w, h = int(round((right - left) / res)), int(round((top - bottom) / res))
     return DSMGrid(crs=crs.to_wkt(), transform=(res, 0.0, left, 0.0, -res, top), height=h,
                    width=w), extent
+
+
+def _truth_grid_usable(truth: Truth, crs: CRS, cams, lon0: float, lat0: float,
+                       problems: Problems) -> bool:
+    """The truth grid defines the scene frame: its CRS must be metric and the grid must lie
+    under the views (:mod:`bench.footprint`), else the run would reconstruct nothing there."""
+    where = truth.files.get("dsm", f"truth of {truth.aoi}")
+    if not crs.is_projected:
+        problems.add(f"{where}: CRS {crs.to_string()} is not a projected metric CRS (the "
+                     f"images' UTM zone is {rpcmod.utm_crs_for(lon0, lat0).to_string()})")
+        return False
+    placement = grid_placement(cams, tuple(truth.transform)[:6], truth.dsm.shape, crs)
+    msg = placement_problem(where, placement, crs)
+    if msg is not None:
+        problems.add(msg)
+        return False
+    return True
 
 
 def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
@@ -219,11 +252,21 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
     min_alt = min(c.min_alt for c in cams)
     max_alt = max(c.max_alt for c in cams)
     lon0, lat0 = rpcmod.localize(cams[0].rpc, cams[0].width / 2, cams[0].height / 2, 0.0)
-    crs = CRS.from_user_input(truth.crs) if truth is not None else rpcmod.utm_crs_for(float(lon0), float(lat0))
-    frame = rpcmod.scene_frame(cams, crs)
+    if truth is not None:
+        crs = CRS.from_user_input(truth.crs)
+        if not _truth_grid_usable(truth, crs, cams, float(lon0), float(lat0), problems):
+            return None
+    else:
+        crs = rpcmod.utm_crs_for(float(lon0), float(lat0))
+    try:
+        frame = rpcmod.scene_frame(cams, crs)
+        fits = [rpcmod.fit_affine(cam, crs, frame) for cam in cams]
+    except (ValueError, np.linalg.LinAlgError, rasterio.errors.RasterioError) as exc:
+        problems.add(f"{rdir}: the RPCs give no usable camera geometry in {crs.to_string()} "
+                     f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})")
+        return None
     views = []
-    for cam, (stem, img, meta, split) in zip(cams, images):
-        fit = rpcmod.fit_affine(cam, crs, frame)
+    for fit, (stem, img, meta, split) in zip(fits, images):
         if fit.max_px > FIT_WARN_PX:
             warnings.warn(f"{rdir / (stem + '.json')}: RPC-to-affine fit residual {fit.max_px:.3f} px "
                           f"(RMS {fit.rms_px:.3f}) exceeds {FIT_WARN_PX} px", stacklevel=3)

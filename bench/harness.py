@@ -5,7 +5,10 @@ Data path (docs/design.md, "Data flow of one job"): AOI on disk -> ``Scene`` ->
 ``Method.setup(scene.for_training())`` -> ``train_step`` x T -> ``export_dsm(grid)`` ->
 ``metrics.evaluate`` -> one immutable run record (:mod:`bench.records`).
 
-Files of a run folder: ``dsm.tif``; ``diag_<name>.tif`` per diagnostic raster; with truth
+Files of a run folder: ``dsm.tif``; ``diag_<name>.tif`` per diagnostic raster; for a method that
+exports ``opacity``, ``coverage.tif`` (1 where it reaches
+:data:`metrics.evaluate.COVERAGE_OPACITY`: the cells that the evaluation's completeness counts
+as covered); with truth
 ``error.tif`` (registered - truth on the truth grid, NaN outside the evaluated cells) and, when
 the method exports a dominant height ``H_dom``, ``error_H_dom.tif`` (that raster evaluated as a
 DSM, for the confidence-bin analysis); ``checkpoint.pt`` (``torch.save`` of ``state_dict()``);
@@ -22,6 +25,7 @@ The job's other parts: its record header (:mod:`bench.provenance`), the progress
 """
 from __future__ import annotations
 
+import errno
 import functools
 import random
 import time
@@ -37,7 +41,8 @@ from bench.hashing import fingerprint, to_plain
 from bench.jobs import Job
 from bench.progress import Progress
 from bench.provenance import base_record
-from methods.names import CHECKPOINT_FILE, DSM_FILE, ERROR_FILE, RECORD_FILE, diagnostic_file
+from methods.names import (CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE, ERROR_FILE, OPACITY,
+                           RECORD_FILE, diagnostic_file)
 
 HISTORY_POINTS = 50
 
@@ -69,6 +74,12 @@ def _write_outputs(folder: Path, result, grid) -> list[str]:
             raise ValueError(f"diagnostic {name!r} has shape {arr.shape}, the grid is {grid.shape}")
         write_raster(folder / diagnostic_file(name), arr, grid.transform, grid.crs)
         names.append(name)
+    if OPACITY in result.diagnostics:
+        from metrics.evaluate import COVERAGE_OPACITY
+
+        with np.errstate(invalid="ignore"):
+            covered = np.asarray(result.diagnostics[OPACITY]) >= COVERAGE_OPACITY
+        write_raster(folder / COVERAGE_FILE, covered.astype(np.uint8), grid.transform, grid.crs)
     return names
 
 
@@ -76,7 +87,11 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
     from metrics import evaluate
     from metrics.raster_io import write_raster
 
-    ev = evaluate(folder / DSM_FILE, truth, job.protocol, use_forest_mask=True)
+    coverage = folder / COVERAGE_FILE
+    coverage = coverage if coverage.is_file() else None
+    ev = evaluate(folder / DSM_FILE, truth, job.protocol, use_forest_mask=True, coverage=coverage)
+    if coverage is not None:  # the run folder's file, not the staging path it was read from
+        ev.masks["coverage"] = COVERAGE_FILE
     write_raster(folder / ERROR_FILE, ev.error, truth.transform, truth.crs)
     out = {"metrics": ev.metrics, "evaluation": ev.to_dict(), "protocol": ev.protocol,
            "dominant": None, "class_breakdown": None}
@@ -84,7 +99,7 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
         from metrics.analyses import class_breakdown
 
         ev_all = ev if not truth.forest.any() else evaluate(
-            folder / DSM_FILE, truth, job.protocol, use_forest_mask=False)
+            folder / DSM_FILE, truth, job.protocol, use_forest_mask=False, coverage=coverage)
         out["class_breakdown"] = class_breakdown(ev_all.error, truth.cls,
                                                  ev_all.valid).to_dict(orient="records")
     out["dominant"] = evaluate_dominant_height(folder, truth, job.protocol, diagnostics)
@@ -105,6 +120,30 @@ def _train(method, job: Job, progress: Progress, history: list) -> dict:
             history.append([step, losses])
         progress.update(step, losses)
     return losses
+
+
+def _save_checkpoint(state: dict, path: Path) -> None:
+    """``torch.save``, with a full disk or an unwritable folder said in one line (torch's zip
+    writer reports them as "unexpected pos")."""
+    import torch
+
+    from metrics.raster_io import OutputError, disk_full, output_error
+
+    try:
+        torch.save(state, path)
+    except OSError as exc:
+        raise output_error(exc, path) from None
+    except RuntimeError:
+        if disk_full(path):
+            raise OutputError(errno.ENOSPC, f"cannot write {path}: disk full") from None
+        raise
+
+
+def _error_entry(exc: BaseException, tb: str | None = None) -> dict:
+    """A record's ``error``: type, one-line message, traceback."""
+    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return {"type": type(exc).__name__, "message": msg,
+            "traceback": tb if tb is not None else traceback.format_exc(limit=8)}
 
 
 @functools.lru_cache(maxsize=2)
@@ -162,7 +201,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     with timer("export"):
         result = method.export_dsm(scene.grid)
         rec["diagnostics"] = _write_outputs(folder, result, scene.grid)
-        torch.save(method.state_dict(), folder / CHECKPOINT_FILE)
+        _save_checkpoint(method.state_dict(), folder / CHECKPOINT_FILE)
     rec["method_info"] = to_plain(method.info())
     if scene.truth is not None:
         with timer("eval"):
@@ -188,22 +227,37 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
     """Run one job and commit its record under ``out``; returns the record.
 
     A finished record is returned as it is unless ``force``. Exceptions of the job become a
-    failed record; interrupts remove the staging folder and propagate.
+    failed record; interrupts remove the staging folder and propagate. When not even the failed
+    record can be written (the output folder unwritable, the disk full), the staging folder is
+    removed and the returned record says ``committed: False``, so the other jobs still go on.
     """
+    from metrics.raster_io import output_error
+
     final = records.run_dir(out, job.aoi, job.method, job.dirname)
-    if not force and records.is_finished(final):
-        return dict(records.read_record(final), skipped=True)
-    stage = records.Staging(final)
+    try:
+        old = records.read_record(final)
+    except records.RecordError as exc:
+        old = None
+        Progress(job.label, 0, stream).note(f"{exc}: the job runs again and that folder moves "
+                                            f"to {records.SUPERSEDED}/")
+    if not force and old is not None and old.get("status") == records.STATUS_OK:
+        return dict(old, skipped=True)
     rec = base_record(job)
     rec["started"] = _utc()
+    try:
+        stage = records.Staging(final)
+    except records.JobBusy as exc:
+        Progress(job.label, 0, stream).note(f"skipped: {exc}")
+        return dict(rec, status=records.STATUS_FAILED, committed=False, busy=True,
+                    error=_error_entry(exc, tb=""))
+    except OSError as exc:
+        return _not_committed(job, rec, output_error(exc), stream)
     try:
         rec.update(execute(job, stage.path, out, stream))
         rec["status"] = records.STATUS_OK
     except Exception as exc:  # noqa: BLE001 -- recorded, the other jobs go on
         rec["status"] = records.STATUS_FAILED
-        rec["error"] = {"type": type(exc).__name__, "message": str(exc).splitlines()[0]
-                        if str(exc) else type(exc).__name__,
-                        "traceback": traceback.format_exc(limit=8)}
+        rec["error"] = _error_entry(exc)
         Progress(job.label, 0, stream).note(f"FAILED: {rec['error']['type']}: "
                                             f"{rec['error']['message']}")
     except BaseException:
@@ -214,4 +268,15 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
         stage.commit(rec, force=force)
     except records.RecordExists:
         return dict(records.read_record(final), skipped=True)
+    except OSError as exc:
+        stage.abort()
+        return _not_committed(job, rec, output_error(exc), stream)
+    return rec
+
+
+def _not_committed(job: Job, rec: dict, exc: OSError, stream) -> dict:
+    """The record of a job whose run folder could not be written (nothing is left on disk)."""
+    rec.update(status=records.STATUS_FAILED, committed=False, finished=_utc(),
+               error=_error_entry(exc, tb=""))
+    Progress(job.label, 0, stream).note(f"FAILED, no record written: {rec['error']['message']}")
     return rec

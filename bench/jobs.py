@@ -94,19 +94,34 @@ def method_configs(methods: list[str], preset: str, sets: list[str], device: str
             near = "".join(close_keys(ov.key, c) for c in list(bases.values())[:1])
             raise JobError(f"--set {ov.text}: no selected method ({', '.join(methods)}) has a "
                            f"config field {ov.key!r}{near}")
+    from methods.registry import get
+
     out = []
     for m in methods:
         base = bases[m]
         if "device" in {f.name for f in dataclasses.fields(base)}:
             base = dataclasses.replace(base, device=device)
-        ovs = method_overrides(m, base, overrides)
+        validate = get(m).validate_config
+        _validated(m, base, validate, f"preset {preset!r}")
+        ovs = method_overrides(m, base, overrides, validate)
         paths = [p for p, _ in ovs]
         for combo in itertools.product(*[vals for _, vals in ovs]):
             cfg = base
             for p, v in zip(paths, combo):
                 cfg = with_value(cfg, p, v)
-            out.append((m, cfg, config_diff(cfg, base)))
+            diff = config_diff(cfg, base)
+            _validated(m, cfg, validate, " ".join(f"{k}={v}" for k, v in diff.items()))
+            out.append((m, cfg, diff))
     return out
+
+
+def _validated(method: str, config, validate, what: str) -> None:
+    """``validate(config)``'s ValueError as a one-line JobError naming the method and the
+    field."""
+    try:
+        validate(config)
+    except ValueError as exc:
+        raise JobError(f"method {method} ({what}): {str(exc).splitlines()[0]}") from None
 
 
 def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: str,

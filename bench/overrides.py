@@ -47,8 +47,10 @@ def close_keys(key: str, config) -> str:
     return f"; did you mean {', '.join(near)}?" if near else ""
 
 
-def method_overrides(method: str, config, overrides: list[Override]) -> list[tuple[str, list]]:
-    """(dotted path, parsed values) of the overrides that apply to ``method``'s ``config``."""
+def method_overrides(method: str, config, overrides: list[Override],
+                     validate=None) -> list[tuple[str, list]]:
+    """(dotted path, parsed values) of the overrides that apply to ``method``'s ``config``;
+    ``validate(config)`` (the method's ``validate_config``) checks each overridden config."""
     out = []
     for ov in overrides:
         if ov.method not in (None, method):
@@ -64,7 +66,9 @@ def method_overrides(method: str, config, overrides: list[Override]) -> list[tup
         for raw in ov.values:
             try:
                 v = coerce(raw, hint)
-                with_value(config, path, v)  # runs the config's own validation
+                changed = with_value(config, path, v)  # runs the config's own validation
+                if validate is not None:
+                    validate(changed)
             except (TypeError, ValueError) as exc:
                 raise JobError(f"--set {ov.text}: bad value {raw!r} for {method} {path} "
                                f"({str(exc).splitlines()[0]})") from None

@@ -66,8 +66,11 @@ def read_record(folder) -> dict | None:
     path = Path(folder) / RECORD_FILE
     try:
         text = path.read_text()
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         return None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RecordError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") \
+            from None
     try:
         rec = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -110,11 +113,29 @@ class LoadedRecord:
     folder: Path
 
 
-def load_records(runs_dir, status: str | None = None) -> list[LoadedRecord]:
-    """Every record under ``runs_dir`` (optionally only those with ``status``)."""
+def load_records(runs_dir, status: str | None = None, strict: bool = False,
+                 bad: list[str] | None = None) -> list[LoadedRecord]:
+    """Every usable record under ``runs_dir`` (optionally only those with ``status``).
+
+    A record that cannot be read or does not have the shape of a run record
+    (:func:`bench.record_schema.record_problems`) raises :class:`RecordError` with ``strict``;
+    otherwise it is left out and its one-line problem appended to ``bad``.
+    """
+    from bench.record_schema import record_problems
+
     out = []
     for folder in iter_run_dirs(runs_dir):
-        rec = read_record(folder)
+        try:
+            rec = read_record(folder)
+            problems = record_problems(rec) if rec is not None else []
+            if problems:
+                raise RecordError(f"{Path(folder) / RECORD_FILE}: {'; '.join(problems)}")
+        except RecordError as exc:
+            if strict:
+                raise
+            if bad is not None:
+                bad.append(str(exc))
+            continue
         if rec is not None and (status is None or rec.get("status") == status):
             out.append(LoadedRecord(rec, folder))
     return out
@@ -135,38 +156,74 @@ def _host() -> str:
 
 
 def clean_stale(final: Path) -> list[Path]:
-    """Remove this host's staging folders of ``final`` whose process is gone; returns them."""
+    """Remove this host's staging folders beside ``final`` (of any run of the same method and
+    AOI, also of jobs never rerun) whose process is gone; returns them."""
     removed = []
     parent, host = final.parent, _host()
     if not parent.is_dir():
         return removed
-    prefix = f".{final.name}.tmp-{host}-"
+    marker = f".tmp-{host}-"
     for p in parent.iterdir():
-        if not p.name.startswith(prefix):
+        if not p.name.startswith(".") or marker not in p.name or not p.is_dir():
             continue
         try:
-            pid = int(p.name[len(prefix):].split("-", 1)[0])
+            pid = int(p.name.rsplit(marker, 1)[1].split("-", 1)[0])
         except ValueError:
             continue
-        if not _pid_alive(pid):
+        if pid != os.getpid() and not _pid_alive(pid):
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)
     return removed
 
 
+class JobBusy(RuntimeError):
+    """Another process holds the job's lock (it is running the same job now)."""
+
+
+class _JobLock:
+    """An exclusive ``flock`` on ``.<run>.lock`` beside the run folder, held from before
+    training until the commit, so that a second process starting the same job gives up at once
+    instead of training in full and losing the commit. The OS releases it when the process
+    dies; the empty lock file stays (hidden, like staging folders)."""
+
+    def __init__(self, final: Path):
+        import fcntl
+
+        self.path = final.parent / f".{final.name}.lock"
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self.fd)
+            raise JobBusy(f"{final}: another process is running this job (lock {self.path})") \
+                from None
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor drops the flock
+            self.fd = None
+
+
 class Staging:
-    """A staging folder for one run; :meth:`commit` moves it into place, :meth:`abort` drops it."""
+    """A staging folder for one run; :meth:`commit` moves it into place, :meth:`abort` drops it.
+    Raises :class:`JobBusy` when another process is running the same job."""
 
     def __init__(self, final):
         self.final = Path(final)
         self.final.parent.mkdir(parents=True, exist_ok=True)
-        clean_stale(self.final)
-        name = f".{self.final.name}.tmp-{_host()}-{os.getpid()}-{secrets.token_hex(4)}"
-        self.path = self.final.parent / name
-        self.path.mkdir()
+        self.lock = _JobLock(self.final)
+        try:
+            clean_stale(self.final)
+            name = f".{self.final.name}.tmp-{_host()}-{os.getpid()}-{secrets.token_hex(4)}"
+            self.path = self.final.parent / name
+            self.path.mkdir()
+        except BaseException:
+            self.lock.release()
+            raise
 
     def abort(self) -> None:
         shutil.rmtree(self.path, ignore_errors=True)
+        self.lock.release()
 
     def _move_aside(self) -> Path:
         aside = self.final.parent / SUPERSEDED
@@ -200,4 +257,5 @@ class Staging:
         except OSError as exc:  # someone committed the same run in between
             self.abort()
             raise RecordExists(f"{self.final}: {exc.strerror}") from None
+        self.lock.release()
         return self.final

@@ -48,6 +48,12 @@ def rpc_from_dict(d: dict) -> RPC:
         raise RPCError(f"rpc polynomial(s) {', '.join(bad)} do not have 20 terms")
     if not all(np.isfinite(list(scal.values()))) or any(scal[k] == 0 for k in RPC_SCALAR_FIELDS[5:]):
         raise RPCError("rpc has a non-finite offset or a zero / non-finite scale")
+    bad = [f"{k}[{i}]" for k, v in poly.items() for i, x in enumerate(v) if not np.isfinite(x)]
+    if bad:
+        raise RPCError(f"rpc has non-finite coefficient(s) {', '.join(bad[:4])}"
+                       + (f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""))
+    if not any(poly["row_den"]) or not any(poly["col_den"]):
+        raise RPCError("rpc has an all-zero denominator polynomial")
     return RPC(height_off=scal["alt_offset"], height_scale=scal["alt_scale"],
                lat_off=scal["lat_offset"], lat_scale=scal["lat_scale"],
                long_off=scal["lon_offset"], long_scale=scal["lon_scale"],

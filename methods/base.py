@@ -40,6 +40,15 @@ class Method(abc.ABC):
         """The method's config dataclass for a preset (``cpu`` or ``paper``)."""
         return cls.config_class()
 
+    @classmethod
+    def validate_config(cls, config) -> None:
+        """Raise ValueError naming the first bad field of ``config``; ``bench run`` calls it on
+        every job's config before any work. Default: :func:`methods.validation.validate_config`
+        (finite floats, the config's own ``validate()`` methods, the built-in validators)."""
+        from methods.validation import validate_config
+
+        validate_config(config)
+
     @abc.abstractmethod
     def setup(self, scene, config, seed: int) -> None:
         """Build the model for a scene (without truth)."""

@@ -11,3 +11,9 @@ BUILTIN = {
     "dispersion-reg": "methods.dispersion_reg.method:DispersionRegMethod",
     "eogs-replacement": "methods.replacement.method:EOGSReplacementMethod",
 }
+
+# Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config
+# class (any class in a config's MRO) -> the function that checks it, imported on use.
+CONFIG_VALIDATORS = {
+    "methods.eogs.config:EOGSConfig": "methods.eogs.validation:validate",
+}

@@ -9,9 +9,15 @@ A run folder (``<out>/<AOI>/<method>/<seed>-<run hash, 8 hex>/``, :mod:`bench.re
     diag_<name>.tif    one per diagnostic raster, on the same grid
     error.tif          registered prediction - truth on the truth grid (AOIs with truth only)
     error_H_dom.tif    the dominant height H_dom scored as a DSM (when the method exports it)
+    coverage.tif       1 where the model covers a cell (OPACITY >= 0.05), else 0 (when the method
+                       exports OPACITY); what the evaluation's completeness counts
     checkpoint.pt      torch.save of Method.state_dict()
     record.json        the run record, written last (docs/data.md, "Run folders")
 """
+
+# Diagnostic rasters of every Gaussian method (methods/eogs/method.py), per DSM cell.
+OPACITY = "opacity"  # accumulated opacity of the nadir render, in [0, 1]
+SIGMA_H = "sigma_h"  # opacity-weighted altitude spread along the nadir ray, metres
 
 # Diagnostic rasters of the height-layer methods (methods/layers/diagnostics.py), per DSM cell.
 H_DOM = "H_dom"  # dominant-layer height h_bar_m, metres (HLC-GS sec. 3.2, after eq. 4)
@@ -25,6 +31,7 @@ REPLACED = "replaced"  # eogs-replacement: share of a cell's nadir pixels that t
 # Files of a run folder.
 DSM_FILE = "dsm.tif"
 ERROR_FILE = "error.tif"
+COVERAGE_FILE = "coverage.tif"
 CHECKPOINT_FILE = "checkpoint.pt"
 RECORD_FILE = "record.json"
 

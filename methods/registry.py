@@ -49,7 +49,8 @@ def available() -> list[str]:
     return sorted(set(BUILTIN) | set(_entry_points()) | set(_REGISTRY))
 
 
-def _import_spec(spec: str):
+def import_spec(spec: str):
+    """The object a ``"module:attr.attr"`` spec names (the module imported now)."""
     module, _, attr = spec.partition(":")
     obj = importlib.import_module(module)
     for part in attr.split("."):
@@ -63,7 +64,7 @@ def get(name: str) -> type[Method]:
     if cls is not None:
         return cls
     if name in BUILTIN:
-        cls, where = _import_spec(BUILTIN[name]), BUILTIN[name]
+        cls, where = import_spec(BUILTIN[name]), BUILTIN[name]
     else:
         ep = _entry_points().get(name)
         if ep is None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from metrics.evaluate import evaluate
 from metrics.protocols import PROTOCOLS
-from metrics.raster_io import atomic_write_text, write_raster
+from metrics.raster_io import OutputError, atomic_write_text, write_raster
 from metrics.truth import read_truth
 
 
@@ -31,6 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--protocol", default="eogs", choices=sorted(PROTOCOLS))
     e.add_argument("--no-forest-mask", action="store_true", help="keep forest cells")
     e.add_argument("--vis-mask", action="store_true", help="exclude the visibility mask")
+    e.add_argument("--coverage", default=None,
+                   help="raster (> 0 = the model covers the cell) that completeness counts, e.g. "
+                        "a run's coverage.tif")
     e.add_argument("--out", default=None, help="write registered DSM, error map, JSON here")
     e.add_argument("--json", action="store_true", help="print the summary as JSON")
     return p
@@ -52,7 +55,7 @@ def _format(summary: dict) -> str:
 def cmd_eval(args) -> int:
     truth = read_truth(args.truth_dir, args.aoi, masks_dir=args.masks_dir)
     ev = evaluate(args.pred, truth, args.protocol, use_forest_mask=not args.no_forest_mask,
-                  use_vis_mask=args.vis_mask)
+                  use_vis_mask=args.vis_mask, coverage=args.coverage)
     summary = ev.to_dict()
     summary["prediction"] = str(args.pred)
     for w in ev.warnings:
@@ -74,7 +77,7 @@ def main(argv=None) -> int:
     try:
         if args.command == "eval":
             return cmd_eval(args)
-    except ValueError as exc:  # TruthError, RasterError, EvaluationError
+    except (ValueError, OutputError) as exc:  # TruthError, RasterError, EvaluationError
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 2

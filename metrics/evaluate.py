@@ -7,8 +7,11 @@ cells (the paper's "strict common mask").
 
 Cells: *evaluable* = truth cells not excluded by the water mask (always), the forest mask
 (``use_forest_mask``), the visibility mask (``use_vis_mask``) and ``extra_mask`` (True =
-exclude). ``completeness`` = share of evaluable cells where the cropped prediction is finite
-(before registration); ``n_holes`` = evaluable cells where it is not. The metrics use the cells
+exclude). ``completeness`` = share of evaluable cells that the prediction *covers*: its cropped
+value is finite (before registration) and, when a ``coverage`` raster is given, that raster is
+> 0 there (a method that fills empty space with a background altitude, as EOGS does, covers a
+cell only where its model does; the harness passes ``opacity >= 0.05``, see
+:data:`COVERAGE_OPACITY`); ``n_holes`` = evaluable cells not covered. The metrics use the cells
 where the registered prediction is finite (and, for ``mask_stage="truth_grid"``, evaluable).
 """
 from __future__ import annotations
@@ -28,6 +31,14 @@ from metrics.scores import DEFAULT_PAG, check_thresholds, error_metrics
 from metrics.truth import Truth
 
 LOW_COMPLETENESS = 0.5
+# A Gaussian model covers a DSM cell where the accumulated opacity O of its nadir render reaches
+# this. EOGS exports sum_i w_i a_i + (1 - O) min_alt, so below it more than 95 % of the exported
+# altitude is the background the renderer composites in, i.e. there is (next to) no Gaussian.
+# Measured on SYN_SUBURB (tiny data): O is 0.14-0.24 over the whole grid at initialisation (the
+# cloud fills the scene box) and after 4 iterations, median 0.19 after 40, and 0 where no
+# Gaussian is (e.g. a grid outside the scene box). The paper's valid set (O >= 0.5, hlc's
+# valid_opacity) would call every tiny run almost wholly uncovered.
+COVERAGE_OPACITY = 0.05
 
 
 @dataclass
@@ -125,7 +136,8 @@ def _as_raster(pred) -> Raster:
 
 def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
              use_forest_mask: bool = True, use_vis_mask: bool = False,
-             pag_thresholds=DEFAULT_PAG, extra_mask: np.ndarray | None = None) -> Evaluation:
+             pag_thresholds=DEFAULT_PAG, extra_mask: np.ndarray | None = None,
+             coverage=None) -> Evaluation:
     """Evaluate ``pred`` (Raster or GeoTIFF path) against ``truth`` under ``protocol``.
 
     Raises :class:`~metrics.errors.EvaluationError` (a ValueError) on unusable input: no or a
@@ -149,11 +161,20 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
     n_evaluable = int(evaluable.sum())
     if n_evaluable == 0:
         raise EvaluationError(f"truth {truth.aoi!r}: every cell is masked out")
-    covered = evaluable & np.isfinite(crop)
-    n_covered = int(covered.sum())
-    if n_covered == 0:
+    finite = evaluable & np.isfinite(crop)
+    if not finite.any():
         raise EvaluationError(f"{name}: no finite prediction on the {n_evaluable} evaluable "
                               "truth cells (all-NaN or fully masked prediction)")
+    covered, cov_source = finite, None
+    if coverage is not None:
+        cov = _as_raster(coverage)
+        cov_source = cov.path or "array"
+        cov_crop, w = to_truth_grid(cov, truth.transform, gt.shape, truth.crs,
+                                    cov.path or "coverage")
+        warnings += [x for x in w if "lie outside" not in x]  # outside = not covered
+        with np.errstate(invalid="ignore"):
+            covered = finite & (cov_crop > 0)
+    n_covered = int(covered.sum())
     completeness = n_covered / n_evaluable
     if completeness < LOW_COMPLETENESS:
         warnings.append(f"{name}: prediction covers only {n_covered} of {n_evaluable} "
@@ -196,7 +217,8 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
         shift = {"dx": int(reg.dx), "dy": int(reg.dy)}
     shift.update(dz=float(reg.dz), ncc=reg.ncc)
     mask_info.update(use_forest_mask=bool(use_forest_mask), use_vis_mask=bool(use_vis_mask),
-                     stage=proto.mask_stage, common=None)
+                     stage=proto.mask_stage, common=None,
+                     coverage=cov_source)
     return Evaluation(metrics=metrics, registered=registered, error=error, valid=valid,
                       shift=shift, protocol=proto.as_dict(), warnings=warnings, aoi=truth.aoi,
                       masks=mask_info)

@@ -113,9 +113,15 @@ def to_truth_grid(pred: Raster, transform: Affine, shape: tuple[int, int], crs,
         out[inside] = data[rows[inside], cols[inside]]
         res_p = (abs(t_pred.a), abs(t_pred.e))
         res_t = (abs(transform.a), abs(transform.e))
-        warnings.append(f"{name}: grid not aligned with the truth grid by an integer offset "
-                        f"(offset {m.c:.4f}, {m.f:.4f} px; resolution {res_p} vs truth {res_t}): "
-                        "resampled by nearest neighbour")
+        if unit:
+            why = f"offset by a fraction of a pixel: {m.c:.4f}, {m.f:.4f} px"
+        elif res_p != res_t:
+            why = (f"resolution {res_p[0]:g} x {res_p[1]:g} differs from the truth's "
+                   f"{res_t[0]:g} x {res_t[1]:g}")
+        else:
+            why = "rotated or sheared"
+        warnings.append(f"{name}: grid not aligned with the truth grid ({why}): resampled by "
+                        "nearest neighbour")
     n_out = int(inside.size - np.count_nonzero(inside))
     if n_out == inside.size:
         raise EvaluationError(f"{name}: prediction does not overlap the truth grid")

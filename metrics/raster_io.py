@@ -1,7 +1,9 @@
 """GeoTIFF reading and atomic writing (rasterio); the one raster writer of the project."""
 from __future__ import annotations
 
+import errno
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 import warnings
@@ -15,6 +17,57 @@ from rasterio.transform import Affine
 
 class RasterError(ValueError):
     """A raster file that cannot be used; the message names the file and the problem."""
+
+
+class OutputError(OSError):
+    """An output that cannot be written; one line naming the path and the cause."""
+
+    def __str__(self) -> str:
+        return self.strerror or super().__str__()
+
+
+_CAUSES = {errno.ENOSPC: "disk full", errno.EDQUOT: "disk quota exceeded",
+           errno.EROFS: "read-only file system", errno.ENOTDIR: "a parent is not a folder",
+           errno.EEXIST: "a file is in the way of a folder", errno.EACCES: "permission denied",
+           errno.EPERM: "permission denied", errno.EISDIR: "is a folder"}
+
+
+def output_error(exc: OSError, path=None) -> OutputError:
+    """``exc`` (raised writing ``path``) as an :class:`OutputError` with a one-line message."""
+    if isinstance(exc, OutputError):
+        return exc
+    where = exc.filename if path is None and exc.filename else path
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    cause = _CAUSES.get(exc.errno) or exc.strerror or text
+    err = OutputError(exc.errno, f"cannot write {where}: {cause}")
+    err.filename = str(where) if where is not None else None
+    return err
+
+
+def disk_full(path) -> bool:
+    """Whether the file system holding ``path`` (or its nearest existing parent) has (almost)
+    no space left: some libraries (GDAL, torch's zip writer) report a full disk in their own
+    words."""
+    p = Path(path)
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        return shutil.disk_usage(p).free < (1 << 20)
+    except OSError:
+        return False
+
+
+def rasterio_message(exc: BaseException) -> str:
+    """The first line of a rasterio error and of the errors behind it: GDAL's "Read failed.
+    See previous exception for details." says what failed only in its cause."""
+    parts, seen = [], set()
+    while exc is not None and len(parts) < 3:
+        line = str(exc).splitlines()[0].strip() if str(exc).strip() else ""
+        if line and line not in seen and not line.startswith("Read failed. See previous"):
+            parts.append(line)
+            seen.add(line)
+        exc = exc.__cause__ or exc.__context__
+    return ": ".join(parts) or "read failed"
 
 
 @dataclass
@@ -38,7 +91,7 @@ def read_raster(path, dtype=np.float32) -> Raster:
             nodata = ds.nodata
             transform, crs = ds.transform, ds.crs
     except rasterio.errors.RasterioError as exc:
-        raise RasterError(f"{path}: not a readable raster ({str(exc).splitlines()[0]})") from None
+        raise RasterError(f"{path}: not a readable raster ({rasterio_message(exc)})") from None
     data = data.astype(dtype, copy=False)
     if nodata is not None and np.issubdtype(data.dtype, np.floating) and not np.isnan(nodata):
         data = np.where(data == nodata, np.nan, data).astype(dtype, copy=False)
@@ -49,15 +102,22 @@ def read_raster(path, dtype=np.float32) -> Raster:
 def _atomic(path: Path):
     """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds,
     delete it when the block fails (nothing half-written stays on disk)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise output_error(exc, path) from None
     os.close(fd)
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, (OSError, rasterio.errors.RasterioError)) and disk_full(path):
+            raise OutputError(errno.ENOSPC, f"cannot write {path}: disk full") from None
+        if isinstance(exc, OSError):
+            raise output_error(exc, path) from None
         raise
 
 

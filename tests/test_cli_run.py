@@ -297,3 +297,6 @@ def test_real_eogs_tiny(tiny_root, tmp_path, capsys):
     assert rec["method_info"]["gaussians"] > 0
     assert 0 < rec["metrics"]["mae"] < 50 and rec["metrics"]["completeness"] > 0.5
     assert {"dsm.tif", "error.tif", "diag_opacity.tif", "diag_sigma_h.tif"} <= set(rec["outputs"])
+    # the initial cloud already covers the grid (accumulated opacity >= 0.05 everywhere)
+    assert "coverage.tif" in rec["outputs"] and rec["evaluation"]["masks"]["coverage"] == \
+        "coverage.tif"

@@ -20,10 +20,12 @@ def build_report(sel: Selection, fmt: str = "markdown", rois: dict | None = None
 
 def report_from_dir(runs_dir, fmt: str = "markdown", preset: str | None = None,
                     rois: dict | None = None, figures: str | Path | None = None,
-                    link_dir: str | Path | None = None) -> tuple[str, list[Path]]:
+                    link_dir: str | Path | None = None, strict: bool = False
+                    ) -> tuple[str, list[Path]]:
     """The report of the records under ``runs_dir`` as text, with its figures drawn into
-    ``figures`` (and linked relative to ``link_dir``) when given; (text, figure files)."""
-    sel = load_selection(runs_dir, preset)
+    ``figures`` (and linked relative to ``link_dir``) when given; (text, figure files).
+    Unusable records are skipped (``strict``: :class:`bench.records.RecordError`)."""
+    sel = load_selection(runs_dir, preset, strict)
     return to_text(build(sel, rois, str(runs_dir)), fmt, figures, link_dir)
 
 

@@ -93,9 +93,14 @@ def method_sort_key(m: str):
 class Selection:
     """The records of one report (see the module docstring)."""
 
-    def __init__(self, runs: list[Run], preset: str | None = None, n_failed: int = 0):
+    def __init__(self, runs: list[Run], preset: str | None = None, n_failed: int = 0,
+                 bad: list[str] | None = None):
         self.notes: list[str] = []
         self.n_failed = n_failed
+        self.bad = list(bad or [])
+        if self.bad:
+            self.notes.append(f"{len(self.bad)} unusable record(s) skipped (each named in a "
+                              "warning; --strict refuses them)")
         presets = Counter(r.rec.get("preset") for r in runs)
         if preset is None and presets:
             preset = max(presets, key=lambda p: (presets[p], str(p)))
@@ -188,10 +193,13 @@ class Selection:
 _MISSING = object()
 
 
-def load_selection(runs_dir, preset: str | None = None) -> Selection:
-    recs = load_records(runs_dir)
+def load_selection(runs_dir, preset: str | None = None, strict: bool = False) -> Selection:
+    """The selection of the records under ``runs_dir``; unusable records are skipped (listed
+    in ``Selection.bad``) or, with ``strict``, raise :class:`bench.records.RecordError`."""
+    bad: list[str] = []
+    recs = load_records(runs_dir, strict=strict, bad=bad)
     ok = [Run(lr.record, lr.folder) for lr in recs if lr.record.get("status") == STATUS_OK]
-    return Selection(ok, preset, n_failed=len(recs) - len(ok))
+    return Selection(ok, preset, n_failed=len(recs) - len(ok), bad=bad)
 
 
 def metric_stats(runs: list[Run], key: str) -> tuple[float | None, float | None, int]:
