@@ -60,12 +60,12 @@ def disk_full(path) -> bool:
 def rasterio_message(exc: BaseException) -> str:
     """The first line of a rasterio error and of the errors behind it: GDAL's "Read failed.
     See previous exception for details." says what failed only in its cause."""
-    parts, seen = [], set()
+    parts: list[str] = []
     while exc is not None and len(parts) < 3:
         line = str(exc).splitlines()[0].strip() if str(exc).strip() else ""
-        if line and line not in seen and not line.startswith("Read failed. See previous"):
-            parts.append(line)
-            seen.add(line)
+        if line and not line.startswith("Read failed. See previous") and \
+                not any(line in p for p in parts):
+            parts = [p for p in parts if p not in line] + [line]
         exc = exc.__cause__ or exc.__context__
     return ": ".join(parts) or "read failed"
 
