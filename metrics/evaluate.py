@@ -35,9 +35,9 @@ LOW_COMPLETENESS = 0.5
 # this. EOGS exports sum_i w_i a_i + (1 - O) min_alt, so below it more than 95 % of the exported
 # altitude is the background the renderer composites in, i.e. there is (next to) no Gaussian.
 # Measured on SYN_SUBURB (tiny data): O is 0.14-0.24 over the whole grid at initialisation (the
-# cloud fills the scene box) and after 4 iterations, median 0.19 after 40, and 0 where no
-# Gaussian is (e.g. a grid outside the scene box). The paper's valid set (O >= 0.5, hlc's
-# valid_opacity) would call every tiny run almost wholly uncovered.
+# cloud fills the scene box) and after 4 iterations, median 0.19 after 40, 0.84-0.99 after 600
+# (`cpu` preset), and 0 where no Gaussian is (e.g. a grid outside the scene box). The paper's
+# valid set (O >= 0.5, hlc's valid_opacity) would call every tiny run almost wholly uncovered.
 COVERAGE_OPACITY = 0.05
 
 
