@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +69,16 @@ class Check:
                 f"improvement >= {self.bound:+.1%}")
 
 
+def toml_module():
+    """The standard library's ``tomllib`` (Python 3.11+), else the ``tomli`` package it came
+    from (a dependency on Python 3.10); both raise a ValueError subclass on bad TOML."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:
+        import tomli as tomllib
+    return tomllib
+
+
 def load_thresholds(path) -> dict:
     path = Path(path)
     if not path.exists() and not path.suffix and (BUILTIN_DIR / f"{path.name}.toml").exists():
@@ -79,12 +88,7 @@ def load_thresholds(path) -> dict:
     except OSError as exc:
         raise ThresholdError(f"{path}: cannot read ({exc.strerror})") from None
     try:
-        if path.suffix == ".json":
-            data = json.loads(text)
-        else:
-            import tomllib
-
-            data = tomllib.loads(text)
+        data = json.loads(text) if path.suffix == ".json" else toml_module().loads(text)
     except (ValueError, json.JSONDecodeError) as exc:
         raise ThresholdError(f"{path}: not valid {'JSON' if path.suffix == '.json' else 'TOML'} "
                              f"({str(exc).splitlines()[0]})") from None
@@ -292,6 +296,7 @@ def register(sub) -> None:
 
 def cmd_check(args) -> int:
     from bench.errors import UsageError
+    from bench.logs import log
     from bench.records import STATUS_OK, RecordError, load_records
     from bench.report.runs import Run, Selection
     from methods.registry import available
@@ -311,7 +316,7 @@ def cmd_check(args) -> int:
     except RecordError as exc:
         raise UsageError(f"{exc} (--strict)") from None
     for line in bad:
-        print(f"warning: skipped {line}", file=sys.stderr)
+        log.warning(f"skipped {line}")
     from bench.synthetic import BUILTIN_AOIS
 
     try:
@@ -340,8 +345,7 @@ def cmd_check(args) -> int:
           f"({len(sel.runs)} record(s) of preset {sel.preset} under {args.runs}"
           + (f"; {len(bad)} unusable record(s) skipped)" if bad else ")"))
     if short:
-        print(f"{len(short)} check(s) fall short:", file=sys.stderr)
-        for c, msg in short:
-            print(f"  - {c.describe()}: {msg}", file=sys.stderr)
+        log.warning("\n".join([f"{len(short)} check(s) fall short:"]
+                               + [f"  - {c.describe()}: {msg}" for c, msg in short]))
         return 1
     return 0

@@ -1,7 +1,6 @@
 """`bench data synth | list | verify | import`."""
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -109,7 +108,7 @@ def cmd_list(args) -> int:
 
         root = ensure_cached("small", 0)
     rows = []
-    for aoi in list_aois(root):
+    for aoi in data_root_aois(root):
         try:
             s = read_aoi(root, aoi)
         except ValueError as exc:
@@ -119,12 +118,9 @@ def cmd_list(args) -> int:
         rows.append([aoi, f"{len(s.train_views)}/{len(s.test_views)}",
                      f"{min(w)}-{max(w)}" if len(w) > 1 else str(w.pop()),
                      f"{s.grid.height}x{s.grid.width} @ {s.grid.gsd:g} m",
-                     "yes" if s.truth is not None else "no", f"{s.info['fit_max_px']:.3f}"])
-    if not rows:
-        print(f"no AOIs under {root} (expected rpcs/<AOI>/*.json)", file=sys.stderr)
-        return 1
+                     "yes" if s.truth is not None else "no", f"{s.info['fit_max_px']:.3g}"])
     print(tabulate(rows, headers=["AOI", "train/test", "image px", "DSM grid", "truth",
-                                  "fit RMS px"]))
+                                  "worst view's fit RMS px"]))
     return 0
 
 

@@ -51,6 +51,7 @@ def parse_roi(items) -> dict:
 
 def cmd_report(args) -> int:
     from bench.errors import UsageError
+    from bench.logs import log
     from bench.records import RecordError, iter_run_dirs
     from bench.report import build, to_text
     from bench.report.runs import load_selection
@@ -77,7 +78,7 @@ def cmd_report(args) -> int:
     except RecordError as exc:
         raise UsageError(f"{exc} (--strict)") from None
     for line in sel.bad:
-        print(f"warning: skipped {line}", file=sys.stderr)
+        log.warning(f"skipped {line}")
     written = []
     for path, kind in exports:
         from bench.results import ExportError, write_frame
@@ -91,8 +92,7 @@ def cmd_report(args) -> int:
         from bench.report.html import write_html
 
         files = write_html(report, args.html, frame)
-        print(f"wrote {args.html / 'index.html'} ({len(files) - 1} files beside it)",
-              file=sys.stderr)
+        log.info(f"wrote {args.html / 'index.html'} ({len(files) - 1} files beside it)")
     if text_report:
         link_dir = args.out.resolve().parent if args.out is not None else None
         text, figures = to_text(report, args.fmt or "markdown", args.figures, link_dir)
@@ -100,8 +100,8 @@ def cmd_report(args) -> int:
             sys.stdout.write(text)
         else:
             atomic_write_text(args.out, text)
-            print(f"wrote {args.out}", file=sys.stderr)
+            log.info(f"wrote {args.out}")
         written += figures
     for f in written:
-        print(f"wrote {f}", file=sys.stderr)
+        log.info(f"wrote {f}")
     return 0

@@ -10,9 +10,13 @@ DEFAULT_METHODS = "eogs,hlcgs"
 
 
 def register(sub) -> None:
+    from methods.builtin import PRESETS
+    from methods.registry import available
+
     p = sub.add_parser("run", help="train and evaluate methods on AOIs (resumable)")
     p.add_argument("--methods", default=DEFAULT_METHODS,
-                   help=f"comma-separated method names, or all (default {DEFAULT_METHODS})")
+                   help=f"comma-separated method names, or all: {', '.join(available())} "
+                        f"(default {DEFAULT_METHODS})")
     p.add_argument("--aois", default="all",
                    help="comma-separated AOI names, or all (default: every AOI of the data root)")
     p.add_argument("--data-root", type=Path, default=None,
@@ -21,14 +25,23 @@ def register(sub) -> None:
                    help="size of the built-in synthetic AOIs: tiny | small | full (default small)")
     p.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
     p.add_argument("--preset", default="cpu",
-                   help="method preset: cpu | paper | tiny (default cpu)")
+                   help=f"method preset: {' | '.join(PRESETS)} (default cpu)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V[,V...]",
                    help="config override, e.g. hlcgs.tau_c=0.35,0.40 (a list sweeps); repeatable")
     p.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default ./runs)")
-    p.add_argument("--executor", default="local", choices=("local", "dask"))
+    p.add_argument("--executor", default="local", choices=("local", "dask"),
+                   help="local: one job after another in this process; dask: tasks on a Dask "
+                        "cluster (needs the dask extra)")
     p.add_argument("--scheduler", default=None,
-                   help="Dask scheduler address (default: a LocalCluster)")
-    p.add_argument("--device", default="cpu", help="auto | cpu | cuda (default cpu)")
+                   help="Dask scheduler address (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="workers of the local Dask cluster, one job each at a time (default: "
+                        "one per GPU for CUDA jobs, else 1)")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch threads per job (default: torch's, all cores; CPU runs are "
+                        "bit-reproducible for a given count)")
+    p.add_argument("--device", default="cpu",
+                   help="auto | cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--grid-gsd", type=float, default=None, metavar="METRES",
                    help="DSM cell size for AOIs without truth (default: the median image GSD)")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
@@ -95,6 +108,11 @@ def plan(args):
         raise UsageError(str(exc)) from None
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
+    if args.workers is not None and (args.executor != "dask" or args.scheduler):
+        raise UsageError("--workers is for the local Dask cluster (--executor dask without "
+                         "--scheduler)")
+    if args.workers is not None and args.workers < 1 or args.threads < 0:
+        raise UsageError("--workers must be >= 1 and --threads >= 0")
     check_output_folder(args.out, "--out", create=not args.dry_run)
     if root is None:
         from bench.synthetic import ensure_cached
@@ -103,7 +121,7 @@ def plan(args):
     _check_grid_gsd(args.grid_gsd, root, aois)
     try:
         return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
-                           device, grid_gsd=args.grid_gsd)
+                           device, grid_gsd=args.grid_gsd, threads=args.threads)
     except JobError as exc:
         raise UsageError(str(exc)) from None
 
@@ -124,6 +142,7 @@ def _check_grid_gsd(gsd, root, aois) -> None:
 
 def cmd_run(args) -> int:
     from bench import records
+    from bench.logs import log
     from bench.errors import UsageError
     from bench.executors import make_executor
     from bench.report.runs import Run
@@ -138,11 +157,11 @@ def cmd_run(args) -> int:
     executor = None
     if todo and not args.dry_run:
         try:
-            executor = make_executor(args.executor, args.scheduler)
+            executor = make_executor(args.executor, args.scheduler, args.workers)
         except (ValueError, ConnectionError) as exc:
             raise UsageError(str(exc)) from None
-    print(f"{len(jobs)} job(s): {len(todo)} to run, {len(jobs) - len(todo)} already finished "
-          f"(skipped); output in {out}", file=sys.stderr)
+    log.info(f"{len(jobs)} job(s): {len(todo)} to run, {len(jobs) - len(todo)} already finished "
+             f"(skipped); output in {out}")
     if args.dry_run:
         for j in jobs:
             state = "run" if args.force or id(j) not in finished else "done"
@@ -165,32 +184,35 @@ def cmd_run(args) -> int:
                 else:
                     failed.append((job, rec))
                     state = f"FAILED: {rec['error']['type']}: {rec['error']['message']}"
-                print(f"[{k}/{len(todo)}] {job.label}: {state}", file=sys.stderr)
+                (log.warning if state.startswith("FAILED") else log.info)(
+                    f"[{k}/{len(todo)}] {job.label}: {state}")
         except KeyboardInterrupt:
-            print("\ninterrupted: finished jobs are kept, the interrupted one left no record; "
-                  "run the same command again to resume", file=sys.stderr)
+            print(file=sys.stderr)
+            log.warning("interrupted: finished jobs are kept, the interrupted one left no "
+                        "record; run the same command again to resume")
             return 130
         finally:
             executor.close()
-        print(f"ran {len(todo)} job(s) in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        log.info(f"ran {len(todo)} job(s) in {time.perf_counter() - t0:.1f} s")
     runs = []
     for j in jobs:
         folder = records.run_dir(out, j.aoi, j.method, j.dirname)
         try:
             rec = records.read_record(folder)
         except records.RecordError as exc:
-            print(f"warning: {exc}", file=sys.stderr)
+            log.warning(str(exc))
             continue
         if rec is not None and rec.get("status") == records.STATUS_OK:
             runs.append(Run(rec, folder))
     if runs:
         print(summary_table(runs).to_markdown())
     if failed:
-        print(f"{len(failed)} job(s) failed:", file=sys.stderr)
+        lines = [f"{len(failed)} job(s) failed:"]
         for job, rec in failed:
             where = records.run_dir(out, job.aoi, job.method, job.dirname) / RECORD_FILE
             where = "no record written" if rec.get("committed") is False else where
-            print(f"  {job.label}: {rec['error']['type']}: {rec['error']['message']} "
-                  f"({where})", file=sys.stderr)
+            lines.append(f"  {job.label}: {rec['error']['type']}: {rec['error']['message']} "
+                         f"({where})")
+        log.warning("\n".join(lines))
         return 1
     return 0

@@ -8,7 +8,7 @@ CUDA asks for the worker resource ``{"GPU": 1}``, so start GPU workers with
 """
 from __future__ import annotations
 
-import os
+import sys
 import traceback
 from collections.abc import Iterator
 
@@ -18,8 +18,59 @@ from bench.jobs import Job
 
 def _run_after(job: Job, out, force: bool, _after: list) -> dict:
     """:func:`run_job` as a task that Dask starts once the ``_after`` tasks are done (their
-    results, the source runs' records, are not needed: the checkpoint is on disk)."""
+    results, the source runs' records, are not needed: the checkpoint is on disk). A job on
+    ``cuda`` (no index) runs on its worker's own GPU (:func:`worker_gpu`)."""
+    if job.device == "cuda":
+        index = worker_gpu()
+        if index is not None:
+            import torch
+
+            torch.cuda.set_device(index)
     return run_job(job, out, force=force)
+
+
+def worker_gpu() -> int | None:
+    """The GPU of this Dask worker: none to choose under dask-cuda (each worker sees exactly
+    one, ``CUDA_VISIBLE_DEVICES``) or outside a worker; else the worker's number (the local
+    cluster names its workers 0, 1, ...) modulo the visible GPUs."""
+    import torch
+
+    try:
+        from dask.distributed import get_worker
+
+        name = get_worker().name
+    except (ImportError, ValueError):
+        return None
+    n = torch.cuda.device_count()
+    if n <= 1:
+        return None
+    try:
+        return int(str(name).rsplit("-", 1)[-1]) % n
+    except ValueError:
+        return None
+
+
+def same_imports_plugin(paths: list[str], modules: list[str]):
+    """A Dask worker plugin for local workers: this process's ``sys.path`` and the modules of
+    methods registered at run time (:func:`methods.registry.register`), imported on each
+    worker so that such methods run there too (built-ins and entry points load by name)."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class SameImports(WorkerPlugin):
+        name = "hlc-bench-same-imports"
+
+        def __init__(self):
+            self.paths, self.modules = list(paths), list(modules)
+
+        def setup(self, worker) -> None:
+            import importlib
+            import sys
+
+            sys.path.extend(p for p in self.paths if p not in sys.path)
+            for m in self.modules:
+                importlib.import_module(m)
+
+    return SameImports()
 
 
 def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
@@ -64,17 +115,24 @@ class LocalExecutor:
 
 
 class DaskExecutor:
-    """Jobs as tasks on a ``dask.distributed`` cluster.
+    """Jobs as tasks on a ``dask.distributed`` cluster, one job at a time per worker.
 
-    ``scheduler`` is a scheduler address; without one a ``LocalCluster`` in this process (one
-    worker, ``processes=False``, as many threads as cores, and the visible GPUs as its ``GPU``
-    resource) is started and closed with the executor.
+    ``scheduler`` is a scheduler address; without one a local cluster is started and closed
+    with the executor: worker *processes* (``processes=True``) of one thread each, so jobs never
+    share a process (their timings and peak-memory counters stay their own). With GPUs, one
+    worker per GPU with the resource ``GPU=1`` (dask-cuda's ``LocalCUDACluster`` where it is
+    installed, which gives each worker its own ``CUDA_VISIBLE_DEVICES``; else each worker takes
+    GPU number = worker number); without, ``workers`` workers (default 1).
     """
 
     name = "dask"
 
-    def __init__(self, scheduler: str | None = None, threads: int | None = None):
-        from dask.distributed import Client, LocalCluster
+    def __init__(self, scheduler: str | None = None, workers: int | None = None):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ValueError("--executor dask needs Dask: pip install 'hlc-bench[dask]' (or "
+                             "pip install -e '.[dask]' in a checkout)") from None
 
         self.cluster = None
         if scheduler:
@@ -84,15 +142,26 @@ class DaskExecutor:
             except (OSError, TimeoutError) as exc:
                 raise ConnectionError(f"--scheduler {scheduler}: cannot connect "
                                       f"({str(exc).splitlines()[0]})") from None
+            return
+        n_gpu = _gpu_count()
+        kw = dict(processes=True, threads_per_worker=1, dashboard_address=None,
+                  memory_limit=0)  # no worker restarts for memory: a job takes what it needs
+        cluster_cls = LocalCluster
+        if n_gpu:
+            kw.update(n_workers=workers or n_gpu, resources={"GPU": 1})
+            try:
+                from dask_cuda import LocalCUDACluster
+
+                cluster_cls = LocalCUDACluster
+            except ImportError:
+                pass
         else:
-            resources = {}
-            n_gpu = _gpu_count()
-            if n_gpu:
-                resources["GPU"] = n_gpu
-            self.cluster = LocalCluster(n_workers=1, processes=False,
-                                        threads_per_worker=threads or os.cpu_count() or 1,
-                                        resources=resources or None, dashboard_address=None)
-            self.client = Client(self.cluster)
+            kw.update(n_workers=workers or 1)
+        self.cluster = cluster_cls(**kw)
+        self.client = Client(self.cluster)
+        from methods.registry import runtime_modules
+
+        self.client.register_plugin(same_imports_plugin(sys.path, runtime_modules()))
 
     def run(self, jobs: list[Job], out, force: bool = False, stream=None
             ) -> Iterator[tuple[Job, dict]]:
@@ -102,7 +171,7 @@ class DaskExecutor:
         futures, by_job = {}, {}
         deps = reuse_dependencies(jobs)
         for job in jobs:  # sources come before the jobs that reuse them (expand_jobs' order)
-            resources = {"GPU": 1} if job.device == "cuda" else None
+            resources = {"GPU": 1} if job.device.startswith("cuda") else None
             after = [by_job[id(d)] for d in deps.get(id(job), []) if id(d) in by_job]
             fut = self.client.submit(_run_after, job, str(out), force, after, pure=False,
                                      key=f"bench-{job.method}-{job.aoi}-{job.dirname}",
@@ -149,11 +218,11 @@ def _gpu_count() -> int:
     return int(torch.cuda.device_count()) if torch.cuda.is_available() else 0
 
 
-def make_executor(kind: str, scheduler: str | None = None):
+def make_executor(kind: str, scheduler: str | None = None, workers: int | None = None):
     if kind == "local":
         if scheduler:
             raise ValueError("--scheduler needs --executor dask")
         return LocalExecutor()
     if kind == "dask":
-        return DaskExecutor(scheduler)
+        return DaskExecutor(scheduler, workers)
     raise ValueError(f"--executor {kind!r}: choose local or dask")

@@ -108,17 +108,19 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
 
 def _train(method, job: Job, progress: Progress, history: list) -> dict:
     n = int(method.num_steps)
-    progress.total, progress.every = n, max(1, n // 10)
-    progress.t0 = time.perf_counter()
+    progress.start(n)
     every = max(1, n // HISTORY_POINTS)
     losses: dict = {}
-    for step in range(1, n + 1):
-        losses = {k: float(v) for k, v in (method.train_step(step) or {}).items()}
-        if not all(np.isfinite(list(losses.values()) or [0.0])):
-            raise FloatingPointError(f"non-finite loss at step {step}: {losses}")
-        if step % every == 0 or step == n:
-            history.append([step, losses])
-        progress.update(step, losses)
+    try:
+        for step in range(1, n + 1):
+            losses = {k: float(v) for k, v in (method.train_step(step) or {}).items()}
+            if not all(np.isfinite(list(losses.values()) or [0.0])):
+                raise FloatingPointError(f"non-finite loss at step {step}: {losses}")
+            if step % every == 0 or step == n:
+                history.append([step, losses])
+            progress.update(step, losses)
+    finally:
+        progress.close()
     return losses
 
 
@@ -166,8 +168,8 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     progress = Progress(job.label, 0, stream)
     rec: dict = {}
     reset_peak_rss()
-    if job.device == "cuda":
-        reset_peak_cuda()
+    if job.device.startswith("cuda"):
+        reset_peak_cuda(job.device)
     timer = PhaseTimer(cuda_sync=None)
     with timer("load"):
         scene = load_scene(job.data_root, job.aoi, fingerprint(job.inputs), job.grid_gsd)
@@ -215,7 +217,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     times["total"] = timer.total()
     rec["times_s"] = {k: times.get(k, 0.0) for k in ("load", "setup", "train", "export", "eval",
                                                      "total")}
-    rec["memory"] = memory_summary()
+    rec["memory"] = memory_summary(job.device if job.device.startswith("cuda") else None)
     rec["outputs"] = {p.name: file_digest(p) for p in sorted(folder.iterdir())
                       if p.is_file() and p.name != RECORD_FILE}
     return rec
@@ -242,6 +244,10 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
                                             f"to {records.SUPERSEDED}/")
     if not force and old is not None and old.get("status") == records.STATUS_OK:
         return dict(old, skipped=True)
+    if job.threads > 0:
+        import torch
+
+        torch.set_num_threads(job.threads)
     rec = base_record(job)
     rec["started"] = _utc()
     try:

@@ -49,6 +49,7 @@ class Job:
     device: str = "cpu"
     protocol: str = "eogs"
     grid_gsd: float | None = None  # DSM cell size of an AOI without truth (None: the reader's)
+    threads: int = 0  # torch threads of the job (0: torch's default); not part of any hash
 
     @property
     def key(self) -> tuple[str, str, int, str]:
@@ -127,7 +128,7 @@ def _validated(method: str, config, validate, what: str) -> None:
 def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: str,
                 sets: list[str], data_root, data_preset: str | None = None,
                 device: str = "cpu", protocol: str = "eogs",
-                grid_gsd: float | None = None) -> list[Job]:
+                grid_gsd: float | None = None, threads: int = 0) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
     by seed; duplicates removed."""
@@ -148,7 +149,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                           config_dict=cdict, config_hash=chash, run_hash=rhash, diff=diff,
                           data_root=str(data_root), data_preset=data_preset,
                           inputs=inputs[aoi], device=device, protocol=protocol,
-                          grid_gsd=grid_gsd)
+                          grid_gsd=grid_gsd, threads=threads)
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)

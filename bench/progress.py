@@ -1,8 +1,18 @@
-"""The one progress line per job: iteration, losses, rate and ETA."""
+"""The progress of one job: iteration, losses, rate and ETA.
+
+On a terminal, a ``tqdm`` bar redrawn in place and fitted to the terminal's width, with a
+smoothed rate and ETA; elsewhere (logs, Dask workers) no bar, one line every ~10 % of the steps
+whose ETA uses the same smoothing (an exponential moving average of the step rate, so that slow
+first steps, e.g. the native build, do not dominate it). ``-q`` turns both off
+(:func:`bench.logs.quiet`); notes (reused checkpoints, failures) are lines on the same stream.
+"""
 from __future__ import annotations
 
+import shutil
 import sys
 import time
+
+SMOOTHING = 0.3  # weight of the newest rate sample (tqdm's ``smoothing`` for the bar)
 
 
 def _fmt_secs(s: float) -> str:
@@ -10,45 +20,78 @@ def _fmt_secs(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-class Progress:
-    """One progress line per job on ``stream``: iteration, losses, rate and ETA.
+def loss_text(losses: dict, n: int = 4) -> str:
+    keys = sorted(losses, key=lambda k: (k not in ("total", "loss"), k))[:n]
+    return " ".join(f"{k} {losses[k]:.4g}" for k in keys if isinstance(losses[k], (int, float)))
 
-    On a terminal the line is redrawn in place (at most ``interval`` s apart); elsewhere (logs,
-    Dask workers) a line is written every ~10 % of the steps.
-    """
+
+class Progress:
+    """Progress of one job on ``stream`` (default stderr); see the module docstring."""
 
     def __init__(self, label: str, total: int, stream=None, interval: float = 0.5):
+        from bench.logs import quiet
+
         self.label, self.total = label, max(int(total), 0)
         self.stream = sys.stderr if stream is None else stream
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.quiet = quiet()
         self.interval = interval
         self.t0 = time.perf_counter()
-        self.last = -1.0
         self.every = max(1, self.total // 10)
+        self.bar = None
+        self._last = (0, self.t0)  # (step, time) of the last rate sample
+        self.rate = 0.0  # smoothed steps per second
+
+    def start(self, total: int) -> None:
+        """Begin counting ``total`` steps now."""
+        self.total, self.every = max(int(total), 0), max(1, int(total) // 10)
+        self.t0 = time.perf_counter()
+        self._last, self.rate = (0, self.t0), 0.0
+        if self.tty and not self.quiet:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, desc=self.label, file=self.stream, unit="it",
+                            ncols=shutil.get_terminal_size().columns, smoothing=SMOOTHING,
+                            mininterval=self.interval, leave=True)
+
+    def _sample(self, step: int) -> None:
+        now = time.perf_counter()
+        last_step, last_t = self._last
+        if step > last_step and now > last_t:
+            r = (step - last_step) / (now - last_t)
+            self.rate = r if self.rate == 0.0 else SMOOTHING * r + (1 - SMOOTHING) * self.rate
+            self._last = (step, now)
 
     def line(self, step: int, losses: dict) -> str:
-        el = time.perf_counter() - self.t0
-        rate = step / el if el > 0 else 0.0
-        eta = (self.total - step) / rate if rate > 0 else 0.0
-        keys = sorted(losses, key=lambda k: (k not in ("total", "loss"), k))[:4]
-        ls = " ".join(f"{k} {losses[k]:.4g}" for k in keys
-                      if isinstance(losses[k], (int, float)))
-        return (f"{self.label}: it {step}/{self.total} {ls} | {rate:.2f} it/s "
-                f"ETA {_fmt_secs(eta)}")
+        eta = (self.total - step) / self.rate if self.rate > 0 else 0.0
+        return (f"{self.label}: it {step}/{self.total} {loss_text(losses)} | {self.rate:.2f} "
+                f"it/s ETA {_fmt_secs(eta)}")
 
     def update(self, step: int, losses: dict) -> None:
-        now = time.perf_counter()
-        done = step >= self.total
-        if self.tty:
-            if done or now - self.last >= self.interval:
-                # carriage return + erase to the end of the line: redraw in place
-                self.stream.write("\r" + self.line(step, losses) + "\x1b[K" + ("\n" if done else ""))
-                self.stream.flush()
-                self.last = now
-        elif done or step % self.every == 0:
+        self._sample(step)
+        if self.quiet:
+            return
+        if self.bar is not None:
+            self.bar.set_postfix_str(loss_text(losses, 2), refresh=False)
+            self.bar.update(step - self.bar.n)
+            if step >= self.total:
+                self.bar.close()
+                self.bar = None
+        elif step >= self.total or step % self.every == 0:
             self.stream.write(self.line(step, losses) + "\n")
             self.stream.flush()
 
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
     def note(self, text: str) -> None:
-        self.stream.write(f"{self.label}: {text}\n")
-        self.stream.flush()
+        if self.quiet and not text.startswith("FAILED"):
+            return
+        msg = f"{self.label}: {text}"
+        if self.bar is not None:
+            self.bar.write(msg, file=self.stream)
+        else:
+            self.stream.write(msg + "\n")
+            self.stream.flush()

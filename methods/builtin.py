@@ -1,6 +1,10 @@
 """The built-in methods, as specs: registered name -> ``"module:Class"``, imported on first use
 (:func:`methods.registry.get`), so listing them imports no method and no torch."""
 
+# The presets of the built-in methods (methods/eogs/config.py PRESETS), for --help without
+# importing a method.
+PRESETS = ("spec", "paper", "cpu", "tiny")
+
 BUILTIN = {
     "eogs": "methods.eogs.method:EOGSMethod",
     "eogs-fixed": "methods.eogs.method:EOGSFixedMethod",

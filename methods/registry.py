@@ -76,5 +76,13 @@ def get(name: str) -> type[Method]:
     return cls
 
 
+def runtime_modules() -> list[str]:
+    """The modules of the classes handed to :func:`register` (neither built-in nor entry
+    points): what another process must import to know them."""
+    specs = set(BUILTIN.values())
+    return sorted({cls.__module__ for name, cls in _REGISTRY.items()
+                   if _spec_of(cls) not in specs and cls.__module__ != "__main__"})
+
+
 def create(name: str) -> Method:
     return get(name)()

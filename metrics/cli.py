@@ -72,6 +72,19 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def closed_stdout() -> int:
+    """After a BrokenPipeError (the reader of our stdout is gone, e.g. ``| head``): point stdout
+    at /dev/null so that the interpreter's final flush raises nothing; exit code 141 (SIGPIPE)."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # no file descriptor (a test's capture)
+        pass
+    return 141
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -80,6 +93,8 @@ def main(argv=None) -> int:
     except (ValueError, OutputError) as exc:  # TruthError, RasterError, EvaluationError
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `--json | head`
+        return closed_stdout()
     return 2
 
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import errno
 import os
+import secrets
 import shutil
-import tempfile
 from contextlib import contextmanager
 import warnings
 from dataclasses import dataclass
@@ -98,16 +98,29 @@ def read_raster(path, dtype=np.float32) -> Raster:
     return Raster(data=data, transform=transform, crs=crs, path=path)
 
 
+def _new_file(path: Path) -> str:
+    """Create an empty, uniquely named temporary file beside ``path`` with the mode a plain
+    ``open`` gives (0666 less the umask: ``tempfile.mkstemp`` would make it 0600, unreadable for
+    other users of a shared file system and for Dask workers running as another user)."""
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return str(tmp)
+    raise FileExistsError(errno.EEXIST, "no free temporary name", str(path))
+
+
 @contextmanager
 def _atomic(path: Path):
     """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds,
     delete it when the block fails (nothing half-written stays on disk)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        tmp = _new_file(path)
     except OSError as exc:
         raise output_error(exc, path) from None
-    os.close(fd)
     try:
         yield tmp
         os.replace(tmp, path)

@@ -1,7 +1,8 @@
 """Built-in synthetic AOIs with exact ground truth, written in the EOGS / EO-NeRF layout.
 
-Deterministic per (AOI, preset, seed). Generated on demand into a git-ignored cache
-(``<repo>/.cache/synthetic`` or ``$HLCBENCH_CACHE/synthetic``) and read back through the same
+Deterministic per (AOI, preset, seed). Generated on demand into the project's cache
+(``synthetic/`` of ``$HLCBENCH_CACHE``, else of the user cache folder, :mod:`methods.machine`)
+and read back through the same
 reader as real data (:func:`bench.dataset.read_aoi`).
 """
 from __future__ import annotations
@@ -45,9 +46,10 @@ PRESETS = {
 
 
 def cache_root() -> Path:
-    env = os.environ.get("HLCBENCH_CACHE")
-    base = Path(env) if env else Path(__file__).resolve().parents[2] / ".cache"
-    return base / "synthetic"
+    """``synthetic/`` in the project's cache (:func:`methods.machine.cache_dir`)."""
+    from methods.machine import cache_dir
+
+    return cache_dir() / "synthetic"
 
 
 def _view_params(rng, i):

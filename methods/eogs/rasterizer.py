@@ -233,9 +233,7 @@ def _resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> 
                  else build.cuda_available)()
     if available:
         return native
-    _warn_once(native, f"rasterize: native {native.upper()} backend unavailable "
-                       f"({build.build_error(native)}); using the slow pure-PyTorch "
-                       "backend")
+    _warn_once(native, build.fallback_warning(native, "rasterize"))
     return "torch"
 
 
@@ -341,8 +339,7 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
     if backend == "cpu" or (backend == "auto" and native_ok and build.cpu_available()):
         return raster_ops.contributor_weights_cpu(contributors, *tensors)
     if backend == "auto" and native_ok:
-        _warn_once("cpu", f"{fn}: native CPU backend unavailable "
-                          f"({build.build_error('cpu')}); using PyTorch")
+        _warn_once("cpu", build.fallback_warning("cpu", fn))
     if contributors.dtype != torch.int64:
         contributors = contributors.long()
     return contributor_weights_torch(contributors, *tensors)

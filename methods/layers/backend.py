@@ -32,8 +32,8 @@ def resolve_backend(backend: str, x: Tensor) -> str:
         return "cpu"
     if "cpu" not in _warned:
         _warned.add("cpu")
-        warnings.warn("layer_statistics: native CPU backend unavailable "
-                      f"({build.build_error('cpu')}); using PyTorch", RuntimeWarning, stacklevel=3)
+        warnings.warn(build.fallback_warning("cpu", "layer_statistics"), RuntimeWarning,
+                      stacklevel=3)
     return "torch"
 
 

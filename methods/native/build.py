@@ -10,8 +10,11 @@ the ops and their autograd functions are :mod:`methods.native.raster_ops` and
 
 Both are built on first use with ``torch.utils.cpp_extension.load`` (light ATen headers,
 ``TORCH_LIBRARY`` ops, no pybind module, ``is_python_module=False``) and cached in
-``<repo>/.cache/torch_ext`` (git-ignored), or in ``$HLCBENCH_CACHE/torch_ext`` when that variable
-is set. A rebuild happens when the sources, the flags, torch, Python or the CPU model change.
+``torch_ext/`` of the project's cache (``$HLCBENCH_CACHE``, else the user cache folder;
+:mod:`methods.machine`). The build needs ``ninja`` (a dependency, from PyPI: its executable is
+put on PATH here when the environment's ``bin`` is not) and a C++ compiler; without them every
+caller falls back to the pure-PyTorch backend, about 20x slower, with one warning
+(:func:`fallback_warning`). A rebuild happens when the sources, the flags, torch, Python or the CPU model change.
 Sources are found with ``importlib.resources.files("csrc")``.
 """
 from __future__ import annotations
@@ -19,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import importlib.resources
 import os
-import platform
 import shutil
 import sys
 import threading
@@ -27,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+
+from methods.machine import cache_dir, cpu_model
 
 
 class NativeBuildError(RuntimeError):
@@ -59,25 +63,13 @@ _CUDA = _Extension("hlc_raster_cuda", ("raster_cuda_glue.cpp", "raster_cuda.cu",
 
 
 def cache_root() -> Path:
-    """Folder of JIT builds: ``$HLCBENCH_CACHE/torch_ext`` or ``<repo>/.cache/torch_ext``."""
-    env = os.environ.get("HLCBENCH_CACHE")
-    base = Path(env) if env else Path(__file__).resolve().parents[2] / ".cache"
-    return base / "torch_ext"
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    """Folder of JIT builds: ``torch_ext`` in the project's cache (:func:`methods.machine.cache_dir`)."""
+    return cache_dir() / "torch_ext"
 
 
 def _build_tag(ext: _Extension, source_dir: Path) -> str:
     h = hashlib.sha256()
-    for part in (torch.__version__, str(torch.version.cuda), sys.version, _cpu_model(),
+    for part in (torch.__version__, str(torch.version.cuda), sys.version, cpu_model(),
                  " ".join(ext.cflags + ext.ldflags + ext.cuda_cflags)):
         h.update(part.encode())
     for name in ext.sources:
@@ -108,6 +100,7 @@ def _build(ext: _Extension) -> None:
     cxx = os.environ.get("CXX", "c++")
     if shutil.which(cxx) is None:
         raise NativeBuildError(f"no C++ compiler found (looked for {cxx!r} on PATH)")
+    _ninja_on_path()
     if ext.cuda_cflags and not torch.cuda.is_available():
         raise NativeBuildError("torch sees no CUDA device")
     with importlib.resources.as_file(importlib.resources.files("csrc")) as src:
@@ -129,6 +122,37 @@ def _build(ext: _Extension) -> None:
             verbose=False,
             **kw,
         )
+
+
+def _ninja_on_path() -> None:
+    """torch runs ``ninja``: put the PyPI package's executable on PATH when the environment's
+    ``bin`` folder is not (a venv's python run without activating the venv)."""
+    if shutil.which("ninja"):
+        return
+    try:
+        import ninja
+
+        bin_dir = str(ninja.BIN_DIR)
+    except (ImportError, AttributeError):
+        raise NativeBuildError("ninja not found (neither on PATH nor the ninja package)") \
+            from None
+    os.environ["PATH"] = bin_dir + os.pathsep + os.environ.get("PATH", "")
+
+
+def fallback_warning(backend: str, what: str) -> str:
+    """The one warning of a caller that falls back to PyTorch because ``backend`` ("cpu" or
+    "cuda") did not build: the cause, the cost and the fix."""
+    error = build_error(backend) or "not built"
+    if "ninja" in error.lower():
+        fix = "pip install ninja (a dependency of hlc-bench)"
+    elif "compiler" in error:
+        fix = "install a C++ compiler (e.g. apt-get install g++) or set CXX"
+    elif backend == "cuda":
+        fix = "install the CUDA toolkit (nvcc) matching torch's CUDA build"
+    else:
+        fix = "the build error above (README, Rendering backends)"
+    return (f"{what}: native {backend.upper()} backend unavailable ({error}); using the "
+            f"pure-PyTorch backend, about 20x slower. Fix: {fix}")
 
 
 def load_cpu() -> None:
