@@ -22,5 +22,6 @@ def evaluate_dominant_height(folder: Path, truth, protocol: str,
         evd = evaluate(folder / diagnostic_file(H_DOM), truth, protocol, use_forest_mask=True)
     except ValueError as exc:
         return {"error": str(exc)}
-    write_raster(folder / diagnostic_error_file(H_DOM), evd.error, truth.transform, truth.crs)
+    write_raster(folder / diagnostic_error_file(H_DOM), evd.error, truth.transform, truth.crs,
+                 description=f"registered {H_DOM} - truth", units="metre")
     return {"metrics": evd.metrics, "shift": evd.to_dict()["shift"]}

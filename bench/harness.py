@@ -42,7 +42,7 @@ from bench.jobs import Job
 from bench.progress import Progress
 from bench.provenance import base_record
 from methods.names import (CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE, ERROR_FILE, OPACITY,
-                           RECORD_FILE, diagnostic_file)
+                           RECORD_FILE, UNITS, diagnostic_file)
 
 HISTORY_POINTS = 50
 
@@ -60,26 +60,38 @@ def _utc() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
-def _write_outputs(folder: Path, result, grid) -> list[str]:
+def raster_tags(job: Job) -> dict:
+    """The tags of every GeoTIFF a job writes: which run made it."""
+    from bench.version import package_version
+
+    return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "run_hash": job.run_hash,
+            "config_hash": job.config_hash, "protocol": job.protocol,
+            "software": f"hlc-bench {package_version() or ''}".strip()}
+
+
+def _write_outputs(folder: Path, result, grid, tags: dict) -> list[str]:
     from metrics.raster_io import write_raster
 
     elev = np.asarray(result.elevation, dtype=np.float32)
     if elev.shape != grid.shape:
         raise ValueError(f"export_dsm returned shape {elev.shape}, the grid is {grid.shape}")
-    write_raster(folder / DSM_FILE, elev, grid.transform, grid.crs)
+    write_raster(folder / DSM_FILE, elev, grid.transform, grid.crs, description="elevation",
+                 units="metre", tags=tags)
     names = []
     for name, arr in sorted(result.diagnostics.items()):
         arr = np.asarray(arr, dtype=np.float32)
         if arr.shape != grid.shape:
             raise ValueError(f"diagnostic {name!r} has shape {arr.shape}, the grid is {grid.shape}")
-        write_raster(folder / diagnostic_file(name), arr, grid.transform, grid.crs)
+        write_raster(folder / diagnostic_file(name), arr, grid.transform, grid.crs,
+                     description=name, units=UNITS.get(name, ""), tags=tags)
         names.append(name)
     if OPACITY in result.diagnostics:
         from metrics.evaluate import COVERAGE_OPACITY
 
         with np.errstate(invalid="ignore"):
             covered = np.asarray(result.diagnostics[OPACITY]) >= COVERAGE_OPACITY
-        write_raster(folder / COVERAGE_FILE, covered.astype(np.uint8), grid.transform, grid.crs)
+        write_raster(folder / COVERAGE_FILE, covered.astype(np.uint8), grid.transform, grid.crs,
+                     description=f"covered (opacity >= {COVERAGE_OPACITY:g})", tags=tags)
     return names
 
 
@@ -92,7 +104,9 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
     ev = evaluate(folder / DSM_FILE, truth, job.protocol, use_forest_mask=True, coverage=coverage)
     if coverage is not None:  # the run folder's file, not the staging path it was read from
         ev.masks["coverage"] = COVERAGE_FILE
-    write_raster(folder / ERROR_FILE, ev.error, truth.transform, truth.crs)
+    write_raster(folder / ERROR_FILE, ev.error, truth.transform, truth.crs,
+                 description="registered DSM - truth", units="metre",
+                 tags=dict(raster_tags(job), protocol_version=ev.protocol["version"]))
     out = {"metrics": ev.metrics, "evaluation": ev.to_dict(), "protocol": ev.protocol,
            "dominant": None, "class_breakdown": None}
     if truth.cls is not None:  # per-class bias over every class, trees included
@@ -202,7 +216,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     rec["final_losses"] = losses
     with timer("export"):
         result = method.export_dsm(scene.grid)
-        rec["diagnostics"] = _write_outputs(folder, result, scene.grid)
+        rec["diagnostics"] = _write_outputs(folder, result, scene.grid, raster_tags(job))
         _save_checkpoint(method.state_dict(), folder / CHECKPOINT_FILE)
     rec["method_info"] = to_plain(method.info())
     if scene.truth is not None:

@@ -50,9 +50,12 @@ class Progress:
         if self.tty and not self.quiet:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=self.total, desc=self.label, file=self.stream, unit="it",
-                            ncols=shutil.get_terminal_size().columns, smoothing=SMOOTHING,
-                            mininterval=self.interval, leave=True)
+            cols = shutil.get_terminal_size().columns
+            room = max(12, cols - 62)  # the rest: counts, times, rate and the total loss
+            desc = self.label if len(self.label) <= room else self.label[:room - 1] + "~"
+            self.bar = tqdm(total=self.total, desc=desc, file=self.stream, unit="it",
+                            ncols=cols, smoothing=SMOOTHING, mininterval=self.interval,
+                            leave=True)
 
     def _sample(self, step: int) -> None:
         now = time.perf_counter()
@@ -72,7 +75,7 @@ class Progress:
         if self.quiet:
             return
         if self.bar is not None:
-            self.bar.set_postfix_str(loss_text(losses, 2), refresh=False)
+            self.bar.set_postfix_str(loss_text(losses, 1), refresh=False)
             self.bar.update(step - self.bar.n)
             if step >= self.total:
                 self.bar.close()

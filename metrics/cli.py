@@ -64,8 +64,12 @@ def cmd_eval(args) -> int:
         out = Path(args.out)
         paths = {"registered": out / f"{args.aoi}_rdsm.tif",
                  "error": out / f"{args.aoi}_rdsm_diff.tif"}
-        write_raster(paths["registered"], ev.registered, truth.transform, truth.crs)
-        write_raster(paths["error"], ev.error, truth.transform, truth.crs)
+        tags = {"prediction": str(args.pred), "aoi": args.aoi, "protocol": ev.protocol["id"],
+                "protocol_version": ev.protocol["version"]}
+        write_raster(paths["registered"], ev.registered, truth.transform, truth.crs,
+                     description="registered, clipped prediction", units="metre", tags=tags)
+        write_raster(paths["error"], ev.error, truth.transform, truth.crs,
+                     description="registered prediction - truth", units="metre", tags=tags)
         summary["outputs"] = {k: str(v) for k, v in paths.items()}
         atomic_write_text(out / f"{args.aoi}_eval.json", json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2) if args.json else _format(summary))

@@ -134,8 +134,31 @@ def _atomic(path: Path):
         raise
 
 
-def write_raster(path, data: np.ndarray, transform, crs, nodata=None) -> Path:
-    """Write a single-band GeoTIFF atomically (temp file + rename).
+BLOCK = 256  # tile side of written GeoTIFFs
+
+
+def _layout(data: np.ndarray) -> dict:
+    """Compression and tiling of written GeoTIFFs: DEFLATE with the predictor that suits the
+    type (3: floating point, 2: integers), 256 x 256 tiles."""
+    predictor = 3 if np.issubdtype(data.dtype, np.floating) else 2
+    return dict(compress="deflate", predictor=predictor, tiled=True, blockxsize=BLOCK,
+                blockysize=BLOCK)
+
+
+def _describe(ds, description, units, tags) -> None:
+    if description:
+        ds.set_band_description(1, description)
+    if units:
+        ds.set_band_unit(1, units)
+    if tags:
+        ds.update_tags(**{str(k): str(v) for k, v in tags.items()})
+
+
+def write_raster(path, data: np.ndarray, transform, crs, nodata=None, description: str = "",
+                 units: str = "", tags: dict | None = None) -> Path:
+    """Write a single-band GeoTIFF atomically (temp file + rename), compressed and tiled
+    (:func:`_layout`), with an optional band description, unit (e.g. ``"metre"``) and dataset
+    tags.
 
     Float data is written as float32 with NaN nodata unless ``nodata`` says otherwise.
     """
@@ -148,14 +171,17 @@ def write_raster(path, data: np.ndarray, transform, crs, nodata=None) -> Path:
         transform = Affine(*transform[:6])
     with _atomic(path) as tmp, rasterio.open(
             tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1], count=1,
-            dtype=data.dtype, crs=crs, transform=transform, nodata=nodata) as ds:
+            dtype=data.dtype, crs=crs, transform=transform, nodata=nodata,
+            **_layout(data)) as ds:
         ds.write(data, 1)
+        _describe(ds, description, units, tags)
     return path
 
 
 def write_rgb(path, image: np.ndarray, tags: dict | None = None, rpcs=None) -> Path:
-    """Write an (H, W, bands) uint8 image as an ungeoreferenced GeoTIFF (with ``rpcs``, a
-    rasterio RPC, in its RPC tags), atomically."""
+    """Write an (H, W, bands) uint8 image as a GeoTIFF, atomically, compressed and tiled; with
+    ``rpcs`` (a :class:`rasterio.rpc.RPC`) in the TIFF's RPC tags, so that GDAL tools can
+    orthorectify it, else ungeoreferenced."""
     path = Path(path)
     image = np.asarray(image)
     with _atomic(path) as tmp:
@@ -163,7 +189,8 @@ def write_rgb(path, image: np.ndarray, tags: dict | None = None, rpcs=None) -> P
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             ds = rasterio.open(tmp, "w", driver="GTiff", height=image.shape[0],
                                width=image.shape[1], count=image.shape[2], dtype=image.dtype,
-                               rpcs=rpcs)
+                               rpcs=rpcs, photometric="RGB" if image.shape[2] == 3 else None,
+                               **_layout(image))
         with ds:
             ds.write(np.moveaxis(image, -1, 0))
             if tags:

@@ -17,12 +17,16 @@ from pathlib import Path
 import numpy as np
 from rasterio.crs import CRS
 
+from bench.rpc import rpc_from_dict
 from bench.synthetic.camera import camera_to_rpc, make_camera
 from bench.synthetic.layout import STYLES, build_world
 from bench.synthetic.render import Radiometry, Surface, render_view, tree_tint
 from metrics.raster_io import atomic_write_text, write_raster, write_rgb
 
 BUILTIN_AOIS = tuple(STYLES)
+# Bump when the generated files change (a cached AOI of another version is generated again).
+# 2: images carry their RPC as TIFF tags; GeoTIFFs compressed, tiled, with band descriptions.
+GENERATOR_VERSION = 2
 CRS_UTM17N = CRS.from_epsg(32617)
 AOI_CENTERS = {"SYN_SUBURB": (431000.0, 3358000.0), "SYN_DOWNTOWN": (436000.0, 3357000.0),
                "SYN_HILLSIDE": (434000.0, 3352000.0)}
@@ -90,8 +94,10 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0, bend: fl
         d.mkdir(parents=True, exist_ok=True)
     left, top = center[0] - pr.tile / 2, center[1] + pr.tile / 2
     transform = (pr.cell, 0.0, left, 0.0, -pr.cell, top)
-    write_raster(tdir / f"{name}_DSM.tif", dsm, transform, CRS_UTM17N)
-    write_raster(tdir / f"{name}_CLS.tif", cls, transform, CRS_UTM17N, nodata=0)
+    write_raster(tdir / f"{name}_DSM.tif", dsm, transform, CRS_UTM17N,
+                 description="elevation (synthetic truth)", units="metre")
+    write_raster(tdir / f"{name}_CLS.tif", cls, transform, CRS_UTM17N, nodata=0,
+                 description="class (ASPRS: 2 ground, 5 high vegetation, 6 building, 9 water)")
     atomic_write_text(tdir / f"{name}_DSM.txt", f"{left} {center[1] - pr.tile / 2} {n} {pr.cell}\n")
 
     surf = Surface(world)
@@ -108,8 +114,8 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0, bend: fl
                            tree_tint=tree_tint(p["month"]))
         img = render_view(world, cam, sun, radio, rng, (min_alt, max_alt), surf)
         stem = f"{name}_{i + 1:03d}_RGB"
-        write_rgb(idir / f"{stem}.tif", img)
         rpc, err = camera_to_rpc(cam, CRS_UTM17N, (min_alt, max_alt))
+        write_rgb(idir / f"{stem}.tif", img, rpcs=rpc_from_dict(rpc))  # RPC in the JSON too
         fit_err = max(fit_err, err)
         meta = {"img": f"{stem}.tif", "width": w, "height": h,
                 "sun_elevation": f"{p['sun_el']:+.4f}", "sun_azimuth": f"{p['sun_az']:.4f}",
@@ -151,12 +157,20 @@ def generate(out, names=BUILTIN_AOIS, preset: str = "small", seed: int = 0,
 
 
 def ensure_cached(preset: str = "small", seed: int = 0, names=BUILTIN_AOIS) -> Path:
-    """The cache folder holding the built-in AOIs for (preset, seed), generated if missing."""
+    """The cache folder holding the built-in AOIs for (preset, seed), generated if missing or
+    made by another version of the generator (:data:`GENERATOR_VERSION`, in ``.generator``)."""
     root = cache_root() / f"{preset}-seed{seed}"
-    missing = [n for n in names if not (root / "rpcs" / n / "test.txt").exists()
+    stamp = root / ".generator"
+    current = stamp.is_file() and stamp.read_text().strip() == str(GENERATOR_VERSION)
+    missing = [n for n in names if not current or not (root / "rpcs" / n / "test.txt").exists()
                or not (root / "truth" / n / f"{n}_DSM.txt").exists()]
     if missing:
         generate(root, missing, preset, seed)
+        if not current:
+            others = [n for n in BUILTIN_AOIS if n not in missing and (root / "rpcs" / n).is_dir()]
+            if others:  # nothing of the older generator stays
+                generate(root, others, preset, seed)
+        atomic_write_text(stamp, f"{GENERATOR_VERSION}\n")
     return root
 
 
