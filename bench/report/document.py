@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bench.report import sections
+from bench.report import convergence, sections
 from bench.report.items import Figure, FigureGrids, figure_grids
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
@@ -43,6 +43,7 @@ SECTIONS: list[Section] = [
     Section("quartiles", "Error quartiles", sections.quartile_tables, ("sel", "cache")),
     Section("risk", "Pre-HLC risk localisation", sections.risk_table, ("sel", "cache")),
     Section("roi", "Local ROI", sections.roi_table, ("sel", "cache", "rois")),
+    Section("convergence", "Convergence", convergence.convergence_section),
     Section("figures", "Figures", figure_grids, ("sel", "cache", "rois")),
 ]
 
