@@ -22,6 +22,13 @@ DEVICE = BACKEND = "cpu" if ON_CPU else "cuda"
 pytestmark = [pytest.mark.gpu] if ON_CPU else [
     pytest.mark.gpu, pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")]
 cuda_only = pytest.mark.skipif(ON_CPU, reason="CUDA kernels only (no CPU counterpart)")
+DRY_MAX_PIXELS = 16384  # the dry run proves the code on small views; the large ones are GPU work
+
+
+def _size_case(W, H, *rest):
+    marks = [pytest.mark.skip(reason="dry run: large views run on the GPU only")] \
+        if ON_CPU and W * H > DRY_MAX_PIXELS else []
+    return pytest.param(W, H, *rest, marks=marks)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -52,9 +59,9 @@ def _both(scene, W, H, K, seed=0):
     return out
 
 
-@pytest.mark.parametrize("W, H, N, C, K, seed", [(37, 29, 300, 3, 8, 0), (96, 80, 3000, 5, 8, 1),
-                                                 (40, 40, 500, 20, 8, 2),
-                                                 (256, 192, 20000, 3, 64, 3)])
+@pytest.mark.parametrize("W, H, N, C, K, seed", [
+    _size_case(37, 29, 300, 3, 8, 0), _size_case(96, 80, 3000, 5, 8, 1),
+    _size_case(40, 40, 500, 20, 8, 2), _size_case(256, 192, 20000, 3, 64, 3)])
 def test_cuda_matches_torch(W, H, N, C, K, seed):
     scene = random_scene(W, H, N, channels=C, radius=(1.0, 9.0), seed=seed, margin=6.0)
     res = _both(scene, W, H, K=K, seed=seed)
@@ -137,7 +144,8 @@ PIXEL_FIELDS = ("valid", "opacity", "sigma_h", "rho_sigma", "H_dom", "C_dom", "G
                 "R_hlc", "B_sec", "F_far")
 
 
-@pytest.mark.parametrize("W, H, N, seed", [(64, 48, 2500, 0), (160, 128, 16000, 1)])
+@pytest.mark.parametrize("W, H, N, seed", [_size_case(64, 48, 2500, 0),
+                                            _size_case(160, 128, 16000, 1)])
 def test_hlcgs_listed_contributor_path_matches_torch(W, H, N, seed):
     """HLC-GS's path through the listed contributors (K = 64, as its training step runs it):
     render, listed weights, layer statistics (eqs. 2-7, 9, 10, 12), losses and their gradients

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from packaging.markers import default_environment
 from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
 from packaging.tags import compatible_tags, cpython_tags
 from packaging.utils import canonicalize_name, parse_wheel_filename
 
@@ -100,6 +101,7 @@ class Wheel:
     name: str  # canonical
     version: str
     requires: list[Requirement] = field(default_factory=list)
+    requires_python: str | None = None
 
     @property
     def size(self) -> int:
@@ -119,7 +121,7 @@ def read_wheel(path: Path) -> Wheel:
     except zipfile.BadZipFile:
         raise SystemExit(f"{path}: not a wheel (bad zip file)") from None
     reqs = [Requirement(r) for r in msg.get_all("Requires-Dist") or []]
-    return Wheel(path, canonicalize_name(name), str(version), reqs)
+    return Wheel(path, canonicalize_name(name), str(version), reqs, msg.get("Requires-Python"))
 
 
 def device_tags() -> set:
@@ -181,6 +183,9 @@ def verify(folder: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_L
     for w in found:
         if not installable(w.path):
             problems.append(f"{w.path.name}: not installable on CPython 3.12 manylinux x86_64")
+        py = device_environment()["python_full_version"]
+        if w.requires_python and not SpecifierSet(w.requires_python).contains(py):
+            problems.append(f"{w.path.name}: Requires-Python {w.requires_python} excludes {py}")
         if w.name in by_name:
             problems.append(f"two versions of {w.name}: {by_name[w.name].path.name} and "
                             f"{w.path.name}")
