@@ -1,7 +1,7 @@
 """CUDA rasterizer timings (issue 8), forward + backward, 3-channel features, radii 2-4 px:
 512 x 512 / 150k and 800 x 800 / 600k Gaussians, and the CPU backend on the first for the
-ratio. Skipped without a CUDA device. (The comparison with gsplat's orthographic rasterizer that
-issue 8 asks for is not written yet.)
+ratio. Skipped without a CUDA device. The comparison with gsplat's orthographic rasterizer on
+3-D affine views is benchmarks/gpu/render_bench.py (run by benchmarks/gpu/check.sh).
 
     python -m pytest benchmarks/bench_raster_cuda.py --benchmark-only -s
 """

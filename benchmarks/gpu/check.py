@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import importlib
 import json
 import math
 import os
@@ -53,7 +54,7 @@ SCHEMA = "hlcbench-gpu-check/1"
 AOI = "SYN_SUBURB"  # the fastest built-in AOI (README: 61 s for the cpu preset on 2 cores)
 PAPER_ITERATIONS = 10_000  # methods.eogs.config.PAPER_ITERATIONS (not imported before step 1)
 HLC_STEP_FACTOR = 1.15  # hlcgs step / eogs step: +9 % on the CPU (README), + margin on the GPU
-GSPLAT_DEADLINE_S = 300  # after the start: wait no longer for gsplat's JIT build
+GSPLAT_DEADLINE_S = 240  # after the start: wait no longer for gsplat's JIT build
 GSPLAT_JOBS = 10
 RESERVE_S = 25  # kept free at the end of the budget (hlcgs's export, eval and the JSON)
 PROGRESS = re.compile(r"it (\d+)/(\d+) .*\| ([0-9.]+) it/s")
@@ -156,14 +157,15 @@ class Check:
 
     def save(self) -> None:
         self.res["wall_s"] = round(self.elapsed(), 1)
-        text = json.dumps(self.res, indent=1)
+        importlib.invalidate_caches()  # step 1 may just have installed rasterio
         try:
             from metrics.raster_io import atomic_write_text
-        except ImportError as exc:  # the install failed: no rasterio to import the writer with
+        except ImportError as exc:  # before (or without) the install: no rasterio yet
             self.res["json_note"] = f"written without the atomic writer ({exc})"
             (self.out / "check.json").write_text(json.dumps(self.res, indent=1))
             return
-        atomic_write_text(self.out / "check.json", text)
+        self.res.pop("json_note", None)
+        atomic_write_text(self.out / "check.json", json.dumps(self.res, indent=1))
 
     def run(self, cmd: list[str], limit: float, env: dict | None = None, log_to=None) -> dict:
         """Run ``cmd`` (its output streamed into the log, or into ``log_to``), killed with its
@@ -299,8 +301,9 @@ class Check:
             return False, (f"gsplat's JIT build (its ~30 CUDA / C++ sources) had not finished "
                            f"{seconds:.0f} s after it started; stopped so that the check fits "
                            f"its budget"), details
-        last = [ln for ln in text.strip().splitlines() if ln.strip()][-1:] or ["no output"]
-        return False, f"gsplat's JIT build failed (rc {proc.returncode}): {last[0][:300]}", details
+        last = [ln.strip() for ln in text.splitlines() if ln.strip()][-3:] or ["no output"]
+        return False, (f"gsplat's JIT build failed (rc {proc.returncode}): "
+                       + " / ".join(last)[:600]), details
 
     # ------------------------------------------------------------------ step 2
     def build(self) -> dict:
@@ -372,8 +375,8 @@ class Check:
         full = 40 if self.cpu else PAPER_ITERATIONS  # the tiny / paper preset's steps
         cap = min(iterations or full, full)
         eogs_n = cap
-        hlc_min_s = 30 if self.cpu else 75
-        eogs_limit = min(210.0, self.left() - hlc_min_s - RESERVE_S) if not self.cpu else 600.0
+        # eogs's paper job is the issue's target (< 3 min): it gets up to 200 s, hlcgs the rest
+        eogs_limit = 600.0 if self.cpu else min(200.0, self.left() - 60.0 - RESERVE_S)
         job = self.job("eogs", preset, data_preset, device, runs, eogs_n, full, eogs_limit)
         rec["jobs"].append(job)
         per_step = (job.get("time_per_step_ms") or job.get("progress_step_ms") or
