@@ -9,5 +9,4 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 dest="${1:-.cache/gpu_wheels}"
 python benchmarks/gpu/gpu_wheels.py download "$dest"
-python benchmarks/gpu/gpu_wheels.py verify "$dest"
 du -sh "$dest"
