@@ -20,7 +20,7 @@
 #                           waited for until 240 s after the start at most, else skipped
 #   2 build          ~60 s  raster_cuda.cu took 20 s of one core here, the glue ~20 s (two ninja
 #                           jobs, beside gsplat's); the nvcc compile / link check ~25 s more
-#   3 tests          ~30 s  13 cases; the dry run's 7 took 14 s here on the CPU backend
+#   3 tests          ~30 s  11 cases; the dry run's 7 took 10-14 s here on the CPU backend
 #   4 benchmark      ~45 s  2 sizes x (ours K=0, K=64, gsplat x2: 12 rounds each, ~10 ms) + the
 #                           torch backend (5 rounds of ~0.2-0.5 s at 800 x 800 / 600k: 27 M
 #                           candidate pairs) + scene set-up and the JIT-loaded kernels
