@@ -46,11 +46,13 @@ def satisfying_version(req) -> str:
 
 
 def fake_wheel_folder(folder: Path) -> Path:
-    """Stand-ins for every pyproject requirement the device image lacks (no dependencies)."""
-    image = gpu_wheels.image_packages()
+    """Stand-ins for every pyproject requirement the device image lacks (no dependencies), at
+    constraints.txt's versions."""
+    image, pins = gpu_wheels.image_packages(), gpu_wheels.constraint_pins()
     for r in gpu_wheels.project_requirements():
-        if canonicalize_name(r.name) not in image and gpu_wheels.applies(r):
-            make_wheel(folder, r.name, satisfying_version(r))
+        name = canonicalize_name(r.name)
+        if name not in image and gpu_wheels.applies(r):
+            make_wheel(folder, r.name, pins.get(name) or satisfying_version(r))
     return folder
 
 
@@ -70,6 +72,7 @@ def _image(tmp_path, lines) -> Path:
 
 def _verify(tmp_path, folder, deps, image_lines, extras=None, **kw):
     ex = extras or {"test": [], "gsplat": []}
+    kw.setdefault("constraints", tmp_path / "no-constraints.txt")
     return gpu_wheels.verify(folder, _pyproject(tmp_path, deps, ex), _image(tmp_path, image_lines),
                              **kw)
 
@@ -111,6 +114,10 @@ def test_closure_reports_versions_tags_python_duplicates_extras_and_size(tmp_pat
     assert "extra_thing-1.0-py3-none-any.whl: carried but not needed" in text
     assert "over the 1e-06 MiB limit" in text
     assert not rep["ok"]
+    pins = tmp_path / "constraints.txt"
+    pins.write_text("# tested\nTornado==6.5\nzict==3.0\n")
+    text = "\n".join(_verify(tmp_path, w2, ["tornado", "zict"], [], constraints=pins)["problems"])
+    assert "constraints.txt pins tornado==6.5" in text and "pins zict" in text  # zict 2.9
     missing = gpu_wheels.verify(tmp_path / "absent")
     assert not missing["ok"] and "prepare_wheels.sh" in missing["problems"][0]
 

@@ -13,7 +13,7 @@
 # H100 time estimate (budget 510 s of the 9 minutes = 540 s; the call's timeout_s 570 kills
 # only a hung run). Derived from this project's 2-core CPU timings (dry run, 2026-12) and the
 # usual GPU ratios; nothing of it has run on a GPU yet:
-#   1 install        ~15 s  pip of 10 local wheels (47 MiB, rasterio 37 of them) + -e .
+#   1 install        ~15 s  pip of 14 local wheels (43 MiB, rasterio 34 of them) + -e .
 #     gsplat JIT     ~90 s  in the background from ~15 s: ~30 sources; here one heavy .cu took
 #                           42 s of one core, IntersectTile.cu 25 s (nvcc 13, sm_90): ~800 core-s
 #                           here, ~550 on the device's faster cores, / 10 jobs + the straggler;

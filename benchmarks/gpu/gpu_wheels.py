@@ -6,9 +6,11 @@ no registry, so every requirement of pyproject.toml (dependencies and the ``test
 extras) that the image lacks travels as a wheel, with the requirements of those wheels in turn.
 
 * ``download DEST``: fetch that closure with ``pip download --no-deps`` one requirement at a
-  time (so nothing the image already has is fetched), into a fresh folder moved onto DEST;
-* ``verify DIR``: every wheel installs on cp312 manylinux x86_64, one version per project, every
-  requirement met by the folder or the image, the folder within :data:`LIMIT_MIB`;
+  time (so nothing the image already has is fetched), at the versions constraints.txt pins (the
+  ones CI tests), into a fresh folder moved onto DEST;
+* ``verify DIR``: every wheel installs on cp312 manylinux x86_64, one version per project (the
+  pinned one), every requirement met by the folder or the image, the folder within
+  :data:`LIMIT_MIB`;
 * ``requirements``: the requirement lines ``pip install -r`` takes on the device.
 
     python benchmarks/gpu/gpu_wheels.py download .cache/gpu_wheels
@@ -23,7 +25,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import tomllib
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,8 +37,13 @@ from packaging.utils import canonicalize_name, parse_wheel_filename
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from bench.cli_check import toml_module  # noqa: E402  (stdlib only)
 PYPROJECT = REPO / "pyproject.toml"
 IMAGE_LIST = HERE / "image_packages.txt"
+CONSTRAINTS = REPO / "constraints.txt"  # the versions CI tests with: the carried ones too
 EXTRAS = ("test", "gsplat")
 PYTHON = (3, 12)
 # what pip download is told to accept, and so what the device must install (the device tool's
@@ -68,9 +74,10 @@ def applies(req: Requirement, extras: frozenset[str] = frozenset()) -> bool:
 
 def project_requirements(pyproject: Path = PYPROJECT, extras=EXTRAS) -> list[Requirement]:
     """The package's dependencies and those of ``extras``, as in pyproject.toml."""
+    toml = toml_module()
     try:
-        project = tomllib.loads(pyproject.read_text())["project"]
-    except (OSError, KeyError, tomllib.TOMLDecodeError) as exc:
+        project = toml.loads(pyproject.read_text())["project"]
+    except (OSError, KeyError, toml.TOMLDecodeError) as exc:
         raise SystemExit(f"{pyproject}: cannot read [project] ({exc})") from None
     lines = list(project.get("dependencies", []))
     optional = project.get("optional-dependencies", {})
@@ -92,6 +99,21 @@ def image_packages(path: Path = IMAGE_LIST) -> dict[str, str | None]:
         if not name.strip() or (_ and not version.strip()):
             raise SystemExit(f"{path}:{n}: expected NAME or NAME==VERSION, got {line!r}")
         out[canonicalize_name(name)] = version.strip() or None
+    return out
+
+
+def constraint_pins(path: Path = CONSTRAINTS) -> dict[str, str]:
+    """Canonical name -> pinned version of constraints.txt (empty without the file)."""
+    if not path.is_file():
+        return {}
+    out = {}
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, eq, version = line.partition("==")
+            if not eq or not version.strip():
+                raise SystemExit(f"{path}:{n}: expected NAME==VERSION, got {line!r}")
+            out[canonicalize_name(name)] = version.strip()
     return out
 
 
@@ -171,14 +193,16 @@ def check_closure(reqs: list[Requirement], wheels: dict[str, Wheel],
 
 
 def verify(folder: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_LIST,
-           limit_mib: float = LIMIT_MIB) -> dict:
+           limit_mib: float = LIMIT_MIB, constraints: Path = CONSTRAINTS) -> dict:
     """The folder's report: wheels (name, version, MiB), total MiB, problems, ok."""
     folder = Path(folder)
     if not folder.is_dir():
         return {"folder": str(folder), "ok": False, "wheels": [], "total_mib": 0.0,
                 "problems": [f"{folder}: no such folder (run benchmarks/gpu/prepare_wheels.sh)"]}
     found = folder_wheels(folder)
-    problems = []
+    pins = constraint_pins(constraints)
+    problems = [f"{w.path.name}: {constraints.name} pins {w.name}=={pins[w.name]}"
+                for w in found if w.name in pins and w.version != pins[w.name]]
     by_name: dict[str, Wheel] = {}
     for w in found:
         if not installable(w.path):
@@ -204,21 +228,24 @@ def verify(folder: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_L
                         "mib": round(w.size / 2**20, 2)} for w in found]}
 
 
-def _pip_download(req: Requirement, dest: Path) -> None:
+def _pip_download(spec: str, dest: Path) -> None:
     cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:",
            "--python-version", "%d.%d" % PYTHON, "--implementation", "cp", "-d", str(dest)]
     for p in PLATFORMS:
         cmd += ["--platform", p]
-    p = subprocess.run(cmd + [f"{req.name}{req.specifier}"], capture_output=True, text=True)
+    p = subprocess.run(cmd + [spec], capture_output=True, text=True)
     if p.returncode != 0:
         tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
-        raise SystemExit(f"pip download {req.name}{req.specifier} failed: {' / '.join(tail)}")
+        raise SystemExit(f"pip download {spec} failed: {' / '.join(tail)}")
 
 
-def download(dest: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_LIST) -> dict:
-    """Fetch the closure into a fresh folder, verify it, and move it onto ``dest``."""
+def download(dest: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_LIST,
+             constraints: Path = CONSTRAINTS) -> dict:
+    """Fetch the closure (at constraints.txt's versions where it pins them) into a fresh
+    folder, verify it, and move it onto ``dest``."""
     dest = Path(dest)
     image = image_packages(image_list)
+    pins = constraint_pins(constraints)
     dest.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
     try:
@@ -231,7 +258,11 @@ def download(dest: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_L
                 continue
             if name not in have:
                 before = set(stage.glob("*.whl"))
-                _pip_download(req, stage)
+                if name in pins and not req.specifier.contains(pins[name], prereleases=True):
+                    raise SystemExit(f"{constraints}: {name}=={pins[name]} does not satisfy "
+                                     f"{req}")
+                _pip_download(f"{req.name}=={pins[name]}" if name in pins
+                              else f"{req.name}{req.specifier}", stage)
                 new = [read_wheel(p) for p in set(stage.glob("*.whl")) - before]
                 w = next((w for w in new if w.name == name), None)
                 if w is None:
@@ -239,7 +270,7 @@ def download(dest: Path, pyproject: Path = PYPROJECT, image_list: Path = IMAGE_L
                 have[name] = w
                 print(f"  {w.path.name} ({w.size / 2**20:.1f} MiB)", file=sys.stderr)
             todo += [(r, frozenset(r.extras)) for r in have[name].requires if applies(r, extras)]
-        report = verify(stage, pyproject, image_list)
+        report = verify(stage, pyproject, image_list, constraints=constraints)
         if not report["ok"]:
             raise SystemExit("the downloaded wheels do not verify:\n  " +
                              "\n  ".join(report["problems"]))
