@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from rasterio.transform import Affine
+from scipy import ndimage
 
 from metrics.errors import EvaluationError
 from metrics.scores import DEFAULT_PAG, error_metrics
@@ -191,7 +192,60 @@ def roi_metrics(error, valid, window=None, utm_box=None, transform=None,
     return out
 
 
-__all__ = ["confidence_bins", "error_quartiles", "risk_localisation", "roi_metrics"]
+def height_edges(truth_dsm, step_m: float) -> np.ndarray:
+    """Cells on either side of a height discontinuity: the height differs from one of the 4
+    neighbours by more than ``step_m`` metres (non-finite neighbours never make an edge)."""
+    h = np.asarray(truth_dsm, dtype=np.float64)
+    if h.ndim != 2:
+        raise EvaluationError(f"truth DSM must be 2-D, got shape {h.shape}")
+    if not (np.isfinite(step_m) and step_m > 0):
+        raise EvaluationError(f"step_m must be a positive number of metres, got {step_m}")
+    edges = np.zeros(h.shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        dv = np.abs(np.diff(h, axis=0)) > step_m  # between rows r and r + 1
+        dh = np.abs(np.diff(h, axis=1)) > step_m
+    edges[:-1] |= dv
+    edges[1:] |= dv
+    edges[:, :-1] |= dh
+    edges[:, 1:] |= dh
+    return edges
+
+
+def edge_error_share(error, truth_dsm, valid, k: int = 2, step_m: float = 2.0) -> dict:
+    """How much of the absolute error lies within ``k`` cells of a truth height discontinuity
+    (:func:`height_edges` with ``step_m``; "within k cells" = Chebyshev distance <= k, so
+    ``k = 0`` is the edge cells themselves).
+
+    Over the ``valid`` cells where the error is finite: ``error_share`` = sum |e| near edges /
+    sum |e| (NaN when the error is 0 everywhere), ``cell_share`` = the near cells' share of the
+    cells (the error share a method whose error ignored the edges would have), ``mae_near``,
+    ``mae_far`` (NaN for an empty side), ``n_near`` and ``n``.
+    """
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
+        raise EvaluationError(f"edge_error_share: k must be a whole number of cells >= 0, got {k!r}")
+    error = np.asarray(error, dtype=np.float64)
+    valid = np.asarray(valid)
+    if valid.dtype != bool:
+        raise EvaluationError(f"valid must be a boolean array, got {valid.dtype}")
+    if error.shape != valid.shape or np.shape(truth_dsm) != valid.shape:
+        raise EvaluationError(f"edge_error_share: error {error.shape}, truth "
+                              f"{np.shape(truth_dsm)} and valid {valid.shape} must be one shape")
+    near = height_edges(truth_dsm, step_m)
+    if k > 0 and near.any():
+        near = ndimage.binary_dilation(near, structure=np.ones((3, 3), bool), iterations=int(k))
+    sel = valid & np.isfinite(error)
+    if not sel.any():
+        raise EvaluationError("edge_error_share: no valid cell with a finite error")
+    a = np.abs(error[sel])
+    nr = near[sel]
+    total = float(a.sum())
+    return {"error_share": float(a[nr].sum()) / total if total > 0 else float("nan"),
+            "cell_share": float(nr.mean()), "mae_near": _mae(a[nr]), "mae_far": _mae(a[~nr]),
+            "n_near": int(nr.sum()), "n": int(a.size)}
+
+
+__all__ = ["confidence_bins", "error_quartiles", "risk_localisation", "roi_metrics",
+           "edge_error_share", "height_edges"]
 
 
 CLASS_NAMES = {2: "ground", 6: "building", 5: "tree", 9: "water"}

@@ -128,3 +128,56 @@ def test_class_breakdown_hand_values():
     assert df.loc["building", "bias"] == -3.0 and df.loc["building", "mae"] == 3.0
     assert df.loc["tree", "cells"] == 0 and np.isnan(df.loc["tree", "bias"])  # NaN error
     assert df.loc["water", "cells"] == 0  # not valid
+
+
+def test_height_edges_mark_both_sides_of_a_step():
+    from metrics.analyses import height_edges
+
+    truth = np.array([[0.0, 0.0, 0.0, 10.0, 10.0, 11.5],
+                      [0.0, 0.0, 0.0, 10.0, 10.0, 11.5]])
+    e = height_edges(truth, 2.0)
+    # the 10 m step between cols 2 and 3; the 1.5 m step (cols 4-5) is under step_m
+    assert e.tolist() == [[False, False, True, True, False, False]] * 2
+    assert height_edges(truth, 1.0)[:, 4:].all()
+    vertical = np.array([[5.0], [5.0], [9.0]])
+    assert height_edges(vertical, 2.0)[:, 0].tolist() == [False, True, True]
+    with pytest.raises(EvaluationError, match="step_m"):
+        height_edges(truth, 0.0)
+
+
+def test_edge_error_share_by_hand():
+    from metrics.analyses import edge_error_share
+
+    truth = np.zeros((1, 8))
+    truth[0, 4:] = 10.0  # edge cells: cols 3 and 4
+    err = np.array([[1.0, -1.0, 2.0, 4.0, -4.0, 2.0, 1.0, np.nan]])
+    valid = np.ones((1, 8), bool)
+    valid[0, 0] = False
+    r0 = edge_error_share(err, truth, valid, k=0, step_m=2.0)
+    # 6 cells count (col 0 not valid, col 7 NaN): |e| = 1, 2, 4, 4, 2, 1 (sum 14)
+    assert (r0["n"], r0["n_near"]) == (6, 2)
+    assert r0["error_share"] == pytest.approx(8 / 14) and r0["cell_share"] == pytest.approx(2 / 6)
+    assert r0["mae_near"] == 4.0 and r0["mae_far"] == pytest.approx(6 / 4)
+    r1 = edge_error_share(err, truth, valid, k=1, step_m=2.0)  # cols 2-5 near
+    assert r1["n_near"] == 4 and r1["error_share"] == pytest.approx(12 / 14)
+    assert r1["mae_far"] == 1.0
+    r2 = edge_error_share(err, truth, valid, k=2, step_m=2.0)  # cols 1-6: every counted cell
+    assert r2["error_share"] == 1.0 and r2["cell_share"] == 1.0 and np.isnan(r2["mae_far"])
+    # Chebyshev distance: a 5 x 5 truth with one raised centre; edges are the centre and its 4
+    # neighbours, one dilation reaches every cell but the corners (distance 2 from each edge)
+    t = np.zeros((5, 5))
+    t[2, 2] = 5.0
+    e = np.ones((5, 5))
+    e[[0, 0, 4, 4], [0, 4, 0, 4]] = 3.0
+    near = edge_error_share(e, t, np.ones((5, 5), bool), k=1)
+    assert near["n_near"] == 21 and near["mae_far"] == 3.0
+    flat = edge_error_share(np.ones((5, 5)), np.zeros((5, 5)), np.ones((5, 5), bool))
+    assert flat["n_near"] == 0 and flat["error_share"] == 0.0
+    zero = edge_error_share(np.zeros((1, 8)), truth, np.ones((1, 8), bool))
+    assert np.isnan(zero["error_share"])
+    with pytest.raises(EvaluationError, match="one shape"):
+        edge_error_share(err, truth[:, :4], valid)
+    with pytest.raises(EvaluationError, match="k must be"):
+        edge_error_share(err, truth, valid, k=-1)
+    with pytest.raises(EvaluationError, match="no valid cell"):
+        edge_error_share(err, truth, np.zeros((1, 8), bool))
