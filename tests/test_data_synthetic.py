@@ -113,3 +113,45 @@ def test_nonlinear_cameras_exact_rpc_inexact_affine(tmp_path):
         xg, yg = cam.project(E, N, h)
         assert np.abs(x - xg).max() < 1e-3 and np.abs(y - yg).max() < 1e-3
         assert 0.1 < view.fit_residual_px < 0.05 * meta["height"] / 4
+
+
+def test_existing_aois_keep_their_index_seeds():
+    # generate_aoi seeds each AOI with its index in BUILTIN_AOIS: a new AOI goes last so the
+    # data of the others stays byte-identical (checked by hash when SYN_LAYERED was added)
+    assert BUILTIN_AOIS[:3] == ("SYN_SUBURB", "SYN_DOWNTOWN", "SYN_HILLSIDE")
+    assert BUILTIN_AOIS[3] == "SYN_LAYERED"
+    from bench.synthetic.layout import STYLES
+
+    for name in BUILTIN_AOIS[:3]:  # no layering feature, so no random draw for one
+        s = STYLES[name]
+        assert (s.overhang_trees, s.masts, s.chimneys, s.l_shape) == (0.0, 0.0, 0.0, 0.5)
+
+
+def test_layered_style_has_the_layer_mixing_configurations():
+    from scipy import ndimage
+
+    from bench.synthetic.layout import STYLES, build_world
+
+    w = build_world(STYLES["SYN_LAYERED"], 100.0, 0.5, (0.0, 0.0), np.random.default_rng(4))
+    rel = w.height - w.terrain
+    bld, tree = w.cls == CLS_BUILDING, w.cls == CLS_TREE
+    lab, n = ndimage.label(bld)
+    sizes = np.bincount(lab.ravel())[1:]
+    # masts: free-standing components of at most 3 x 3 cells, 12-25 m tall (other small
+    # components are corners of roofs cut by a neighbour's lot or a crown, a few metres tall)
+    thin = [k + 1 for k, s in enumerate(sizes) if s <= 9]
+    assert sum(12.0 <= rel[lab == k].max() <= 25.1 for k in thin) >= 2
+    # chimneys: 2-3 cell squares 1.5-4 m above the roof around them
+    roof_step = rel - ndimage.grey_erosion(np.where(bld, rel, np.inf), size=(7, 7))
+    assert (bld & (roof_step >= 1.5)).sum() >= 4
+    # courtyards (a building around a hole) and L shapes (filling the bounding box adds cells)
+    filled = ndimage.binary_fill_holes(bld)
+    assert (filled & ~bld).sum() > 50
+    big = [k + 1 for k, s in enumerate(sizes) if s > 100]
+    boxes = ndimage.find_objects(lab)
+    concave = [k for k in big if (lab[boxes[k - 1]] == k).mean() < 0.8]
+    assert len(concave) >= 3
+    # crowns overhanging roofs: tree cells above a building cell next to them
+    higher = tree & (w.height > ndimage.grey_dilation(np.where(bld, w.height, -np.inf), size=(3, 3)))
+    touching = higher & ndimage.binary_dilation(bld)
+    assert touching.sum() >= 20

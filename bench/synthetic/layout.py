@@ -45,6 +45,11 @@ class Style:
     base_alt: float  # terrain altitude at the centre, metres
     water: bool  # add a pond (CLS 9)
     roof_mix: tuple[float, float, float, float]  # p(flat, gabled, multilevel, courtyard)
+    l_shape: float = 0.5  # share of flat roofs cut to an L
+    # Layer-mixing features (0 = off; a style without them draws no random number for them):
+    overhang_trees: float = 0.0  # mean number of trees per building planted at its walls
+    masts: float = 0.0  # thin tall structures (masts, 1-1.5 m wide) per hectare of free ground
+    chimneys: float = 0.0  # share of buildings with a chimney (1-1.5 m wide) on the roof
 
 
 def _smooth_noise(rng, shape, sigma):
@@ -80,7 +85,7 @@ def _building(rng, X, Y, cx, cy, size, style):
     kind = rng.choice(4, p=np.asarray(style.roof_mix) / np.sum(style.roof_mix))
     body = (np.abs(a) <= hx) & (np.abs(b) <= hy)
     roof = np.full(X.shape, h0)
-    if kind == 0 and rng.random() < 0.5:  # L-shaped flat roof
+    if kind == 0 and rng.random() < style.l_shape:  # L-shaped flat roof
         cut = (a > hx * rng.uniform(-0.2, 0.3)) & (b > hy * rng.uniform(-0.2, 0.3))
         body &= ~cut
     elif kind == 1:  # gabled: ridge along the long axis, 25-40 degree pitch
@@ -198,8 +203,79 @@ def build_world(style: Style, extent: float, cell: float, center_en: tuple[float
     height = np.where(tree, np.maximum(height, terrain + canopy + 0.3 * leaf_tex), height)
     cls[tree] = CLS_TREE
     albedo[tree] = np.float32(0.5) * leaf_tex[tree][:, None]  # modulated; tinted per view
+    if style.overhang_trees > 0 or style.masts > 0 or style.chimneys > 0:
+        _add_layering(style, X, Y, terrain, height, cls, albedo, facade, occupied, leaf_tex,
+                      cell, rng)
     return World(height=height, terrain=terrain, cls=cls, albedo=np.clip(albedo, 0, 1).astype(np.float32),
                  facade=facade, cell=cell, origin=(E0, N0))
+
+
+MAST_ALBEDO = np.array([0.62, 0.62, 0.64], np.float32)
+MAX_TREE = 20.0  # metres above the ground
+
+
+def _add_layering(style: Style, X, Y, terrain, height, cls, albedo, facade, occupied, leaf_tex,
+                  cell: float, rng: np.random.Generator) -> None:
+    """In place: the configurations where height layers mix in one pixel's footprint --
+    chimneys on roofs, free-standing masts, and trees at buildings' walls whose crowns overhang
+    the roof (a canopy above a roof above the ground within a few metres)."""
+    labels, n_buildings = ndimage.label(cls == CLS_BUILDING)
+    boxes = ndimage.find_objects(labels)
+    rel = height - terrain
+    for lab, box in enumerate(boxes, start=1):  # chimneys: 2-3 cells square, 1.5-4 m above
+        if style.chimneys <= 0 or rng.random() >= style.chimneys:
+            continue
+        inner = ndimage.binary_erosion(labels[box] == lab, iterations=3)
+        cand = np.argwhere(inner)
+        if not len(cand):
+            continue
+        r, c = cand[rng.integers(len(cand))] + [box[0].start, box[1].start]
+        w = int(rng.integers(2, 4))
+        sl = (slice(r, r + w), slice(c, c + w))
+        top = float(np.max(height[sl])) + rng.uniform(1.5, 4.0)
+        on = labels[sl] == lab
+        height[sl] = np.where(on, top, height[sl])
+        albedo[sl] = np.where(on[..., None], facade[sl] * np.float32(0.8), albedo[sl])
+    free_area = np.count_nonzero(~occupied) * cell * cell
+    n = X.shape[0]
+    for _ in range(rng.poisson(style.masts * free_area / 10_000.0)):  # masts: 12-25 m
+        r, c = (int(v) for v in rng.integers(0, n, 2))
+        w = int(rng.integers(2, 4))
+        sl = (slice(r, r + w), slice(c, c + w))
+        if occupied[sl].any() or cls[sl].max() != CLS_GROUND:
+            continue
+        height[sl] = float(np.max(terrain[sl])) + rng.uniform(12.0, 25.0)
+        cls[sl] = CLS_BUILDING
+        albedo[sl] = MAST_ALBEDO
+        facade[sl] = MAST_ALBEDO
+        occupied[sl] = True
+    if style.overhang_trees <= 0:
+        return
+    ring_all = ndimage.binary_dilation(labels > 0, iterations=4) & (labels == 0)
+    near_lab = ndimage.grey_dilation(labels, size=(9, 9))  # the building a ring cell belongs to
+    for lab, box in enumerate(boxes, start=1):  # crowns 1.5-4 m above the roof, r 2.5-4.5 m
+        k = rng.poisson(style.overhang_trees)
+        if not k:
+            continue
+        roof = float(np.max(rel[box][labels[box] == lab]))
+        grown = tuple(slice(max(b.start - 6, 0), b.stop + 6) for b in box)
+        cand = np.argwhere(ring_all[grown] & (near_lab[grown] == lab))
+        if not len(cand):
+            continue
+        for _ in range(k):
+            r, c = cand[rng.integers(len(cand))] + [grown[0].start, grown[1].start]
+            tx, ty, r0 = X[r, c], Y[r, c], rng.uniform(2.5, 4.5)
+            top = min(roof + rng.uniform(1.5, 4.0), MAX_TREE)  # below a tower's roof: beside it
+            sel = (np.abs(X - tx) < r0) & (np.abs(Y - ty) < r0)
+            d = np.hypot(X[sel] - tx, Y[sel] - ty) / r0
+            crown = top * np.sqrt(np.clip(1 - d ** 2, 0, None))
+            surface = terrain[sel] + crown + 0.3 * leaf_tex[sel]
+            wins = (crown > 1.0) & (surface > height[sel])
+            idx = tuple(a[wins] for a in np.nonzero(sel))
+            height[idx] = surface[wins]
+            cls[idx] = CLS_TREE
+            albedo[idx] = np.float32(0.5) * leaf_tex[idx][:, None]
+            facade[idx] = 0.0  # like every tree cell
 
 
 STYLES = {
@@ -212,4 +288,9 @@ STYLES = {
     "SYN_HILLSIDE": Style(lot=16.0, road=5.0, height_range=(3.0, 12.0), p_building=0.6,
                           tree_density=0.8, slope=(0.08, 0.12), relief=2.0, base_alt=35.0,
                           water=True, roof_mix=(0.3, 0.4, 0.2, 0.1)),
+    # Appended last: the generator seeds each AOI by its index, so the others stay as they were.
+    "SYN_LAYERED": Style(lot=15.0, road=6.0, height_range=(5.0, 16.0), p_building=0.85,
+                         tree_density=0.4, slope=(0.0, 0.01), relief=0.6, base_alt=18.0,
+                         water=False, roof_mix=(0.55, 0.05, 0.1, 0.3), l_shape=0.9,
+                         overhang_trees=1.5, masts=6.0, chimneys=0.6),
 }
