@@ -1,7 +1,9 @@
 """Checkpoint reuse: a method class with ``checkpoint_source = "<method>"`` (e.g. the post-hoc
 ``eogs-replacement`` on ``eogs``) starts from a finished run of that method on the same inputs
-and seed whose config agrees on every shared field, loads its checkpoint and skips training. The
-class may define ``accepts_checkpoint(source_config: dict, config) -> bool`` to decide instead.
+and seed whose config agrees on every shared field, loads its checkpoint and skips training.
+``checkpoint_ignores`` (dotted config paths) names fields that may differ because they act only
+after training (e.g. the export readout of ``eogs-eq1``). The class may define
+``accepts_checkpoint(source_config: dict, config) -> bool`` to decide instead.
 """
 from __future__ import annotations
 
@@ -14,9 +16,10 @@ from bench.jobs import Job
 from methods.names import CHECKPOINT_FILE
 
 
-def configs_agree(source_cfg: dict, config) -> bool:
+def configs_agree(source_cfg: dict, config, ignore=()) -> bool:
     """Every field of the source config that ``config`` also has (by full dotted path, or as
-    the unique tail of one of its paths) holds the same value; at least one field is shared."""
+    the unique tail of one of its paths), except the dotted paths in ``ignore``, holds the same
+    value; at least one field is shared."""
     mine = {p: to_plain(v) for p, v in leaf_paths(config).items()}
     theirs = {}
 
@@ -35,7 +38,7 @@ def configs_agree(source_cfg: dict, config) -> bool:
         if match is None:
             tails = [q for q in mine if q.endswith("." + p)]
             match = tails[0] if len(tails) == 1 else None
-        if match is None:
+        if match is None or match in ignore:
             continue
         shared += 1
         if mine[match] != v:
@@ -46,11 +49,11 @@ def configs_agree(source_cfg: dict, config) -> bool:
 def can_reuse(cls, source_config: dict, config) -> bool:
     """Whether a run of ``cls`` with ``config`` may start from a source run with
     ``source_config`` (the class's ``accepts_checkpoint`` if it has one, else
-    :func:`configs_agree`)."""
+    :func:`configs_agree`, less the class's ``checkpoint_ignores``)."""
     accepts = getattr(cls, "accepts_checkpoint", None)
     if accepts is not None:
         return bool(accepts(source_config, config))
-    return configs_agree(source_config, config)
+    return configs_agree(source_config, config, tuple(getattr(cls, "checkpoint_ignores", ())))
 
 
 def find_checkpoint(out, job: Job, cls) -> Path | None:

@@ -14,6 +14,8 @@ BUILTIN = {
     "hlcgs-no-sls": "methods.hlcgs.method:HLCGSNoSLS",
     "dispersion-reg": "methods.dispersion_reg.method:DispersionRegMethod",
     "eogs-replacement": "methods.replacement.method:EOGSReplacementMethod",
+    "eogs-eq1": "methods.readout.method:EOGSEq1Method",
+    "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
 }
 
 # Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config

@@ -266,7 +266,7 @@ def test_bad_data_root(tmp_path, tiny_root, capsys):
     assert code == 2 and "not a folder" in err
     code, _, err = run(capsys, "--methods", "test-plane", "--data-root", tiny_root,
                        "--aois", "JAX_004")
-    assert code == 2 and "unknown AOI JAX_004; available: SYN_DOWNTOWN, SYN_HILLSIDE, SYN_SUBURB" in err
+    assert code == 2 and "unknown AOI JAX_004; available: SYN_DOWNTOWN, SYN_HILLSIDE, SYN_LAYERED, SYN_SUBURB" in err
     code, _, err = run(capsys, "--methods", "test-plane", "--data-root", tiny_root,
                        "--data-preset", "tiny")
     assert code == 2 and "--data-preset applies to the built-in synthetic AOIs" in err

@@ -26,6 +26,7 @@ ALLOWED = {
     "hlcgs": {"eogs", "layers"},
     "dispersion_reg": {"eogs", "layers"},
     "replacement": {"eogs", "layers"},
+    "readout": {"eogs"},
 }
 FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py"}
 BENCH_ALLOWED = {"bench.scene"}

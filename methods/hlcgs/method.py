@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from bench.scene import DSMGrid
+from methods.eogs.altitude import EQ1_READOUT, with_eq1_readout
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics
 from methods.layers.layer_stats import LayerStats
@@ -137,3 +138,17 @@ class HLCGSNoSLS(HLCGSMethod):
 
     name = "hlcgs-no-sls"
     hlc_overrides = {"lambda_sec": 0.0, "lambda_far": 0.0}
+
+
+class HLCGSEq1(HLCGSMethod):
+    """HLC-GS trained as ``hlcgs``, its DSM exported with the paper's eq. 1 readout (altitude
+    divided by the accumulated opacity) instead of EOGS's background blend, which ``hlcgs``
+    keeps. Reuses a finished ``hlcgs`` run's checkpoint (else trains as ``hlcgs``)."""
+
+    name = "hlcgs-eq1"
+    checkpoint_source = "hlcgs"
+    checkpoint_ignores = (EQ1_READOUT,)
+
+    @classmethod
+    def default_config(cls, preset: str = "cpu"):
+        return with_eq1_readout(super().default_config(preset))
