@@ -72,6 +72,12 @@ class Difference:
     hi: float
     runs: tuple[float, ...]  # each seed's (pooled: each (AOI, seed) run's) own difference
     level: float = 0.95
+    baseline: float = math.nan  # the baseline's metric on the same cells (mean like estimate)
+
+    @property
+    def relative(self) -> float:
+        """``estimate / baseline`` (NaN for a zero baseline)."""
+        return self.estimate / self.baseline if self.baseline else math.nan
 
     @property
     def higher_better(self) -> bool:
@@ -172,7 +178,8 @@ def _check_pairs(aoi: str, pairs) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def _aoi_bootstrap(aoi: str, pairs, metrics, taus, block: int, n_boot: int, rng_seed: int):
-    """(per-seed differences [S, M], replicate differences [n_boot, M]) of one AOI."""
+    """(per-seed differences [S, M], replicate differences [n_boot, M], per-seed baseline
+    values [S, M]) of one AOI."""
     sums = []  # per seed: (baseline sums, candidate sums), each [n_blocks, K]
     for b, c in pairs:
         valid = np.isfinite(b) & np.isfinite(c)
@@ -182,8 +189,8 @@ def _aoi_bootstrap(aoi: str, pairs, metrics, taus, block: int, n_boot: int, rng_
     used = sb[..., 0].sum(axis=0) > 0  # blocks holding a common cell in some seed
     sb, sc = sb[:, used], sc[:, used]
     n_seeds, n_blocks = sb.shape[:2]
-    per_seed = (_statistics(sc.sum(axis=1), metrics, taus)
-                - _statistics(sb.sum(axis=1), metrics, taus))  # [S, M]
+    base = _statistics(sb.sum(axis=1), metrics, taus)  # [S, M]
+    per_seed = _statistics(sc.sum(axis=1), metrics, taus) - base
     rng = np.random.default_rng(np.random.SeedSequence([rng_seed, zlib.crc32(aoi.encode())]))
     seed_draw = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
     drawn = rng.integers(0, n_blocks, size=(n_boot, n_blocks))
@@ -197,7 +204,7 @@ def _aoi_bootstrap(aoi: str, pairs, metrics, taus, block: int, n_boot: int, rng_
     with warnings.catch_warnings():  # an all-NaN replicate stays NaN ("mean of empty slice")
         warnings.simplefilter("ignore", RuntimeWarning)
         reps = np.nanmean(picked, axis=1)  # [B, M]
-    return per_seed, reps
+    return per_seed, reps, base
 
 
 def _interval(reps: np.ndarray, level: float) -> tuple[float, float]:
@@ -231,11 +238,12 @@ def paired_bootstrap(pairs: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]
     per_aoi, seeds, all_reps, all_runs = {}, {}, [], []
     for aoi, aoi_pairs in pairs.items():
         checked = _check_pairs(aoi, aoi_pairs)
-        per_seed, reps = _aoi_bootstrap(aoi, checked, metrics, taus, int(block), int(n_boot),
-                                        int(rng_seed))
-        est = per_seed.mean(axis=0)
+        per_seed, reps, base = _aoi_bootstrap(aoi, checked, metrics, taus, int(block),
+                                              int(n_boot), int(rng_seed))
+        est, ref = per_seed.mean(axis=0), base.mean(axis=0)
         per_aoi[aoi] = {m: Difference(m, float(est[j]), *_interval(reps[:, j], level),
-                                      tuple(float(x) for x in per_seed[:, j]), level)
+                                      tuple(float(x) for x in per_seed[:, j]), level,
+                                      float(ref[j]))
                         for j, m in enumerate(metrics)}
         seeds[aoi] = len(checked)
         all_reps.append(reps)
@@ -245,8 +253,9 @@ def paired_bootstrap(pairs: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]
     pooled = {}
     for j, m in enumerate(metrics):
         est = float(np.mean([per_aoi[a][m].estimate for a in per_aoi]))
+        ref = float(np.mean([per_aoi[a][m].baseline for a in per_aoi]))
         pooled[m] = Difference(m, est, *_interval(pooled_reps[:, j], level),
-                               tuple(float(x) for x in runs[:, j]), level)
+                               tuple(float(x) for x in runs[:, j]), level, ref)
     return PairedComparison(per_aoi, pooled, seeds, int(block), int(n_boot), int(rng_seed),
                             level, metrics)
 

@@ -60,6 +60,9 @@ def test_estimate_is_the_mean_over_seeds_of_the_common_mask_difference():
         d = res.per_aoi["A"][k]
         assert d.runs == pytest.approx((want[0][k], want[1][k]), abs=1e-12)
         assert d.estimate == pytest.approx((want[0][k] + want[1][k]) / 2, abs=1e-12)
+        vb = [error_metrics(b[np.isfinite(b) & np.isfinite(c)])[k] for b, c in ((b0, c0), (b1, c1))]
+        assert d.baseline == pytest.approx(np.mean(vb), abs=1e-12)
+        assert d.relative == pytest.approx(d.estimate / d.baseline)
 
 
 def test_identical_methods_and_exchangeable_methods_contain_zero():
