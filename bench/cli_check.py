@@ -20,6 +20,10 @@ Thresholds file (TOML; a ``.json`` file with the same structure also works)::
     metric = "mae"                 # lower is better for mae/rmse/median_ae, higher for pag_*
     min_relative = 0.05            # (over - method) / over >= 0.05 (pag: (method - over) / over)
     aois = "all"
+    ci_excludes_zero = true        # optional: also the 95 % paired bootstrap interval of
+                                   # method - over (metrics.paired, seeds x blocks of cells, on
+                                   # the strict common mask) lies wholly on the improving side
+    block = 16                     # optional: its block size in cells (default 16)
 
 The records used are those a report would use (:mod:`bench.report.runs`): successful runs, the
 reference variant of each method. A threshold for which no run exists falls short.
@@ -61,12 +65,15 @@ class Check:
     bound: float
     op: str  # ">=" or "<="
     over: str | None = None
+    ci_excludes_zero: bool = False
+    block: int = 16
 
     def describe(self) -> str:
         if self.kind == "limit":
             return f"{self.method} on {self.aoi}: {self.metric} {self.op} {self.bound:g}"
+        ci = " and its 95 % interval excluding 0" if self.ci_excludes_zero else ""
         return (f"{self.method} over {self.over} on {self.aoi}: relative {self.metric} "
-                f"improvement >= {self.bound:+.1%}")
+                f"improvement >= {self.bound:+.1%}{ci}")
 
 
 def toml_module():
@@ -185,7 +192,8 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
         where = f"{path}: improvement #{i + 1}"
         if not isinstance(entry, dict):
             raise ThresholdError(f"{where}: not a table")
-        extra = set(entry) - {"method", "over", "metric", "min_relative", "aois"}
+        extra = set(entry) - {"method", "over", "metric", "min_relative", "aois",
+                              "ci_excludes_zero", "block"}
         if extra:
             raise ThresholdError(f"{where}: unknown key(s) {', '.join(sorted(extra))}")
         for key in ("method", "over", "metric", "min_relative"):
@@ -205,9 +213,18 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
         if name in LOWER_BETTER and bound > 1.0:
             raise ThresholdError(f"{where}: min_relative = {bound:g} is impossible (a lower "
                                  f"{name} improves by at most 100 %)")
+        ci = entry.get("ci_excludes_zero", False)
+        if not isinstance(ci, bool):
+            raise ThresholdError(f"{where}: ci_excludes_zero must be true or false")
+        if ci and name not in ("mae", "rmse") and not name.startswith("pag_"):
+            raise ThresholdError(f"{where}: ci_excludes_zero needs metric mae, rmse or pag_*, "
+                                 f"not {name}")
+        block = entry.get("block", 16)
+        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+            raise ThresholdError(f"{where}: block must be a whole number of cells >= 1")
         for a in _aois(entry, where, all_aois):
             checks.append(Check("improvement", entry["method"], a, name, bound, ">=",
-                                over=entry["over"]))
+                                over=entry["over"], ci_excludes_zero=ci, block=block))
     return checks
 
 
@@ -259,8 +276,29 @@ def _value(sel, method: str, aoi: str, metric: str) -> tuple[float | None, int]:
     return mean, n
 
 
+def _interval_verdict(c: Check, sel, cache, comparisons: dict) -> tuple[bool, str]:
+    """Whether the paired interval of ``c.method - c.over`` on ``c.aoi`` excludes 0 on the
+    improving side, and the words for it."""
+    from bench.report.paired import compare, interval_text
+
+    key = (c.method, c.over, c.metric, c.block)
+    if key not in comparisons:
+        comparisons[key] = compare(sel, cache, c.method, c.over, metrics=(c.metric,),
+                                   block=c.block)
+    res = comparisons[key]
+    d = None if res is None else res.per_aoi.get(c.aoi, {}).get(c.metric)
+    if d is None:
+        return False, f"no paired error maps of {c.method} and {c.over} on {c.aoi}"
+    text = f"Δ{c.metric} {interval_text(d)} ({100 * d.level:g} % interval, seeds x blocks)"
+    if d.improves:
+        return True, text
+    return False, text + (f": favours {c.over}" if d.worsens else ": contains 0")
+
+
 def run_checks(checks: list[Check], sel) -> list[tuple[Check, bool, str]]:
-    results = []
+    from bench.report.maps import RasterCache
+
+    results, cache, comparisons = [], RasterCache(), {}
     for c in checks:
         v, n = _value(sel, c.method, c.aoi, c.metric)
         if v is None:
@@ -278,8 +316,11 @@ def run_checks(checks: list[Check], sel) -> list[tuple[Check, bool, str]]:
             results.append((c, False, f"{c.over}'s {c.metric} is 0: relative change undefined"))
             continue
         rel = (b - v) / abs(b) if c.metric in LOWER_BETTER else (v - b) / abs(b)
-        results.append((c, rel >= c.bound, f"{c.method} {v:.4g} vs {c.over} {b:.4g}: "
-                                            f"{rel:+.1%}"))
+        ok, msg = rel >= c.bound, f"{c.method} {v:.4g} vs {c.over} {b:.4g}: {rel:+.1%}"
+        if c.ci_excludes_zero:
+            ci_ok, ci_msg = _interval_verdict(c, sel, cache, comparisons)
+            ok, msg = ok and ci_ok, f"{msg}; {ci_msg}"
+        results.append((c, ok, msg))
     return results
 
 

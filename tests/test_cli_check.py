@@ -138,3 +138,83 @@ def test_shipped_synthetic_thresholds_cover_the_builtin_aois():
     assert {c.method for c in checks} == {"eogs", "hlcgs"}
     assert sum(c.kind == "improvement" for c in checks) == 3
     assert len(checks) == 2 * 3 * 2 + 3
+
+
+def test_improvement_with_an_interval_that_excludes_zero_passes(runs, tmp_path, capsys):
+    from metrics.paired import paired_bootstrap
+    from bench.report.paired import interval_text
+
+    code, out, err = check(capsys, runs, tmp_path, """
+[select]
+aois = ["SYN_SUBURB", "SYN_DOWNTOWN"]
+[[improvement]]
+method = "hlcgs"
+over = "eogs"
+metric = "mae"
+min_relative = 0.3
+ci_excludes_zero = true
+block = 4
+""")
+    assert code == 0, out + err
+    assert "ok   hlcgs over eogs on SYN_SUBURB: relative mae improvement >= +30.0% and its 95 % " \
+           "interval excluding 0" in out
+    pairs = [(_err(2.0, s).astype(float), _err(1.0, s).astype(float)) for s in (0, 1)]
+    d = paired_bootstrap({"SYN_SUBURB": pairs}, metrics=("mae",), block=4).per_aoi["SYN_SUBURB"]["mae"]
+    assert d.improves and f"Δmae {interval_text(d)} (95 % interval, seeds x blocks)" in out
+
+
+def test_improvement_whose_interval_favours_the_other_or_contains_zero_fails(runs, tmp_path,
+                                                                             capsys):
+    # eogs is 100 % worse: the relative bound -150 % passes, the interval does not
+    code, out, err = check(capsys, runs, tmp_path, """
+[select]
+aois = ["SYN_SUBURB"]
+[[improvement]]
+method = "eogs"
+over = "hlcgs"
+metric = "pag_2.5"
+min_relative = -1.5
+ci_excludes_zero = true
+""")
+    assert code == 1 and "FAIL eogs over hlcgs on SYN_SUBURB" in out and ": favours hlcgs" in out
+    # a gain confined to one 8 x 8 block of 16: positive on average, interval reaching 0
+    local = tmp_path / "local"
+    for seed in (0, 1):
+        base = 1.0 + np.abs(_err(1.0, seed + 5).repeat(2, 0).repeat(2, 1)[:32, :32])
+        better = base.copy()
+        better[8:16, 8:16] -= 0.5
+        fabricate(local, "eogs", "SYN_SUBURB", seed, base)
+        fabricate(local, "hlcgs", "SYN_SUBURB", seed, better)
+    text = """
+[[improvement]]
+method = "hlcgs"
+over = "eogs"
+metric = "mae"
+min_relative = 0.0
+ci_excludes_zero = {ci}
+block = 8
+"""
+    code, out, err = check(capsys, local, tmp_path, text.format(ci="false"))
+    assert code == 0, out + err  # the relative test alone passes
+    code, out, err = check(capsys, local, tmp_path, text.format(ci="true"))
+    assert code == 1 and "FAIL hlcgs over eogs on SYN_SUBURB" in out
+    assert "0.00] 2/2 (95 % interval, seeds x blocks): contains 0" in out
+    (tmp_path / "empty").mkdir()
+    fabricate(tmp_path / "empty", "eogs", "SYN_SUBURB", 0, _err(1.0, 0))
+    fabricate(tmp_path / "empty", "hlcgs", "SYN_SUBURB", 3, _err(1.0, 3))
+    code, out, _ = check(capsys, tmp_path / "empty", tmp_path, text.format(ci="true"))
+    assert code == 1 and "no paired error maps of hlcgs and eogs on SYN_SUBURB" in out
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("ci_excludes_zero = \"yes\"", "ci_excludes_zero must be true or false"),
+    ("ci_excludes_zero = true\nblock = 0", "block must be a whole number of cells >= 1"),
+])
+def test_malformed_interval_options(runs, tmp_path, capsys, extra, message):
+    code, _, err = check(capsys, runs, tmp_path, "[[improvement]]\nmethod = \"hlcgs\"\n"
+                         f"over = \"eogs\"\nmetric = \"mae\"\nmin_relative = 0\n{extra}\n")
+    assert code == 2 and message in err and err.count("\n") == 1, err
+    code, _, err = check(capsys, runs, tmp_path, "[[improvement]]\nmethod = \"hlcgs\"\n"
+                         "over = \"eogs\"\nmetric = \"median_ae\"\nmin_relative = 0\n"
+                         "ci_excludes_zero = true\n")
+    assert code == 2 and "ci_excludes_zero needs metric mae, rmse or pag_*" in err
