@@ -9,22 +9,33 @@ from pathlib import Path
 DEFAULT_METHODS = "eogs,hlcgs"
 
 
+class _Default(str):
+    """A default value, told apart from the same text given on the command line (a suite
+    replaces defaults only)."""
+
+
 def register(sub) -> None:
+    from bench.suites import SUITES
     from methods.builtin import PRESETS
     from methods.registry import available
 
     p = sub.add_parser("run", help="train and evaluate methods on AOIs (resumable)")
-    p.add_argument("--methods", default=DEFAULT_METHODS,
+    p.add_argument("--methods", default=_Default(DEFAULT_METHODS),
                    help=f"comma-separated method names, or all: {', '.join(available())} "
                         f"(default {DEFAULT_METHODS})")
-    p.add_argument("--aois", default="all",
+    p.add_argument("--suite", default=None, choices=sorted(SUITES),
+                   help="a named protocol setting methods, seeds, preset and AOIs ("
+                        + "; ".join(f"{k}: {v.description}" for k, v in SUITES.items())
+                        + "); --seeds, --preset and --aois given here win")
+    p.add_argument("--aois", default=_Default("all"),
                    help="comma-separated AOI names, or all (default: every AOI of the data root)")
     p.add_argument("--data-root", type=Path, default=None,
                    help="dataset root in the EOGS layout (default: the built-in synthetic AOIs)")
     p.add_argument("--data-preset", default=None,
                    help="size of the built-in synthetic AOIs: tiny | small | full (default small)")
-    p.add_argument("--seeds", default="0", help="comma-separated training seeds (default 0)")
-    p.add_argument("--preset", default="cpu",
+    p.add_argument("--seeds", default=_Default("0"),
+                   help="comma-separated training seeds (default 0)")
+    p.add_argument("--preset", default=_Default("cpu"),
                    help=f"method preset: {' | '.join(PRESETS)} (default cpu)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V[,V...]",
                    help="config override, e.g. hlcgs.tau_c=0.35,0.40 (a list sweeps); repeatable")
@@ -90,6 +101,24 @@ def check_output_folder(folder: Path, option: str, create: bool = True) -> None:
         raise UsageError(f"{option}: {output_error(exc, folder)}") from None
 
 
+def apply_suite(args) -> None:
+    """Fill the methods, and the seeds, preset and AOIs left at their defaults, from
+    ``--suite`` (:mod:`bench.suites`)."""
+    from bench.errors import UsageError
+    from bench.suites import SUITES
+
+    if getattr(args, "suite", None) is None:
+        return
+    suite = SUITES[args.suite]
+    if not isinstance(args.methods, _Default):
+        raise UsageError(f"--suite {args.suite} sets the methods ({', '.join(suite.methods)}); "
+                         "drop --methods")
+    args.methods = ",".join(suite.methods)
+    for name in ("seeds", "preset", "aois"):
+        if isinstance(getattr(args, name), _Default):
+            setattr(args, name, getattr(suite, name))
+
+
 def plan(args):
     """Validate everything and expand the jobs; raises UsageError before any work."""
     from bench.cli_data import _select
@@ -98,6 +127,7 @@ def plan(args):
     from bench.provenance import resolve_device
     from methods.registry import available
 
+    apply_suite(args)
     methods = _select(args.methods, available(), "method")
     try:
         seeds = parse_seeds(args.seeds)
