@@ -7,8 +7,7 @@ import pytest
 
 from bench.report import build_report
 from bench.report.maps import RasterCache
-from bench.report.paired import (claim_check, edge_error_tables, interval_text, paired_tables,
-                                 readout_table)
+from bench.report.paired import claim_check, edge_error_tables, paired_tables, readout_table
 from bench.report.runs import load_selection
 from metrics.analyses import edge_error_share
 from metrics.paired import paired_bootstrap
@@ -64,7 +63,7 @@ def runs(tmp_path_factory):
         for m in ("eogs", "hlcgs", "eogs-eq1", "hlcgs-eq1", "hlcgs-no-sls"):
             for seed in (SEEDS if m != "hlcgs-no-sls" else (0,)):
                 fabricate(out, m, aoi, seed, errors(m, aoi, seed), transform=TRANSFORM,
-                          extra={"data": {"root": str(root), "synthetic_preset": None}})
+                          data_root=root)
     return out
 
 
@@ -77,69 +76,88 @@ def _pairs(cand, base, aoi):
             for s in SEEDS]
 
 
+def _interval(row, group, d, digits=2):
+    """The table's Δ, 2.5 %, 97.5 % and sign of ``group`` equal ``d``'s."""
+    assert row[f"{group} Δ"] == pytest.approx(d.estimate, abs=1e-9)
+    assert row[f"{group} 2.5 %"] == pytest.approx(d.lo, abs=1e-9)
+    assert row[f"{group} 97.5 %"] == pytest.approx(d.hi, abs=1e-9)
+    if f"{group} sign" in row:
+        assert row[f"{group} sign"] == f"{d.sign_count}/{len(d.runs)}"
+
+
 def test_claim_check_one_line_per_aoi_and_pooled(runs):
     (t,) = claim_check(*_sel(runs))
-    rows = {r[0].text: r for r in t.rows}
-    assert list(rows) == ["SYN_A", "SYN_B", "Pooled"]
-    a, b, pooled = rows["SYN_A"], rows["SYN_B"], rows["Pooled"]
-    assert a[1].text == "HLC-GS beats EOGS" and a[1].bold
-    assert a[2].text == "-0.10 [-0.10, -0.10] 3/3"
-    assert b[1].text == "no difference shown (interval contains 0)"
-    assert b[2].text == "0.00 [0.00, 0.00] 3/3"
+    v = t.values().set_index("AOI")
+    assert list(v.index) == ["SYN_A", "SYN_B", "Pooled"]
+    assert v.loc["SYN_A", "Verdict"] == "HLC-GS beats EOGS"
+    assert v.loc["SYN_A", "ΔMAE (m) Δ"] == pytest.approx(-0.1, abs=1e-6)
+    assert v.loc["SYN_A", "ΔMAE (m) 97.5 %"] == pytest.approx(-0.1, abs=1e-6)
+    assert v.loc["SYN_A", "ΔMAE (m) sign"] == "3/3"
+    assert v.loc["SYN_B", "Verdict"] == "no difference shown (interval contains 0)"
+    assert (v.loc["SYN_B", "ΔMAE (m) 2.5 %"], v.loc["SYN_B", "ΔMAE (m) 97.5 %"]) == (0.0, 0.0)
     ref = paired_bootstrap({"SYN_A": _pairs("hlcgs", "eogs", "SYN_A"),
                             "SYN_B": _pairs("hlcgs", "eogs", "SYN_B")})
     d = ref.pooled["mae"]
-    assert pooled[2].text == interval_text(d) and d.improves and pooled[1].text == "HLC-GS beats EOGS"
-    assert pooled[3].text == f"{d.baseline:.2f}" and pooled[4].text == f"{100 * d.relative:+.1f} %"
+    assert d.improves and v.loc["Pooled", "Verdict"] == "HLC-GS beats EOGS"
+    _interval(v.loc["Pooled"], "ΔMAE (m)", d)
+    assert v.loc["Pooled", "EOGS MAE (m)"] == pytest.approx(d.baseline)
+    assert v.loc["Pooled", "Relative (%)"] == pytest.approx(100 * d.relative)
+    md = t.to_markdown()
+    assert "| SYN_A | HLC-GS beats EOGS | -0.10 | -0.10 | -0.10 | 3/3 |" in md
 
 
 def test_paired_table_matches_metrics_paired_on_the_same_arrays(runs):
     (t,) = paired_tables(*_sel(runs))
-    got = {(r[0].text, r[1].text, r[2].text): r for r in t.rows}
-    pairs = {k[:2] for k in got}
-    assert pairs == {("hlcgs", "eogs"), ("eogs-eq1", "eogs"), ("hlcgs-eq1", "hlcgs"),
-                     ("hlcgs-eq1", "eogs-eq1"), ("hlcgs-no-sls", "hlcgs")}
+    v = t.values()
+    got = {(r["Candidate"], r["Baseline"], r["AOI"]): r for _, r in v.iterrows()}
+    assert {k[:2] for k in got} == {("hlcgs", "eogs"), ("eogs-eq1", "eogs"),
+                                    ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"),
+                                    ("hlcgs-no-sls", "hlcgs")}
+    assert t.blocks == [0, 3, 6, 9, 12]  # per pair (in PAIRS order) 2 AOIs and Pooled
     for cand, base in [("hlcgs", "eogs"), ("hlcgs-eq1", "eogs-eq1")]:
         ref = paired_bootstrap({a: _pairs(cand, base, a) for a in ("SYN_A", "SYN_B")})
         for aoi in ("SYN_A", "SYN_B", "Pooled"):
             row = got[(cand, base, aoi)]
             diffs = ref.pooled if aoi == "Pooled" else ref.per_aoi[aoi]
-            assert row[3].text == ("6" if aoi == "Pooled" else "3")
-            for j, (key, digits) in enumerate((("mae", 2), ("rmse", 2), ("pag_2.5", 1),
-                                               ("pag_7.5", 1)), start=4):
-                assert row[j].text == interval_text(diffs[key], digits)
-                assert row[j].bold == diffs[key].excludes_zero
+            assert row["Runs"] == (6 if aoi == "Pooled" else 3)
+            for key, group in (("mae", "ΔMAE (m)"), ("rmse", "ΔRMSE (m)"),
+                               ("pag_2.5", "ΔPAG_2.5 (pts)"), ("pag_7.5", "ΔPAG_7.5 (pts)")):
+                _interval(row, group, diffs[key])
     # one seed of the ablation: paired on seed 0 only; SLS removed is worse everywhere
     no_sls = got[("hlcgs-no-sls", "hlcgs", "SYN_A")]
-    assert no_sls[3].text == "1" and no_sls[4].text.endswith(" 1/1") and no_sls[4].bold
-    assert float(no_sls[4].text.split()[0]) > 0
+    assert no_sls["Runs"] == 1 and no_sls["ΔMAE (m) sign"] == "1/1"
+    assert no_sls["ΔMAE (m) 2.5 %"] > 0
     assert any("Not run together: hlcgs-no-rm vs hlcgs" in n for n in t.notes)
     assert any("16 x 16-cell blocks (2000 resamples, RNG seed 0)" in n for n in t.notes)
 
 
 def test_readout_decomposition(runs):
     (t,) = readout_table(*_sel(runs))
-    rows = {r[0].text: [c.text for c in r[1:]] for r in t.rows}
-    assert t.columns == ["Change", "SYN_A", "SYN_B", "Pooled"]
-    assert rows["Readout on EOGS (eq. 1 - blend)"] == ["-0.02 [-0.02, -0.02] 3/3"] * 2 + [
-        "-0.02 [-0.02, -0.02] 6/6"]  # pooled: 6 (AOI, seed) runs
-    assert rows["HLC terms, blended readout (hlcgs - eogs)"][1] == "0.00 [0.00, 0.00] 3/3"
-    assert rows["Both (hlcgs-eq1 - eogs)"][0].startswith("-0.12 [")
+    v = t.values().set_index("Change")
+    eogs_readout = v.loc["Readout on EOGS (eq. 1 - blend)"]
+    for g in ("SYN_A", "SYN_B", "Pooled"):
+        assert eogs_readout[f"{g} Δ"] == pytest.approx(-0.02, abs=1e-6)
+        assert eogs_readout[f"{g} 97.5 %"] == pytest.approx(-0.02, abs=1e-6)
+    assert eogs_readout["SYN_A sign"] == "3/3" and eogs_readout["Pooled sign"] == "6/6"
+    assert v.loc["HLC terms, blended readout (hlcgs - eogs)", "SYN_B Δ"] == 0.0
+    assert v.loc["Both (hlcgs-eq1 - eogs)", "SYN_A Δ"] == pytest.approx(-0.12, abs=1e-6)
 
 
 def test_edge_error_table_against_metrics_analyses(runs):
     (t,) = edge_error_tables(*_sel(runs))
-    got = {(r[0].text, r[1].text): [c.text for c in r[2:]] for r in t.rows}
+    v = t.values().set_index(["AOI", "Method"])
     shares = [edge_error_share(errors("hlcgs", "SYN_A", s), truth("SYN_A"),
                                np.isfinite(errors("hlcgs", "SYN_A", s)), k=2, step_m=2.0)
               for s in SEEDS]
-    row = got[("SYN_A", "hlcgs")]
-    assert row[0] == "3"
-    assert row[1] == f"{100 * np.mean([s['error_share'] for s in shares]):.1f}"
-    assert row[2] == f"{100 * np.mean([s['cell_share'] for s in shares]):.1f}"
-    assert row[3] == f"{np.mean([s['mae_near'] for s in shares]):.2f}"
+    row = v.loc[("SYN_A", "hlcgs")]
+    assert row["Runs"] == 3
+    for col, key, scale in (("Share of |error| (%)", "error_share", 100),
+                            ("Share of cells (%)", "cell_share", 100),
+                            ("MAE near (m)", "mae_near", 1), ("MAE far (m)", "mae_far", 1)):
+        assert row[col] == pytest.approx(scale * np.mean([s[key] for s in shares]))
     # the building outline (2 x (10 + 20) cells, both sides, +-2 cells) is 15-30 % of the cells
-    assert 15.0 < float(row[2]) < 30.0
+    assert 15.0 < row["Share of cells (%)"] < 30.0
+    assert t.blocks == [0, 5]
 
 
 def test_report_has_the_sections_and_missing_runs_are_notes(runs, tmp_path):
@@ -158,4 +176,15 @@ def test_report_has_the_sections_and_missing_runs_are_notes(runs, tmp_path):
     assert readout_table(sel, cache)[0].startswith("Readout decomposition: omitted")
     assert paired_tables(sel, cache)[0].startswith("Paired comparisons: omitted")
     note = edge_error_tables(sel, cache)[0]
-    assert note.startswith("Error near height edges: omitted") and "no data root" in note
+    assert note.startswith("Error near height edges: omitted")
+    assert "SYN_A: the records list no truth/SYN_A/SYN_A_DSM.tif among their inputs" in note
+
+
+def test_sections_are_reachable_as_results_tables(runs):
+    from bench import results
+
+    df = results.load(runs)
+    (t,) = results.table(df, "claim")
+    assert t.label == "claim_check" and len(t.frame) == 3
+    (e,) = results.table(df[df["method"] == "eogs"], "edge_error")
+    assert set(e.values()["Method"]) == {"eogs"}

@@ -66,23 +66,32 @@ def _read_view(path: Path, max_side: int) -> np.ndarray:
     return img.astype(np.uint8)
 
 
-def aoi_inputs(aoi: str, runs: list[Run], max_side: int = 512) -> AOIInputs:
-    """Truth DSM and the first input view (by file name) of ``aoi`` for the runs shown."""
-    import rasterio
-
+def verified_truth(aoi: str, runs: list[Run]) -> tuple[Raster | None, str]:
+    """(the truth DSM of ``aoi`` the runs were scored against, its path relative to the data
+    root), or (None, why not)."""
     from metrics.raster_io import RasterError, read_raster
     from metrics.truth import dsm_path
 
-    out = AOIInputs()
     rel = dsm_path(Path("truth") / aoi, aoi).as_posix()
     path, why = _verified(runs, rel)
     if path is not None:
         try:
-            out.truth, out.truth_file = read_raster(path), rel
+            return read_raster(path), rel
         except RasterError as exc:
             why = str(exc)
-    if out.truth is None:
-        out.notes.append(f"no truth panel: {why}")
+    return None, why or f"no run of {aoi}"
+
+
+def aoi_inputs(aoi: str, runs: list[Run], max_side: int = 512) -> AOIInputs:
+    """Truth DSM and the first input view (by file name) of ``aoi`` for the runs shown."""
+    import rasterio
+
+    out = AOIInputs()
+    truth, text = verified_truth(aoi, runs)
+    if truth is not None:
+        out.truth, out.truth_file = truth, text
+    else:
+        out.notes.append(f"no truth panel: {text}")
     files = sorted({f for r in runs for f in ((r.rec.get("inputs") or {}).get("files") or {})
                     if f.startswith(f"images/{aoi}/") and f.lower().endswith((".tif", ".tiff"))})
     why = f"the records list no image of {aoi} among their inputs"

@@ -2,7 +2,8 @@
 compares, the claim check (does HLC-GS beat EOGS?), the readout decomposition and the error
 near truth height edges. Built from run records and their error maps only, like every section
 (:mod:`bench.report.sections`); each builder takes ``(sel, cache)`` and returns a list of
-:class:`~bench.report.tables.Table` and note strings. :data:`SECTIONS` is what the report adds.
+:class:`~bench.report.tables.Table` (numbers: the estimate and the interval's ends as columns)
+and note strings. :data:`SECTIONS` is what the report adds (``bench.report.document``).
 
 Differences are ``candidate - baseline`` from :func:`metrics.paired.paired_bootstrap`: per AOI
 and seed on the strict common mask, the mean over seeds, pooled as the mean over AOIs, with a
@@ -10,13 +11,11 @@ and seed on the strict common mask, the mean over seeds, pooled as the mean over
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
-from bench.report.tables import Cell, Table, fmt
+from bench.report.tables import Col, Table, fmt
 
 # (candidate, baseline, what the difference measures): every pair the report's tables compare
 PAIRS = (("hlcgs", "eogs", "HLC-GS over EOGS"),
@@ -34,8 +33,8 @@ READOUT_ROWS = (("Readout on EOGS (eq. 1 - blend)", "eogs-eq1", "eogs"),
                 ("HLC terms, blended readout (hlcgs - eogs)", "hlcgs", "eogs"),
                 ("HLC terms, eq. 1 readout (hlcgs-eq1 - eogs-eq1)", "hlcgs-eq1", "eogs-eq1"),
                 ("Both (hlcgs-eq1 - eogs)", "hlcgs-eq1", "eogs"))
-METRICS = (("mae", "ΔMAE (m)", 2), ("rmse", "ΔRMSE (m)", 2), ("pag_2.5", "ΔPAG_2.5 (pts)", 1),
-           ("pag_7.5", "ΔPAG_7.5 (pts)", 1))
+METRICS = (("mae", "ΔMAE (m)", 2), ("rmse", "ΔRMSE (m)", 2),
+           ("pag_2.5", "ΔPAG_2.5 (pts)", 1), ("pag_7.5", "ΔPAG_7.5 (pts)", 1))
 EDGE_K, EDGE_STEP_M = 2, 2.0
 
 
@@ -66,48 +65,65 @@ def compare(sel: Selection, cache: RasterCache, candidate: str, baseline: str, *
 
 
 def interval_text(d, digits: int = 2) -> str:
-    """``estimate [lo, hi] k/n`` (k of n seeds with the estimate's sign)."""
+    """``estimate [lo, hi] k/n`` (k of n seeds with the estimate's sign), for one-line messages."""
     return (f"{fmt(d.estimate, digits)} [{fmt(d.lo, digits)}, {fmt(d.hi, digits)}] "
             f"{d.sign_count}/{len(d.runs)}")
 
 
+def _interval_cols(group: str, digits: int = 2, sign: bool = True) -> list[Col]:
+    cols = [Col("Δ", group, digits), Col("2.5 %", group, digits), Col("97.5 %", group, digits)]
+    return cols + ([Col("sign", group, None)] if sign else [])
+
+
+def _interval_values(d, sign: bool = True) -> list:
+    vals = [d.estimate, d.lo, d.hi]
+    return vals + ([f"{d.sign_count}/{len(d.runs)}"] if sign else [])
+
+
 def _settings_note(res) -> str:
     return (f"Δ = candidate - baseline per AOI and seed on the strict common mask, mean over "
-            f"seeds; Pooled = mean over AOIs. [lo, hi]: {100 * res.level:g} % paired bootstrap "
-            f"interval over seeds and {res.block} x {res.block}-cell blocks ({res.n_boot} "
-            f"resamples, RNG seed {res.rng_seed}); k/n: runs whose own Δ has the sign of the "
-            "mean. Bold: the interval excludes 0.")
+            f"seeds; Pooled = mean over AOIs. 2.5 % / 97.5 %: the {100 * res.level:g} % paired "
+            f"bootstrap interval over seeds and {res.block} x {res.block}-cell blocks "
+            f"({res.n_boot} resamples, RNG seed {res.rng_seed}); it excludes 0 where both ends "
+            "have one sign. sign k/n: runs whose own Δ has the sign of the mean.")
 
 
 def paired_tables(sel: Selection, cache: RasterCache) -> list:
     """One row per compared pair and AOI, and a Pooled row per pair."""
-    t = Table("Paired differences (candidate - baseline)", "paired_differences",
-              ["Candidate", "Baseline", "AOI", "Seeds"] + [lbl for _, lbl, _ in METRICS],
-              wide=True)
-    missing, last = [], None
+    cols = ([Col("Candidate", digits=None), Col("Baseline", digits=None), Col("AOI", digits=None),
+             Col("Runs", digits=0)]
+            + [c for key, label, digits in METRICS for c in _interval_cols(label, digits)])
+    rows, blocks, missing, last = [], [], [], None
     for cand, base, _ in PAIRS:
         res = compare(sel, cache, cand, base)
         if res is None:
             missing.append(f"{cand} vs {base}")
             continue
         last = res
-        t.rules.add(len(t.rows))
-        rows = [(a, res.per_aoi[a], str(res.seeds[a])) for a in res.per_aoi]
-        if len(rows) > 1:
-            rows.append(("Pooled", res.pooled, str(sum(res.seeds.values()))))
-        for aoi, diffs, n in rows:
-            cells = [Cell(cand), Cell(base), Cell(aoi), Cell(n)]
-            for key, _, digits in METRICS:
-                d = diffs[key]
-                cells.append(Cell(interval_text(d, digits), bold=d.excludes_zero))
-            t.add(cells)
+        blocks.append(len(rows))
+        per = [(a, res.per_aoi[a], res.seeds[a]) for a in res.per_aoi]
+        if len(per) > 1:
+            per.append(("Pooled", res.pooled, sum(res.seeds.values())))
+        for aoi, diffs, n in per:
+            rows.append([cand, base, aoi, n]
+                        + [v for key, _, _ in METRICS for v in _interval_values(diffs[key])])
     if last is None:
         return ["Paired comparisons: omitted — no compared pair (e.g. hlcgs and eogs) shares an "
                 "AOI and seed with error maps"]
+    t = Table.build("Paired differences (candidate - baseline)", "paired_differences", cols,
+                    rows, blocks=blocks, wide=True)
     t.notes.append(_settings_note(last))
     if missing:
         t.notes.append(f"Not run together: {', '.join(missing)}.")
     return [t]
+
+
+def verdict(d) -> str:
+    if d.improves:
+        return "HLC-GS beats EOGS"
+    if d.worsens:
+        return "EOGS beats HLC-GS"
+    return "no difference shown (interval contains 0)"
 
 
 def claim_check(sel: Selection, cache: RasterCache) -> list:
@@ -115,20 +131,15 @@ def claim_check(sel: Selection, cache: RasterCache) -> list:
     res = compare(sel, cache, "hlcgs", "eogs")
     if res is None:
         return ["Claim check: omitted — needs hlcgs and eogs runs on the same AOI and seed"]
-    t = Table("Claim check: does HLC-GS beat EOGS (MAE, strict common mask)?", "claim_check",
-              ["AOI", "Verdict", "ΔMAE (m) [95 % CI] seeds", "EOGS MAE (m)", "Relative"])
-    rows = [(a, res.per_aoi[a]["mae"]) for a in res.per_aoi]
-    if len(rows) > 1:
-        rows.append(("Pooled", res.pooled["mae"]))
-    for aoi, d in rows:
-        if d.improves:
-            verdict = "HLC-GS beats EOGS"
-        elif d.worsens:
-            verdict = "EOGS beats HLC-GS"
-        else:
-            verdict = "no difference shown (interval contains 0)"
-        t.add([aoi, Cell(verdict, bold=d.improves), interval_text(d), fmt(d.baseline),
-               f"{100 * d.relative:+.1f} %" if np.isfinite(d.relative) else "–"])
+    per = [(a, res.per_aoi[a]["mae"]) for a in res.per_aoi]
+    if len(per) > 1:
+        per.append(("Pooled", res.pooled["mae"]))
+    cols = ([Col("AOI", digits=None), Col("Verdict", digits=None)]
+            + _interval_cols("ΔMAE (m)") + [Col("EOGS MAE (m)"), Col("Relative (%)", digits=1)])
+    rows = [[aoi, verdict(d)] + _interval_values(d) + [d.baseline, 100 * d.relative]
+            for aoi, d in per]
+    t = Table.build("Claim check: does HLC-GS beat EOGS (MAE, strict common mask)?",
+                    "claim_check", cols, rows)
     t.notes.append(_settings_note(res) + " Relative = ΔMAE / EOGS MAE on the same cells; the "
                    "paper's claim is HLC-GS at least 10 % below EOGS.")
     return [t]
@@ -143,86 +154,69 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
     if not aois:
         return ["Readout decomposition: omitted — the readout variants share no AOI and seed "
                 "with error maps with eogs / hlcgs"]
-    pooled = len(aois) > 1
-    t = Table("Readout decomposition: ΔMAE (m) of each change", "readout_decomposition",
-              ["Change"] + aois + (["Pooled"] if pooled else []), wide=len(aois) > 2)
-    last = None
+    groups = aois + (["Pooled"] if len(aois) > 1 else [])
+    cols = [Col("Change", digits=None)] + [c for g in groups for c in _interval_cols(g)]
+    rows, last = [], None
     for lbl, res in results:
-        cells = [Cell(lbl)]
-        for a in aois:
-            d = None if res is None else res.per_aoi.get(a, {}).get("mae")
-            cells.append(Cell("–") if d is None else Cell(interval_text(d), bold=d.excludes_zero))
-        if pooled:
-            whole = res is not None and set(res.per_aoi) == set(aois)
-            d = res.pooled["mae"] if whole else None
-            cells.append(Cell("–") if d is None else Cell(interval_text(d), bold=d.excludes_zero))
+        row = [lbl]
+        for g in groups:
+            if res is None or (g == "Pooled" and set(res.per_aoi) != set(aois)):
+                d = None
+            else:
+                d = res.pooled["mae"] if g == "Pooled" else res.per_aoi.get(g, {}).get("mae")
+            row += [None, None, None, ""] if d is None else _interval_values(d)
         last = res or last
-        t.add(cells)
+        rows.append(row)
+    t = Table.build("Readout decomposition: ΔMAE (m) of each change", "readout_decomposition",
+                    cols, rows, wide=True)
     t.notes.append(_settings_note(last) + " The blend is EOGS's readout (background altitude "
                    "composited in, no division); eq. 1 divides by the accumulated opacity. "
                    "Pooled only for changes run on every AOI.")
     return [t]
 
 
-def _truth_dsm(run, cache: dict):
-    """The truth DSM the run was scored against (from its data root), or a reason why not."""
-    from metrics.raster_io import RasterError, read_raster
-    from metrics.truth import file_digest
-
-    root = (run.rec.get("data") or {}).get("root")
-    if not root:
-        return None, "no data root in the record"
-    rel = f"truth/{run.aoi}/{run.aoi}_DSM.tif"
-    path = Path(root) / rel
-    if str(path) not in cache:
-        want = ((run.rec.get("inputs") or {}).get("files") or {}).get(rel)
-        try:
-            if want is not None and file_digest(path) != want:
-                cache[str(path)] = (None, f"{path} changed since the run")
-            else:
-                cache[str(path)] = (read_raster(path).data.astype(np.float64), None)
-        except (OSError, RasterError):
-            cache[str(path)] = (None, f"{path} not readable")
-    return cache[str(path)]
-
-
 def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
     """Per AOI and method: the share of |error| within EDGE_K cells of a truth height edge."""
+    from bench.report.inputs import verified_truth
     from metrics.analyses import edge_error_share
 
-    t = Table(f"Error near height discontinuities (within {EDGE_K} cells of a truth step > "
-              f"{EDGE_STEP_M:g} m)", "edge_error", ["AOI", "Method", "Runs", "Share of |error| (%)",
-                                                    "Share of cells (%)", "MAE near (m)",
-                                                    "MAE far (m)"])
-    truths, problems = {}, set()
+    cols = [Col("AOI", digits=None), Col("Method", digits=None), Col("Runs", digits=0),
+            Col("Share of |error| (%)", digits=1), Col("Share of cells (%)", digits=1),
+            Col("MAE near (m)"), Col("MAE far (m)")]
+    rows, blocks, problems = [], [], set()
     for aoi in sel.aois():
-        rows = []
-        for m in sel.methods:
+        runs = {m: sel.by_aoi(m).get(aoi, []) for m in sel.methods}
+        truth, why = verified_truth(aoi, [r for rs in runs.values() for r in rs])
+        if truth is None:
+            problems.add(f"{aoi}: {why}")
+            continue
+        block = []
+        for m, rs in runs.items():
             vals = []
-            for r in sel.by_aoi(m).get(aoi, []):
+            for r in rs:
                 err = cache.error(r)
                 if err is None:
                     continue
-                truth, why = _truth_dsm(r, truths)
-                if truth is None or truth.shape != err.shape:
-                    problems.add(why or f"{aoi}: truth {truth.shape} vs error {err.shape}")
+                if err.shape != truth.data.shape:
+                    problems.add(f"{aoi}: {m}'s error map {err.shape} is not on the truth grid "
+                                 f"{truth.data.shape}")
                     continue
                 valid = np.isfinite(err)
                 if valid.any():
-                    vals.append(edge_error_share(err, truth, valid, EDGE_K, EDGE_STEP_M))
+                    vals.append(edge_error_share(err, truth.data, valid, EDGE_K, EDGE_STEP_M))
             if vals:
                 mean = {k: float(np.mean([v[k] for v in vals])) for k in vals[0]}
-                rows.append([aoi, m, str(len(vals)), fmt(100 * mean["error_share"], 1),
-                             fmt(100 * mean["cell_share"], 1), fmt(mean["mae_near"]),
-                             fmt(mean["mae_far"])])
-        if rows:
-            t.rules.add(len(t.rows))
-            for row in rows:
-                t.add(row)
-    if not t.rows:
+                block.append([aoi, m, len(vals), 100 * mean["error_share"],
+                              100 * mean["cell_share"], mean["mae_near"], mean["mae_far"]])
+        if block:
+            blocks.append(len(rows))
+            rows += block
+    if not rows:
         why = f" ({'; '.join(sorted(problems))})" if problems else ""
         return [f"Error near height edges: omitted — no run with an error map and its truth "
                 f"DSM{why}"]
+    t = Table.build(f"Error near height discontinuities (within {EDGE_K} cells of a truth step > "
+                    f"{EDGE_STEP_M:g} m)", "edge_error", cols, rows, blocks=blocks)
     t.notes.append("Evaluated cells of each run (mean over seeds). A truth edge cell differs "
                    f"from a 4-neighbour by more than {EDGE_STEP_M:g} m; near = Chebyshev "
                    f"distance <= {EDGE_K} cells. Where the share of |error| exceeds the share "
@@ -232,6 +226,8 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
     return [t]
 
 
-SECTIONS = (("Claim check", claim_check), ("Paired comparisons", paired_tables),
-            ("Readout decomposition", readout_table),
-            ("Error near height discontinuities", edge_error_tables))
+# (key, title, builder) of the sections this module adds to bench.report.document.SECTIONS
+SECTIONS = (("claim", "Claim check", claim_check),
+            ("paired", "Paired comparisons", paired_tables),
+            ("readout", "Readout decomposition", readout_table),
+            ("edge_error", "Error near height discontinuities", edge_error_tables))
