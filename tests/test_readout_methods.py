@@ -12,30 +12,12 @@ import torch
 
 from bench.checkpoints import can_reuse, configs_agree
 from bench.hashing import to_plain
-from bench.scene import DSMGrid, Scene, SceneFrame, View
-from methods.eogs.export import nadir_camera
 from methods.eogs.model import GaussianModel, rgb_to_sh
 from methods.registry import get
+from test_eogs_export import E0, FRAME, GRID, MIN_ALT, N0, SCALE, _scene, cell_of
 
-E0, N0, SCALE = 431000.0, 3358000.0, 40.0
-FRAME = SceneFrame(center=np.array([E0, N0, 0.0]), scale=SCALE)
-LEFT, TOP = E0 - 16.0, N0 + 16.0
-GRID = DSMGrid(crs="EPSG:32617", transform=(0.5, 0.0, LEFT, 0.0, -0.5, TOP), height=64, width=64)
-MIN_ALT, MAX_ALT = 2.0, 30.0
 OPAQUE = (E0 - 8.2, N0 + 7.9, 17.0)  # five stacked copies: accumulated opacity ~ 1
 FAINT = (E0 + 6.1, N0 - 5.3, 12.0)  # one Gaussian of opacity 0.5
-
-
-def cell_of(e, n):
-    return int(math.floor((TOP - n) / 0.5)), int(math.floor((e - LEFT) / 0.5))
-
-
-def _scene():
-    cam = nadir_camera(FRAME, GRID, margin=4)
-    img = np.zeros((cam.height, cam.width, 3), np.float32)
-    view = View("v0", img, cam, 60.0, 180.0, np.array([0.0, -0.5, math.sqrt(0.75)]),
-                "20150101", "train")
-    return Scene("PLANTED", (view,), FRAME, MIN_ALT, MAX_ALT, GRID)
 
 
 def _planted(name):

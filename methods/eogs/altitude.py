@@ -13,11 +13,7 @@ rendered with a zero background, plus the accumulated opacity ``O = sum_i w_i``.
 """
 from __future__ import annotations
 
-import dataclasses
-
 import torch
-
-EQ1_READOUT = "export.normalise_altitude"  # the config field that picks the export readout
 
 
 def composite_altitude(m1: torch.Tensor, opacity: torch.Tensor, background: float, pivot: float,
@@ -44,11 +40,3 @@ def sigma_h(m1: torch.Tensor, m2: torch.Tensor, opacity: torch.Tensor,
     :func:`altitude_variance` instead.
     """
     return altitude_variance(m1, m2, opacity, eps).sqrt()
-
-
-def with_eq1_readout(config):
-    """``config`` (an EOGS config) exporting the DSM with the paper's eq. 1 readout (altitude
-    divided by the accumulated opacity) instead of EOGS's background blend; training is
-    unchanged (the shadow and consistency terms keep ``fixes.normalised_altitude``)."""
-    return dataclasses.replace(config, export=dataclasses.replace(config.export,
-                                                                  normalise_altitude=True))

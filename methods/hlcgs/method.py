@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from bench.scene import DSMGrid
-from methods.eogs.altitude import EQ1_READOUT, with_eq1_readout
+from methods.eogs.eq1_readout import Eq1Readout
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics
 from methods.layers.layer_stats import LayerStats
@@ -140,15 +140,10 @@ class HLCGSNoSLS(HLCGSMethod):
     hlc_overrides = {"lambda_sec": 0.0, "lambda_far": 0.0}
 
 
-class HLCGSEq1(HLCGSMethod):
+class HLCGSEq1(Eq1Readout, HLCGSMethod):
     """HLC-GS trained as ``hlcgs``, its DSM exported with the paper's eq. 1 readout (altitude
     divided by the accumulated opacity) instead of EOGS's background blend, which ``hlcgs``
     keeps. Reuses a finished ``hlcgs`` run's checkpoint (else trains as ``hlcgs``)."""
 
     name = "hlcgs-eq1"
     checkpoint_source = "hlcgs"
-    checkpoint_ignores = (EQ1_READOUT,)
-
-    @classmethod
-    def default_config(cls, preset: str = "cpu"):
-        return with_eq1_readout(super().default_config(preset))
