@@ -42,6 +42,7 @@ METRICS = ("mae", "rmse", "pag_2.5", "pag_7.5")
 DEFAULT_BLOCK = 16
 DEFAULT_BOOT = 2000
 DEFAULT_RNG_SEED = 0
+CHUNK_DRAWS = 1 << 18  # block draws per resampling pass (a few MiB of temporaries)
 
 
 def higher_is_better(metric: str) -> bool:
@@ -193,12 +194,16 @@ def _aoi_bootstrap(aoi: str, pairs, metrics, taus, block: int, n_boot: int, rng_
     per_seed = _statistics(sc.sum(axis=1), metrics, taus) - base
     rng = np.random.default_rng(np.random.SeedSequence([rng_seed, zlib.crc32(aoi.encode())]))
     seed_draw = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
-    drawn = rng.integers(0, n_blocks, size=(n_boot, n_blocks))
-    weights = np.bincount((np.arange(n_boot)[:, None] * n_blocks + drawn).ravel(),
-                          minlength=n_boot * n_blocks).reshape(n_boot, n_blocks
-                                                               ).astype(np.float64)  # draw counts
-    rep_b = np.einsum("bn,snk->sbk", weights, sb)  # [S, B, K]
-    rep_c = np.einsum("bn,snk->sbk", weights, sc)
+    rep_b = np.empty((n_seeds, n_boot, sb.shape[2]))  # [S, B, K] block sums of each replicate
+    rep_c = np.empty_like(rep_b)
+    chunk = max(1, CHUNK_DRAWS // n_blocks)  # replicates per pass: bounded temporary memory
+    for b0 in range(0, n_boot, chunk):
+        n = min(chunk, n_boot - b0)
+        drawn = rng.integers(0, n_blocks, size=(n, n_blocks))
+        weights = np.bincount((np.arange(n)[:, None] * n_blocks + drawn).ravel(),
+                              minlength=n * n_blocks).reshape(n, n_blocks).astype(np.float64)
+        rep_b[:, b0:b0 + n] = np.einsum("bn,snk->sbk", weights, sb)  # draw counts x block sums
+        rep_c[:, b0:b0 + n] = np.einsum("bn,snk->sbk", weights, sc)
     diff = _statistics(rep_c, metrics, taus) - _statistics(rep_b, metrics, taus)  # [S, B, M]
     picked = diff[seed_draw, np.arange(n_boot)[:, None]]  # [B, S, M]
     with warnings.catch_warnings():  # an all-NaN replicate stays NaN ("mean of empty slice")
