@@ -188,3 +188,16 @@ def test_sections_are_reachable_as_results_tables(runs):
     assert t.label == "claim_check" and len(t.frame) == 3
     (e,) = results.table(df[df["method"] == "eogs"], "edge_error")
     assert set(e.values()["Method"]) == {"eogs"}
+
+
+def test_a_seed_whose_maps_share_no_cell_is_named_not_dropped_silently(tmp_path):
+    for seed in (0, 1):
+        b, c = eogs_error("SYN_A", seed), shrink(eogs_error("SYN_A", seed), 0.1)
+        if seed == 1:
+            b[:, 20:], c[:, :20] = np.nan, np.nan  # disjoint: no common cell
+        fabricate(tmp_path, "eogs", "SYN_A", seed, b, transform=TRANSFORM)
+        fabricate(tmp_path, "hlcgs", "SYN_A", seed, c, transform=TRANSFORM)
+    (t,) = claim_check(*_sel(tmp_path))
+    v = t.values()
+    assert list(v["AOI"]) == ["SYN_A"] and v.loc[0, "ΔMAE (m) sign"] == "1/1"
+    assert any(n.startswith("Left out: hlcgs vs eogs on SYN_A seed 1") for n in t.notes)

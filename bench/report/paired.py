@@ -17,16 +17,12 @@ from bench.report.maps import RasterCache
 from bench.report.runs import Selection
 from bench.report.tables import Col, Table, fmt
 
-# (candidate, baseline, what the difference measures): every pair the report's tables compare
-PAIRS = (("hlcgs", "eogs", "HLC-GS over EOGS"),
-         ("hlcgs-no-rm", "hlcgs", "removing RM"),
-         ("hlcgs-no-drc", "hlcgs", "removing DRC"),
-         ("hlcgs-no-sls", "hlcgs", "removing SLS"),
-         ("dispersion-reg", "eogs", "height-dispersion reg. over EOGS"),
-         ("eogs-replacement", "eogs", "post-hoc replacement over EOGS"),
-         ("eogs-eq1", "eogs", "eq. 1 readout on EOGS"),
-         ("hlcgs-eq1", "hlcgs", "eq. 1 readout on HLC-GS"),
-         ("hlcgs-eq1", "eogs-eq1", "HLC-GS over EOGS, both with the eq. 1 readout"))
+# (candidate, baseline): every pair the report's tables compare -- HLC-GS over EOGS; removing
+# RM, DRC, SLS; the dispersion baseline and the post-hoc replacement over EOGS; the eq. 1
+# readout on EOGS and on HLC-GS; HLC-GS over EOGS with the eq. 1 readout for both
+PAIRS = (("hlcgs", "eogs"), ("hlcgs-no-rm", "hlcgs"), ("hlcgs-no-drc", "hlcgs"),
+         ("hlcgs-no-sls", "hlcgs"), ("dispersion-reg", "eogs"), ("eogs-replacement", "eogs"),
+         ("eogs-eq1", "eogs"), ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"))
 # rows of the readout decomposition: (label, candidate, baseline)
 READOUT_ROWS = (("Readout on EOGS (eq. 1 - blend)", "eogs-eq1", "eogs"),
                 ("Readout on HLC-GS (eq. 1 - blend)", "hlcgs-eq1", "hlcgs"),
@@ -38,30 +34,43 @@ METRICS = (("mae", "ΔMAE (m)", 2), ("rmse", "ΔRMSE (m)", 2),
 EDGE_K, EDGE_STEP_M = 2, 2.0
 
 
-def paired_errors(sel: Selection, cache: RasterCache, candidate: str, baseline: str
-                  ) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """AOI -> [(baseline error, candidate error)] for every seed both ran with error maps."""
+def paired_errors(sel: Selection, cache: RasterCache, candidate: str, baseline: str,
+                  left_out: list | None = None) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """AOI -> [(baseline error, candidate error)] for every seed both ran with error maps; a
+    seed whose two maps cannot be paired (another shape, no common cell) is named in
+    ``left_out``."""
     out = {}
     aois = sorted(set(sel.by_aoi(candidate)) & set(sel.by_aoi(baseline)))
     for aoi in aois:
         pairs = []
-        for _, (b, c) in sel.pairs([baseline, candidate], aoi):
+        for seed, (b, c) in sel.pairs([baseline, candidate], aoi):
             eb, ec = cache.error(b), cache.error(c)
-            if eb is not None and ec is not None and eb.shape == ec.shape \
-                    and (np.isfinite(eb) & np.isfinite(ec)).any():
-                pairs.append((eb, ec))
+            if eb is None or ec is None:
+                continue
+            if eb.shape != ec.shape or not (np.isfinite(eb) & np.isfinite(ec)).any():
+                if left_out is not None:
+                    left_out.append(f"{candidate} vs {baseline} on {aoi} seed {seed} (error maps "
+                                    f"{eb.shape} / {ec.shape} share no cell)")
+                continue
+            pairs.append((eb, ec))
         if pairs:
             out[aoi] = pairs
     return out
 
 
-def compare(sel: Selection, cache: RasterCache, candidate: str, baseline: str, **kw):
+def compare(sel: Selection, cache: RasterCache, candidate: str, baseline: str,
+            left_out: list | None = None, **kw):
     """:class:`metrics.paired.PairedComparison` of ``candidate - baseline``, or None when the
     two share no AOI and seed with error maps (``kw``: block, n_boot, rng_seed, level)."""
     from metrics.paired import paired_bootstrap
 
-    pairs = paired_errors(sel, cache, candidate, baseline)
+    pairs = paired_errors(sel, cache, candidate, baseline, left_out)
     return paired_bootstrap(pairs, **kw) if pairs else None
+
+
+def _left_out_note(t, left_out: list) -> None:
+    if left_out:
+        t.notes.append("Left out: " + "; ".join(left_out) + ".")
 
 
 def interval_text(d, digits: int = 2) -> str:
@@ -70,14 +79,13 @@ def interval_text(d, digits: int = 2) -> str:
             f"{d.sign_count}/{len(d.runs)}")
 
 
-def _interval_cols(group: str, digits: int = 2, sign: bool = True) -> list[Col]:
-    cols = [Col("Δ", group, digits), Col("2.5 %", group, digits), Col("97.5 %", group, digits)]
-    return cols + ([Col("sign", group, None)] if sign else [])
+def _interval_cols(group: str, digits: int = 2) -> list[Col]:
+    return [Col("Δ", group, digits), Col("2.5 %", group, digits), Col("97.5 %", group, digits),
+            Col("sign", group, None)]
 
 
-def _interval_values(d, sign: bool = True) -> list:
-    vals = [d.estimate, d.lo, d.hi]
-    return vals + ([f"{d.sign_count}/{len(d.runs)}"] if sign else [])
+def _interval_values(d) -> list:
+    return [d.estimate, d.lo, d.hi, f"{d.sign_count}/{len(d.runs)}"]
 
 
 def _settings_note(res) -> str:
@@ -93,9 +101,9 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
     cols = ([Col("Candidate", digits=None), Col("Baseline", digits=None), Col("AOI", digits=None),
              Col("Runs", digits=0)]
             + [c for key, label, digits in METRICS for c in _interval_cols(label, digits)])
-    rows, blocks, missing, last = [], [], [], None
-    for cand, base, _ in PAIRS:
-        res = compare(sel, cache, cand, base)
+    rows, blocks, missing, left_out, last = [], [], [], [], None
+    for cand, base in PAIRS:
+        res = compare(sel, cache, cand, base, left_out)
         if res is None:
             missing.append(f"{cand} vs {base}")
             continue
@@ -115,6 +123,7 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
     t.notes.append(_settings_note(last))
     if missing:
         t.notes.append(f"Not run together: {', '.join(missing)}.")
+    _left_out_note(t, left_out)
     return [t]
 
 
@@ -128,7 +137,8 @@ def verdict(d) -> str:
 
 def claim_check(sel: Selection, cache: RasterCache) -> list:
     """One line per AOI and pooled: does HLC-GS beat EOGS in MAE with the interval excluding 0?"""
-    res = compare(sel, cache, "hlcgs", "eogs")
+    left_out = []
+    res = compare(sel, cache, "hlcgs", "eogs", left_out)
     if res is None:
         return ["Claim check: omitted — needs hlcgs and eogs runs on the same AOI and seed"]
     per = [(a, res.per_aoi[a]["mae"]) for a in res.per_aoi]
@@ -142,6 +152,7 @@ def claim_check(sel: Selection, cache: RasterCache) -> list:
                     "claim_check", cols, rows)
     t.notes.append(_settings_note(res) + " Relative = ΔMAE / EOGS MAE on the same cells; the "
                    "paper's claim is HLC-GS at least 10 % below EOGS.")
+    _left_out_note(t, left_out)
     return [t]
 
 
