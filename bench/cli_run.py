@@ -55,6 +55,9 @@ def register(sub) -> None:
                    help="auto | cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--grid-gsd", type=float, default=None, metavar="METRES",
                    help="DSM cell size for AOIs without truth (default: the median image GSD)")
+    p.add_argument("--curve-every", type=int, default=0, metavar="N",
+                   help="on AOIs with truth, export and score the DSM every N steps into the "
+                        "record's 'curve' (reporting only; the DSM is the same as without)")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
     p.set_defaults(func=cmd_run)
@@ -151,7 +154,8 @@ def plan(args):
     _check_grid_gsd(args.grid_gsd, root, aois)
     try:
         return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
-                           device, grid_gsd=args.grid_gsd, threads=args.threads)
+                           device, grid_gsd=args.grid_gsd, threads=args.threads,
+                           curve_every=args.curve_every)
     except JobError as exc:
         raise UsageError(str(exc)) from None
 

@@ -120,11 +120,49 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
     return out
 
 
-def _train(method, job: Job, progress: Progress, history: list) -> dict:
+def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
+    """The DSM of ``method`` as it stands after ``step`` steps, exported and scored against the
+    truth (reporting only: nothing of it reaches the method). MAE / RMSE / PAG with the forest
+    mask (the record's metrics), per-class bias and MAE without it, and the relief slope
+    (:func:`metrics.analyses.relief_slope`)."""
+    from rasterio.transform import Affine
+
+    from metrics import evaluate
+    from metrics.analyses import class_breakdown, relief_slope
+    from metrics.raster_io import Raster
+
+    grid, truth = scene.grid, scene.truth
+    result = method.export_dsm(grid)
+    raster = Raster(np.asarray(result.elevation, dtype=np.float32), Affine(*grid.transform),
+                    grid.crs, path=f"{job.label} at step {step}")
+    ev = evaluate(raster, truth, job.protocol, use_forest_mask=True)
+    ev_all = ev if not truth.forest.any() else evaluate(raster, truth, job.protocol,
+                                                        use_forest_mask=False)
+    point = {"step": int(step), "train_s": round(float(train_s), 3),
+             **{k: ev.metrics[k] for k in ("mae", "rmse", "median_ae", "pag_1", "pag_2.5",
+                                           "pag_7.5")}}
+    if truth.cls is not None:
+        rows = class_breakdown(ev_all.error, truth.cls, ev_all.valid).to_dict(orient="records")
+        point["class_bias"] = {r["class"]: r["bias"] for r in rows if r["cells"]}
+        point["class_mae"] = {r["class"]: r["mae"] for r in rows if r["cells"]}
+    point["relief_slope"] = relief_slope(ev_all.registered, truth.dsm, ev_all.valid,
+                                         abs(truth.transform.a))["slope"]
+    info = method.info() if hasattr(method, "info") else {}
+    if "gaussians" in info:
+        point["gaussians"] = int(info["gaussians"])
+    return point
+
+
+def _train(method, job: Job, progress: Progress, history: list, curve=None) -> tuple:
+    """Run every training step. ``curve``: a callable ``(step, train_s)`` called every
+    ``job.curve_every`` steps and after the last one; its time is not training time and is
+    returned apart (``losses, curve_s``)."""
     n = int(method.num_steps)
     progress.start(n)
     every = max(1, n // HISTORY_POINTS)
     losses: dict = {}
+    curve_s = 0.0
+    t_start = time.perf_counter()
     try:
         for step in range(1, n + 1):
             losses = {k: float(v) for k, v in (method.train_step(step) or {}).items()}
@@ -133,9 +171,13 @@ def _train(method, job: Job, progress: Progress, history: list) -> dict:
             if step % every == 0 or step == n:
                 history.append([step, losses])
             progress.update(step, losses)
+            if curve is not None and (step % job.curve_every == 0 or step == n):
+                t0 = time.perf_counter()
+                curve(step, t0 - t_start - curve_s)
+                curve_s += time.perf_counter() - t0
     finally:
         progress.close()
-    return losses
+    return losses, curve_s
 
 
 def _save_checkpoint(state: dict, path: Path) -> None:
@@ -210,8 +252,21 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
         progress.note(f"reusing the checkpoint of {source}")
     else:
         rec["reused_checkpoint"] = None
+        curve = None
+        if job.curve_every and scene.truth is not None:
+            rec["curve"] = []
+            rec["curve_every"] = int(job.curve_every)
+
+            def curve(step, train_s):
+                rec["curve"].append(curve_point(method, scene, job, step, train_s))
+        elif job.curve_every:
+            rec["curve"] = None
+            progress.note(f"no ground truth for {job.aoi}: no accuracy curve")
         with timer("train"):
-            losses = _train(method, job, progress, history)
+            losses, curve_s = _train(method, job, progress, history, curve)
+        if curve is not None:  # the curve's exports and scores are not training time
+            timer.totals["train"] -= curve_s
+            timer.totals["curve"] = curve_s
         rec["steps"] = int(method.num_steps)
     rec["final_losses"] = losses
     with timer("export"):
@@ -231,6 +286,8 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     times["total"] = timer.total()
     rec["times_s"] = {k: times.get(k, 0.0) for k in ("load", "setup", "train", "export", "eval",
                                                      "total")}
+    if "curve" in times:
+        rec["times_s"]["curve"] = times["curve"]
     rec["memory"] = memory_summary(job.device if job.device.startswith("cuda") else None)
     rec["outputs"] = {p.name: file_digest(p) for p in sorted(folder.iterdir())
                       if p.is_file() and p.name != RECORD_FILE}

@@ -50,6 +50,7 @@ class Job:
     protocol: str = "eogs"
     grid_gsd: float | None = None  # DSM cell size of an AOI without truth (None: the reader's)
     threads: int = 0  # torch threads of the job (0: torch's default); not part of any hash
+    curve_every: int = 0  # evaluate the DSM every N training steps for the record (0: never)
 
     @property
     def key(self) -> tuple[str, str, int, str]:
@@ -128,10 +129,17 @@ def _validated(method: str, config, validate, what: str) -> None:
 def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: str,
                 sets: list[str], data_root, data_preset: str | None = None,
                 device: str = "cpu", protocol: str = "eogs",
-                grid_gsd: float | None = None, threads: int = 0) -> list[Job]:
+                grid_gsd: float | None = None, threads: int = 0,
+                curve_every: int = 0) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
-    by seed; duplicates removed."""
+    by seed; duplicates removed.
+
+    ``curve_every`` > 0 asks for an accuracy curve in the record; it enters the run hash (a run
+    with a curve is another run folder than one without), but not the config hash: the curve is
+    reporting only and never changes what the method computes."""
+    if curve_every < 0:
+        raise JobError(f"--curve-every {curve_every}: must be >= 0")
     configs = method_configs(methods, preset, sets, device)
     jobs, seen = [], set()
     inputs = {aoi: aoi_inputs(data_root, aoi) for aoi in aois}
@@ -140,16 +148,20 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
         for m, cfg, diff in configs:
             cdict = to_plain(cfg)
             chash = config_hash(cdict)
-            # a grid_gsd enters the hash only when set, so the hashes of other runs stay
-            rhash = sha256_text(canonical_json({"method": m, "config": chash, "inputs": fp,
-                                                "protocol": protocol}
-                                               | ({"grid_gsd": grid_gsd} if grid_gsd else {})))
+            identity = {"method": m, "config": chash, "inputs": fp, "protocol": protocol}
+            # a grid_gsd or a curve enters the hash only when set, so the hashes of other runs
+            # stay
+            if grid_gsd:
+                identity["grid_gsd"] = grid_gsd
+            if curve_every:
+                identity["curve_every"] = int(curve_every)
+            rhash = sha256_text(canonical_json(identity))
             for seed in seeds:
                 job = Job(method=m, aoi=aoi, seed=int(seed), preset=preset, config=cfg,
                           config_dict=cdict, config_hash=chash, run_hash=rhash, diff=diff,
                           data_root=str(data_root), data_preset=data_preset,
                           inputs=inputs[aoi], device=device, protocol=protocol,
-                          grid_gsd=grid_gsd, threads=threads)
+                          grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every))
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)

@@ -267,3 +267,36 @@ def class_breakdown(error, cls, valid, classes: dict[int, str] = CLASS_NAMES) ->
         rows.append({"class": name, "code": code, "cells": int(e.size),
                      "bias": float(e.mean()) if e.size else float("nan"), "mae": _mae(e)})
     return pd.DataFrame(rows)
+
+
+def relief_slope(registered, truth_dsm, valid, cell_m: float, ground_window_m: float = 30.0,
+                 flat_window: int = 5, flat_tol_m: float = 0.05) -> dict:
+    """How much of the true relief a DSM reproduces: the least-squares slope of predicted against
+    true height above ground over flat interior cells (1 = full relief, 0 = flat).
+
+    Ground is the truth's minimum over a ``ground_window_m`` square around each cell (both
+    heights are measured from it, so the terrain itself does not count as relief); a cell is
+    flat interior when the truth varies by less than ``flat_tol_m`` over its
+    ``flat_window`` x ``flat_window`` block (roof and ground interiors, no facades or edges).
+    A cheap probe of relief compression, logged with accuracy curves. Returns ``slope``,
+    ``intercept`` (m) and ``cells``; NaN statistics when fewer than 10 cells qualify or the
+    true heights above ground do not vary.
+    """
+    from scipy import ndimage
+
+    gt = np.asarray(truth_dsm, dtype=np.float64)
+    pred = np.asarray(registered, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    if gt.shape != pred.shape or valid.shape != gt.shape:
+        raise EvaluationError(f"relief_slope: prediction {pred.shape}, truth {gt.shape} and "
+                              f"valid {valid.shape} differ")
+    size = max(3, int(round(ground_window_m / cell_m)) | 1)
+    ground = ndimage.minimum_filter(gt, size=size, mode="nearest")
+    spread = (ndimage.maximum_filter(gt, size=flat_window, mode="nearest")
+              - ndimage.minimum_filter(gt, size=flat_window, mode="nearest"))
+    cells = valid & (spread < flat_tol_m) & np.isfinite(pred)
+    x, y = (gt - ground)[cells], (pred - ground)[cells]
+    if x.size < 10 or np.ptp(x) <= 0:
+        return {"slope": float("nan"), "intercept": float("nan"), "cells": int(x.size)}
+    slope, intercept = np.polyfit(x, y, 1)
+    return {"slope": float(slope), "intercept": float(intercept), "cells": int(x.size)}

@@ -150,8 +150,9 @@ def test_colour_normalisation_keeps_every_render_and_makes_the_reference_identit
     torch.manual_seed(0)
     r = Radiometry(3)
     with torch.no_grad():
-        r.W.copy_(torch.eye(3) + 0.2 * torch.randn(3, 3, 3))
-        r.beta.copy_(0.1 * torch.randn(3, 3))
+        for i in range(3):
+            r.W[i].copy_(torch.eye(3) + 0.2 * torch.randn(3, 3))
+            r.beta[i].copy_(0.1 * torch.randn(3))
     colours = torch.rand(5, 3)
     before = [r.correct(i, colours) for i in range(3)]
     new = r.normalise_to_reference(colours, ref=0)

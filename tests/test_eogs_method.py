@@ -192,6 +192,32 @@ def test_train_step_order_hooks_and_colour_normalisation(scene):
                                       "backward", "optimiser"}
 
 
+def test_a_camera_not_rendered_in_a_step_keeps_its_colour_model(scene):
+    """EOGS gives each camera its own parameters and skips unused ones: after its own step a
+    camera's colour correction and ambient factor stay put until it is rendered again (one
+    stacked tensor under one Adam would keep moving them on momentum)."""
+    m = EOGSMethod()
+    m.setup(scene.for_training(), small_config(iterations=12), seed=0)
+    r = m.radiometry
+
+    def snapshot(i):
+        return [p.detach().clone() for p in r.camera_parameters(i)]
+
+    used = m._next_view()
+    m._stack.append(used)  # put it back: step 1 renders it
+    before = snapshot(used)
+    m.train_step(1)
+    after_own = snapshot(used)
+    assert any(not torch.equal(a, b) for a, b in zip(before, after_own))  # its own step moved it
+    step = 2
+    while m._stack and m._stack[-1] != used:  # the rest of the shuffled stack: other cameras
+        m.train_step(step)
+        step += 1
+    assert step > 2
+    for a, b in zip(after_own, snapshot(used)):
+        assert torch.equal(a, b)
+
+
 @pytest.fixture
 def two_threads():
     """CPU runs are bit-reproducible with several threads too: the native backward deals its

@@ -121,7 +121,10 @@ class EOGSMethod(Method):
         fx = config.fixes
         self.radiometry = Radiometry(len(views), config.radiometry.ambient_init,
                                      fx.bounded_ambient, fx.ambient_bounds).to(self.device)
-        self.camera_optimizer = torch.optim.Adam(self.radiometry.parameters(), lr=oc.lr_camera)
+        # one group per camera; a camera not rendered in a step has no gradient and stays put
+        self.camera_optimizer = torch.optim.Adam(
+            [{"params": self.radiometry.camera_parameters(i)} for i in range(len(views))],
+            lr=oc.lr_camera)
 
         self._py_random = random.Random(self.seed)  # camera order (spec 4.6)
         self._stack: list[int] = []

@@ -6,6 +6,11 @@ uses the corrected image: ``I = s I_cc + (1 - s) gamma_i * I_cc`` with the shado
 
 With ``bounded`` the ambient factor is ``lo + (hi - lo) sigmoid(theta_i)``, starting at the
 middle of the bounds (a named fix, docs/design.md); otherwise ``gamma_i`` is a free parameter.
+
+Each camera owns its own parameters (as EOGS's per-camera modules do), so an optimiser that skips
+parameters without a gradient (``zero_grad(set_to_none=True)``) leaves the cameras not rendered in
+a step where they are: with one stacked tensor, every camera's row would keep moving on Adam's
+momentum.
 """
 from __future__ import annotations
 
@@ -25,11 +30,22 @@ class Radiometry(torch.nn.Module):
             raise ValueError(f"ambient bounds must satisfy lo < hi, got {bounds}")
         self.bounded = bounded
         self.bounds = (lo, hi)
-        self.W = torch.nn.Parameter(torch.eye(3).repeat(n, 1, 1))
-        self.beta = torch.nn.Parameter(torch.zeros(n, 3))
+        theta0 = 0.0 if bounded else float(ambient_init)
+
+        def per_camera(make):
+            return torch.nn.ParameterList(torch.nn.Parameter(make()) for _ in range(n))
+
+        self.W = per_camera(lambda: torch.eye(3))
+        self.beta = per_camera(lambda: torch.zeros(3))
         # theta is gamma itself (free) or its logit within the bounds (starts at the midpoint)
-        self.theta = torch.nn.Parameter(torch.zeros(n, 3) if bounded
-                                        else torch.full((n, 3), float(ambient_init)))
+        self.theta = per_camera(lambda: torch.full((3,), theta0))
+
+    def __len__(self) -> int:
+        return len(self.W)
+
+    def camera_parameters(self, i: int) -> list[torch.nn.Parameter]:
+        """Camera ``i``'s parameters: W_i, beta_i, gamma_i (or its logit)."""
+        return [self.W[i], self.beta[i], self.theta[i]]
 
     def correct(self, i: int, rgb: torch.Tensor) -> torch.Tensor:
         """``W_i rgb + beta_i`` for an image [H, W, 3].
@@ -61,7 +77,9 @@ class Radiometry(torch.nn.Module):
         """
         w_ref, b_ref = self.W[ref].clone(), self.beta[ref].clone()
         new_colours = colours @ w_ref.T + b_ref
-        w_new = self.W @ torch.linalg.inv(w_ref)
-        self.beta.copy_(self.beta - (w_new @ b_ref[:, None])[..., 0])
-        self.W.copy_(w_new)
+        w_ref_inv = torch.linalg.inv(w_ref)
+        for w, beta in zip(self.W, self.beta):
+            w_new = w @ w_ref_inv
+            beta.sub_(w_new @ b_ref)
+            w.copy_(w_new)
         return new_colours
