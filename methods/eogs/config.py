@@ -94,6 +94,9 @@ class OptimConfig:
     eps: float = 1e-15
     lr_camera: float = 1e-2  # colour correction W, beta and ambient gamma; default Adam eps
     prune_logit: float = -6.0  # prune every step below this opacity logit
+    # every learning rate (Gaussians and cameras) decays exponentially from its value above at
+    # the first step to this factor of it at the last step; 1 = constant, as EOGS
+    lr_decay_to: float = 1.0
 
 
 @dataclass

@@ -287,6 +287,7 @@ class EOGSMethod(Method):
             if step == self.num_steps:
                 self._normalise_colours()
             else:
+                self._set_learning_rates(step)
                 self.model.step()
                 self.camera_optimizer.step()
             self.model.zero_grad()
@@ -296,6 +297,17 @@ class EOGSMethod(Method):
         out = {k: float(t.detach()) for k, t in terms.items()}
         out["total"] = float(total.detach())
         return out
+
+    def _set_learning_rates(self, step: int) -> None:
+        """Learning rates of ``step``: the configured ones times
+        ``lr_decay_to ** ((step - 1) / (num_steps - 1))`` (constant when it is 1)."""
+        oc = self.config.optim
+        if oc.lr_decay_to == 1.0:
+            return
+        factor = oc.lr_decay_to ** ((step - 1) / max(1, self.num_steps - 1))
+        self.model.set_lr_factor(factor)
+        for group in self.camera_optimizer.param_groups:
+            group["lr"] = oc.lr_camera * factor
 
     @torch.no_grad()
     def _normalise_colours(self) -> None:

@@ -136,6 +136,11 @@ class GaussianModel:
     def colours(self) -> torch.Tensor:
         return sh_to_rgb(self.params["f_dc"])
 
+    def set_lr_factor(self, factor: float) -> None:
+        """Every group's learning rate becomes ``factor`` times its configured value."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lrs[group["name"]] * factor
+
     def step(self) -> None:
         self.optimizer.step()
 
