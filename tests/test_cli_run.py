@@ -2,6 +2,7 @@
 real `eogs`): records, resume, force, failures, a killed run, no-truth AOIs, checkpoint reuse,
 bad input."""
 import json
+import math
 import os
 import shutil
 import signal
@@ -300,3 +301,30 @@ def test_real_eogs_tiny(tiny_root, tmp_path, capsys):
     # the initial cloud already covers the grid (accumulated opacity >= 0.05 everywhere)
     assert "coverage.tif" in rec["outputs"] and rec["evaluation"]["masks"]["coverage"] == \
         "coverage.tif"
+
+
+def test_accuracy_curve_is_reporting_only(tiny_root, tmp_path, capsys):
+    """`--curve-every N` scores the DSM every N steps into the record's `curve` without touching
+    the method: the final DSM is bit for bit the one of a run without the curve, and the last
+    point's scores equal the record's metrics."""
+    common = ["--methods", "eogs", "--aois", AOI, "--data-root", tiny_root, "--preset", "tiny",
+              "--set", "iterations=9"]
+    code, _, err = run(capsys, *common, "--out", tmp_path / "plain")
+    assert code == 0, err
+    code, _, err = run(capsys, *common, "--curve-every", 4, "--out", tmp_path / "curve")
+    assert code == 0, err
+    (plain,), (curved,) = records.load_records(tmp_path / "plain"), records.load_records(
+        tmp_path / "curve")
+    assert plain.record["outputs"]["dsm.tif"] == curved.record["outputs"]["dsm.tif"]
+    assert plain.record["run_hash"] != curved.record["run_hash"]  # another run folder
+    assert plain.record["config_hash"] == curved.record["config_hash"]  # the same method
+    assert "curve" not in plain.record
+    curve = curved.record["curve"]
+    assert [p["step"] for p in curve] == [4, 8, 9]
+    last, metrics = curve[-1], curved.record["metrics"]
+    for key in ("mae", "rmse", "pag_2.5"):
+        assert last[key] == pytest.approx(metrics[key], rel=1e-6)
+    assert set(last["class_bias"]) >= {"ground", "building"}
+    assert math.isfinite(last["relief_slope"])
+    assert 0 < curve[0]["train_s"] < curve[1]["train_s"] < curve[2]["train_s"]
+    assert curved.record["times_s"]["curve"] > 0

@@ -5,7 +5,8 @@ from rasterio.transform import Affine
 from rasterio.windows import Window
 
 from metrics import EvaluationError
-from metrics.analyses import confidence_bins, error_quartiles, risk_localisation, roi_metrics
+from metrics.analyses import (confidence_bins, error_quartiles, relief_slope, risk_localisation,
+                              roi_metrics)
 
 
 def test_confidence_bins_edges_and_values():
@@ -181,3 +182,26 @@ def test_edge_error_share_by_hand():
         edge_error_share(err, truth, valid, k=-1)
     with pytest.raises(EvaluationError, match="no valid cell"):
         edge_error_share(err, truth, np.zeros((1, 8), bool))
+
+
+def test_relief_slope_measures_compressed_relief_on_flat_interiors():
+    """A 20 x 20 cell block 12 m high on sloping ground: a prediction that keeps 60 % of every
+    height above the ground reads slope 0.6 (the terrain slope does not count as relief, the
+    block's edges do not enter), the truth itself 1, and too few flat cells give NaN."""
+    yy, xx = np.mgrid[0:60, 0:60]
+    ground = 30.0 + 0.05 * xx
+    truth = ground.copy()
+    truth[20:40, 20:40] = 12.0 + ground[20:40, 20:40].max()  # a flat roof above the ground
+    valid = np.ones(truth.shape, bool)
+    exact = relief_slope(truth, truth, valid, cell_m=0.5, ground_window_m=30.0, flat_tol_m=0.5)
+    assert exact["slope"] == pytest.approx(1.0, abs=1e-9) and exact["cells"] > 400
+    local_ground = truth.copy()
+    local_ground[20:40, 20:40] = ground[20:40, 20:40]
+    squashed = local_ground + 0.6 * (truth - local_ground)
+    out = relief_slope(squashed, truth, valid, cell_m=0.5, ground_window_m=30.0, flat_tol_m=0.5)
+    assert out["slope"] == pytest.approx(0.6, abs=0.02)
+    few = np.zeros_like(valid)
+    few[0, :5] = True
+    assert np.isnan(relief_slope(truth, truth, few, cell_m=0.5)["slope"])
+    with pytest.raises(EvaluationError, match="differ"):
+        relief_slope(truth[:10], truth, valid, cell_m=0.5)
