@@ -19,6 +19,7 @@ PAPER_ITERATIONS = 10_000  # HLC-GS paper, section 4.2 ("optimized with Adam for
 CPU_ITERATIONS = 600
 TINY_ITERATIONS = 40
 PRESETS = ("spec", "paper", "cpu", "tiny")
+SHORT_RUN_LR_SCALE = 8.0  # cpu / tiny presets: every learning rate x 8, about 5000 / 600 steps
 
 
 @dataclass
@@ -97,6 +98,9 @@ class OptimConfig:
     # every learning rate (Gaussians and cameras) decays exponentially from its value above at
     # the first step to this factor of it at the last step; 1 = constant, as EOGS
     lr_decay_to: float = 1.0
+    # the position rate alone decays the same way to this factor (3DGS's position_lr_final,
+    # which EOGS leaves off: 1 = constant)
+    xyz_decay_to: float = 1.0
 
 
 @dataclass
@@ -158,15 +162,34 @@ def scale_schedule(schedule: ScheduleConfig, iterations: int,
     return dataclasses.replace(schedule, **changes)
 
 
+def short_run_learning_rates(optim: OptimConfig, factor: float) -> OptimConfig:
+    """``optim`` with every learning rate (the Gaussians' and the cameras') times ``factor``.
+
+    EOGS's constant rates are set for its 5000 steps (docs/eogs.md 4.3). Adam with
+    ``eps = 1e-15`` moves each parameter by at most about its rate per step, so a run of 600
+    steps cannot travel where EOGS's does: the opacity selection that turns the initial fog of
+    weak Gaussians into surfaces (and lets the sparsity term prune the rest) stays unfinished, the
+    colours cannot separate, and each camera's colour model, updated only on the steps that
+    render it (one in ten with ten views), barely leaves its start. Scaling every rate by about
+    5000 / 600 restores the travel; measured per rate and together in docs/backbone.md.
+    """
+    return dataclasses.replace(
+        optim, lr_xyz=optim.lr_xyz * factor, lr_f_dc=optim.lr_f_dc * factor,
+        lr_opacity=optim.lr_opacity * factor, lr_scaling=optim.lr_scaling * factor,
+        lr_rotation=optim.lr_rotation * factor, lr_camera=optim.lr_camera * factor)
+
+
 def apply_preset(config: EOGSConfig, preset: str) -> EOGSConfig:
-    """``config`` (already holding the paper's schedule points) with a preset's schedule.
+    """``config`` (already holding the paper's schedule points) with a preset's budget.
 
     ``spec``: EOGS's own 5000 iterations, stages after 1000. ``paper``: 10,000 iterations (HLC-GS
-    paper), stages after 1000. ``cpu`` / ``tiny``: the paper schedule scaled to 600 / 40 steps.
+    paper), stages after 1000. ``cpu`` / ``tiny``: the paper schedule scaled to 600 / 40 steps,
+    and every learning rate times :data:`SHORT_RUN_LR_SCALE` (:func:`short_run_learning_rates`).
+    A preset changes the budget (schedule, rates), never the method's losses or model.
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    sched = config.schedule
+    sched, optim = config.schedule, config.optim
     if preset == "spec":
         sched = dataclasses.replace(sched, iterations=5000)
     elif preset == "paper":
@@ -174,7 +197,8 @@ def apply_preset(config: EOGSConfig, preset: str) -> EOGSConfig:
     else:
         n = CPU_ITERATIONS if preset == "cpu" else TINY_ITERATIONS
         sched = scale_schedule(sched, n)
-    return dataclasses.replace(config, schedule=sched)
+        optim = short_run_learning_rates(optim, SHORT_RUN_LR_SCALE)
+    return dataclasses.replace(config, schedule=sched, optim=optim)
 
 
 def enable_fixes(config: EOGSConfig) -> EOGSConfig:

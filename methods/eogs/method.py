@@ -300,12 +300,14 @@ class EOGSMethod(Method):
 
     def _set_learning_rates(self, step: int) -> None:
         """Learning rates of ``step``: the configured ones times
-        ``lr_decay_to ** ((step - 1) / (num_steps - 1))`` (constant when it is 1)."""
+        ``lr_decay_to ** ((step - 1) / (num_steps - 1))`` (constant when it is 1), the position
+        rate also times ``xyz_decay_to`` to the same power."""
         oc = self.config.optim
-        if oc.lr_decay_to == 1.0:
+        if oc.lr_decay_to == 1.0 and oc.xyz_decay_to == 1.0:
             return
-        factor = oc.lr_decay_to ** ((step - 1) / max(1, self.num_steps - 1))
-        self.model.set_lr_factor(factor)
+        t = (step - 1) / max(1, self.num_steps - 1)
+        factor = oc.lr_decay_to ** t
+        self.model.set_lr_factor(factor, {"means": oc.xyz_decay_to ** t})
         for group in self.camera_optimizer.param_groups:
             group["lr"] = oc.lr_camera * factor
 

@@ -136,10 +136,12 @@ class GaussianModel:
     def colours(self) -> torch.Tensor:
         return sh_to_rgb(self.params["f_dc"])
 
-    def set_lr_factor(self, factor: float) -> None:
-        """Every group's learning rate becomes ``factor`` times its configured value."""
+    def set_lr_factor(self, factor: float, extra: dict[str, float] | None = None) -> None:
+        """Every group's learning rate becomes ``factor`` times its configured value (times
+        ``extra[name]`` for the groups it names)."""
+        extra = extra or {}
         for group in self.optimizer.param_groups:
-            group["lr"] = self.lrs[group["name"]] * factor
+            group["lr"] = self.lrs[group["name"]] * factor * extra.get(group["name"], 1.0)
 
     def step(self) -> None:
         self.optimizer.step()
