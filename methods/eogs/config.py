@@ -101,6 +101,10 @@ class OptimConfig:
     # the position rate alone decays the same way to this factor (3DGS's position_lr_final,
     # which EOGS leaves off: 1 = constant)
     xyz_decay_to: float = 1.0
+    # warm-up: every rate starts at lr_warmup_from times its value and ramps linearly to it
+    # over the first lr_warmup_steps steps (0 = none, as EOGS)
+    lr_warmup_steps: int = 0
+    lr_warmup_from: float = 1.0
 
 
 @dataclass

@@ -299,14 +299,21 @@ class EOGSMethod(Method):
         return out
 
     def _set_learning_rates(self, step: int) -> None:
-        """Learning rates of ``step``: the configured ones times
-        ``lr_decay_to ** ((step - 1) / (num_steps - 1))`` (constant when it is 1), the position
-        rate also times ``xyz_decay_to`` to the same power."""
+        """Learning rates of ``step``: the configured ones times the warm-up ramp (from
+        ``lr_warmup_from`` at step 1 to 1 at step ``lr_warmup_steps``) and times
+        ``lr_decay_to ** ((step - 1) / (num_steps - 1))``; the position rate also times
+        ``xyz_decay_to`` to the same power. Constant (EOGS) with the defaults."""
         oc = self.config.optim
-        if oc.lr_decay_to == 1.0 and oc.xyz_decay_to == 1.0:
+        warm = oc.lr_warmup_steps > 0 and step <= oc.lr_warmup_steps
+        if oc.lr_decay_to == 1.0 and oc.xyz_decay_to == 1.0 and not warm \
+                and not (oc.lr_warmup_steps > 0 and step == oc.lr_warmup_steps + 1):
             return
         t = (step - 1) / max(1, self.num_steps - 1)
-        factor = oc.lr_decay_to ** t
+        ramp = 1.0
+        if warm:
+            ramp = oc.lr_warmup_from + (1.0 - oc.lr_warmup_from) * (step - 1) / max(
+                1, oc.lr_warmup_steps - 1)
+        factor = ramp * oc.lr_decay_to ** t
         self.model.set_lr_factor(factor, {"means": oc.xyz_decay_to ** t})
         for group in self.camera_optimizer.param_groups:
             group["lr"] = oc.lr_camera * factor
