@@ -10,7 +10,8 @@ import torch
 
 from methods import registry
 from methods.eogs.cameras import scene_box
-from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule
+from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule, short_run_schedule
+from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSFixedMethod, EOGSMethod
 from methods.eogs.model import GaussianModel, init_box, knn_log_scale
 from methods.eogs.rasterizer import listed_weights
@@ -53,10 +54,13 @@ def test_registry_and_presets():
     assert cpu.sparsity_start == -1  # "always" is not a schedule point
     tiny = EOGSMethod.default_config("tiny").schedule
     assert 20 <= tiny.iterations <= 100
-    # a preset changes only the schedule
-    for preset in ("spec", "paper", "cpu", "tiny"):
+    # a preset changes only the budget: the schedule and, for the short runs, the rates
+    for preset in ("spec", "paper"):
         cfg = EOGSMethod.default_config(preset)
         assert dataclasses.replace(cfg, schedule=spec.schedule) == EOGSConfig()
+    for preset in ("cpu", "tiny"):
+        cfg = EOGSMethod.default_config(preset)
+        assert dataclasses.replace(cfg, schedule=spec.schedule, optim=spec.optim) == EOGSConfig()
     with pytest.raises(ValueError, match="unknown preset"):
         apply_preset(EOGSConfig(), "fast")
 
@@ -70,6 +74,48 @@ def test_eogs_is_faithful_and_eogs_fixed_turns_every_fix_on():
     assert g.half_initial_scale
     assert EOGSFixedMethod.default_config("cpu").schedule == \
         EOGSMethod.default_config("cpu").schedule
+
+
+def test_short_run_presets_scale_every_rate_after_a_warm_up_from_eogs_rates():
+    """cpu / tiny: every rate x 8, reached after a linear warm-up from EOGS's own rates over the
+    first quarter of the steps; the position rate decays back to EOGS's by the last step."""
+    base = EOGSConfig().optim
+    for preset, steps in (("cpu", 600), ("tiny", 40)):
+        o = EOGSMethod.default_config(preset).optim
+        for name in ("lr_xyz", "lr_f_dc", "lr_opacity", "lr_scaling", "lr_rotation", "lr_camera"):
+            assert getattr(o, name) == pytest.approx(8 * getattr(base, name)), name
+        assert (o.lr_warmup_steps, o.lr_warmup_from, o.xyz_decay_to) == (steps // 4, 0.125, 0.125)
+        assert (o.eps, o.prune_logit) == (base.eps, base.prune_logit)
+    for preset in ("spec", "paper"):  # EOGS's constant rates
+        assert is_constant(EOGSMethod.default_config(preset).optim)
+        assert EOGSMethod.default_config(preset).optim == base
+
+
+def test_rate_factors_by_hand():
+    o = dataclasses.replace(EOGSConfig().optim, lr_warmup_steps=5, lr_warmup_from=0.2,
+                            xyz_decay_to=0.01)
+    f = [rate_factors(o, s, 11) for s in range(1, 12)]
+    assert [round(x, 9) for x, _ in f[:6]] == [0.2, 0.4, 0.6, 0.8, 1.0, 1.0]
+    assert [round(y, 9) for _, y in f[::5]] == [1.0, 0.1, 0.01]  # 0.01 ** (t / 10), t = 0, 5, 10
+    assert not is_constant(o) and is_constant(EOGSConfig().optim)
+
+
+def test_training_sets_each_steps_rates(scene):
+    """The optimiser steps with the scheduled rates: Gaussians' groups and every camera."""
+    cfg = small_config(iterations=12)
+    cfg = dataclasses.replace(cfg, optim=dataclasses.replace(
+        cfg.optim, lr_warmup_steps=4, lr_warmup_from=0.5, xyz_decay_to=0.1))
+    m = EOGSMethod()
+    m.setup(scene.for_training(), cfg, seed=0)
+    for s in range(1, 4):
+        m.train_step(s)
+    factor, xyz = rate_factors(cfg.optim, 3, 12)
+    assert factor == pytest.approx(0.5 + 0.5 * 2 / 3)
+    lrs = {g["name"]: g["lr"] for g in m.model.optimizer.param_groups}
+    assert lrs["opacity_logit"] == pytest.approx(cfg.optim.lr_opacity * factor)
+    assert lrs["means"] == pytest.approx(m.model.lrs["means"] * factor * xyz)
+    assert all(g["lr"] == pytest.approx(cfg.optim.lr_camera * factor)
+               for g in m.camera_optimizer.param_groups)
 
 
 def test_scale_schedule_scales_every_point():
@@ -280,10 +326,12 @@ def test_models_loaded_from_one_state_do_not_share_it(scene, two_threads):
 
 def test_a_short_run_lowers_the_dsm_error(scene):
     """A bound a broken trainer fails. Untrained, the DSM is a near-flat blend of the box column
-    (MAE ~3.1 m, correlation with the truth ~0); 120 steps must bring the error well down and
-    the DSM into clear correlation with the true relief (measured: 2.4 m, 0.51)."""
+    (MAE ~3.1 m, correlation with the truth ~0); 120 steps of the short-run schedule must bring
+    the error well down and the DSM into clear correlation with the true relief (measured:
+    2.21 m, 0.62)."""
     m = EOGSMethod()
-    m.setup(scene.for_training(), small_config(iterations=120, density=0.13), seed=0)
+    cfg = dataclasses.replace(short_run_schedule(EOGSConfig(), 120), device="cpu")
+    m.setup(scene.for_training(), cfg, seed=0)
     truth = scene.truth.dsm
 
     def scores():
@@ -295,8 +343,8 @@ def test_a_short_run_lowers_the_dsm_error(scene):
     for s in range(1, m.num_steps + 1):
         m.train_step(s)
     mae, corr = scores()
-    assert corr0 < 0.1 and corr > 0.35, (corr0, corr)
-    assert mae < 0.85 * mae0, (mae0, mae)
+    assert corr0 < 0.1 and corr > 0.5, (corr0, corr)
+    assert mae < 0.8 * mae0, (mae0, mae)
 
 
 def test_cpu_training_keeps_freed_heap_memory():

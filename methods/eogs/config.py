@@ -19,7 +19,8 @@ PAPER_ITERATIONS = 10_000  # HLC-GS paper, section 4.2 ("optimized with Adam for
 CPU_ITERATIONS = 600
 TINY_ITERATIONS = 40
 PRESETS = ("spec", "paper", "cpu", "tiny")
-SHORT_RUN_LR_SCALE = 8.0  # cpu / tiny presets: every learning rate x 8, about 5000 / 600 steps
+SHORT_RUN_LR_SCALE = 8.0  # short-run presets: every learning rate x 8 (about 5000 / 600 steps)
+SHORT_RUN_WARMUP = 0.25  # ... reached after a linear warm-up over the first quarter of the steps
 
 
 @dataclass
@@ -85,7 +86,8 @@ class LossConfig:
 
 @dataclass
 class OptimConfig:
-    """Adam settings (spec 4.3). Learning rates are constant."""
+    """Adam settings (spec 4.3). Learning rates are constant unless a warm-up or a position
+    decay is set (:mod:`methods.eogs.lr_schedule`; EOGS has neither)."""
 
     lr_xyz: float = 1.6e-4  # times the spatial scale R (spec 4.1)
     lr_f_dc: float = 2.5e-3
@@ -95,16 +97,13 @@ class OptimConfig:
     eps: float = 1e-15
     lr_camera: float = 1e-2  # colour correction W, beta and ambient gamma; default Adam eps
     prune_logit: float = -6.0  # prune every step below this opacity logit
-    # every learning rate (Gaussians and cameras) decays exponentially from its value above at
-    # the first step to this factor of it at the last step; 1 = constant, as EOGS
-    lr_decay_to: float = 1.0
-    # the position rate alone decays the same way to this factor (3DGS's position_lr_final,
-    # which EOGS leaves off: 1 = constant)
-    xyz_decay_to: float = 1.0
-    # warm-up: every rate starts at lr_warmup_from times its value and ramps linearly to it
-    # over the first lr_warmup_steps steps (0 = none, as EOGS)
+    # every rate (Gaussians and cameras) ramps linearly from lr_warmup_from x its value at step 1
+    # to its value at step lr_warmup_steps (0: no warm-up, as EOGS)
     lr_warmup_steps: int = 0
     lr_warmup_from: float = 1.0
+    # the position rate decays exponentially to this factor of lr_xyz at the last step (3DGS's
+    # position_lr_final, which EOGS switches off: 1 = constant)
+    xyz_decay_to: float = 1.0
 
 
 @dataclass
@@ -166,43 +165,52 @@ def scale_schedule(schedule: ScheduleConfig, iterations: int,
     return dataclasses.replace(schedule, **changes)
 
 
-def short_run_learning_rates(optim: OptimConfig, factor: float) -> OptimConfig:
-    """``optim`` with every learning rate (the Gaussians' and the cameras') times ``factor``.
+def short_run_schedule(config: EOGSConfig, iterations: int) -> EOGSConfig:
+    """``config`` sized for a short run of ``iterations`` steps (the ``cpu`` and ``tiny``
+    presets): the paper's schedule points scaled in proportion, every learning rate times
+    :data:`SHORT_RUN_LR_SCALE` after a linear warm-up from EOGS's own rates over the first
+    :data:`SHORT_RUN_WARMUP` of the steps, and the position rate decaying back to EOGS's value
+    by the last step.
 
-    EOGS's constant rates are set for its 5000 steps (docs/eogs.md 4.3). Adam with
-    ``eps = 1e-15`` moves each parameter by at most about its rate per step, so a run of 600
-    steps cannot travel where EOGS's does: the opacity selection that turns the initial fog of
-    weak Gaussians into surfaces (and lets the sparsity term prune the rest) stays unfinished, the
-    colours cannot separate, and each camera's colour model, updated only on the steps that
-    render it (one in ten with ten views), barely leaves its start. Scaling every rate by about
-    5000 / 600 restores the travel; measured per rate and together in docs/backbone.md.
+    Why (measured in docs/backbone.md): EOGS's constant rates are set for its 5000 steps (spec
+    4.3), and Adam with ``eps = 1e-15`` moves a parameter by at most about its rate per step.
+    In 600 steps at those rates the initial fog of weak Gaussians never turns into surfaces
+    (the opacity selection, and the pruning it drives, stay unfinished), the colours cannot
+    separate, and each camera's colour model, updated only on the steps that render it, barely
+    leaves its start: the relief stays compressed. Rates about 5000 / 600 times higher restore
+    the travel; starting at EOGS's rates keeps the first steps, decided on a still
+    undifferentiated fog, from pruning most Gaussians at once (which left holes for some
+    seeds); the decaying position rate lets the surfaces settle.
     """
-    return dataclasses.replace(
-        optim, lr_xyz=optim.lr_xyz * factor, lr_f_dc=optim.lr_f_dc * factor,
-        lr_opacity=optim.lr_opacity * factor, lr_scaling=optim.lr_scaling * factor,
-        lr_rotation=optim.lr_rotation * factor, lr_camera=optim.lr_camera * factor)
+    optim = config.optim
+    k = SHORT_RUN_LR_SCALE
+    optim = dataclasses.replace(
+        optim, lr_xyz=optim.lr_xyz * k, lr_f_dc=optim.lr_f_dc * k,
+        lr_opacity=optim.lr_opacity * k, lr_scaling=optim.lr_scaling * k,
+        lr_rotation=optim.lr_rotation * k, lr_camera=optim.lr_camera * k,
+        lr_warmup_steps=max(1, int(round(SHORT_RUN_WARMUP * iterations))),
+        lr_warmup_from=1.0 / k, xyz_decay_to=1.0 / k)
+    return dataclasses.replace(config, schedule=scale_schedule(config.schedule, iterations),
+                               optim=optim)
 
 
 def apply_preset(config: EOGSConfig, preset: str) -> EOGSConfig:
     """``config`` (already holding the paper's schedule points) with a preset's budget.
 
     ``spec``: EOGS's own 5000 iterations, stages after 1000. ``paper``: 10,000 iterations (HLC-GS
-    paper), stages after 1000. ``cpu`` / ``tiny``: the paper schedule scaled to 600 / 40 steps,
-    and every learning rate times :data:`SHORT_RUN_LR_SCALE` (:func:`short_run_learning_rates`).
-    A preset changes the budget (schedule, rates), never the method's losses or model.
+    paper), stages after 1000. Both keep EOGS's constant rates. ``cpu`` / ``tiny``: 600 / 40
+    steps through :func:`short_run_schedule`. A preset changes the budget (schedule, rates),
+    never the method's model or losses.
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    sched, optim = config.schedule, config.optim
     if preset == "spec":
-        sched = dataclasses.replace(sched, iterations=5000)
-    elif preset == "paper":
-        sched = dataclasses.replace(sched, iterations=PAPER_ITERATIONS)
-    else:
-        n = CPU_ITERATIONS if preset == "cpu" else TINY_ITERATIONS
-        sched = scale_schedule(sched, n)
-        optim = short_run_learning_rates(optim, SHORT_RUN_LR_SCALE)
-    return dataclasses.replace(config, schedule=sched, optim=optim)
+        return dataclasses.replace(config, schedule=dataclasses.replace(config.schedule,
+                                                                        iterations=5000))
+    if preset == "paper":
+        return dataclasses.replace(config, schedule=dataclasses.replace(
+            config.schedule, iterations=PAPER_ITERATIONS))
+    return short_run_schedule(config, CPU_ITERATIONS if preset == "cpu" else TINY_ITERATIONS)
 
 
 def enable_fixes(config: EOGSConfig) -> EOGSConfig:

@@ -39,6 +39,7 @@ from methods.eogs.cameras import (Camera, pixel_uv, resample_from_view, sample_s
                                   shear_map, sun_view_map)
 from methods.eogs.config import EOGSConfig, apply_preset, enable_fixes
 from methods.eogs.export import NadirView, back_project, nadir_camera
+from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.model import (GaussianModel, initial_gaussians, init_box, rgb_to_sh,
                                 spatial_lr_scale)
 from methods.eogs.radiometry import Radiometry
@@ -299,22 +300,12 @@ class EOGSMethod(Method):
         return out
 
     def _set_learning_rates(self, step: int) -> None:
-        """Learning rates of ``step``: the configured ones times the warm-up ramp (from
-        ``lr_warmup_from`` at step 1 to 1 at step ``lr_warmup_steps``) and times
-        ``lr_decay_to ** ((step - 1) / (num_steps - 1))``; the position rate also times
-        ``xyz_decay_to`` to the same power. Constant (EOGS) with the defaults."""
+        """The rates of ``step`` (:func:`methods.eogs.lr_schedule.rate_factors`)."""
         oc = self.config.optim
-        warm = oc.lr_warmup_steps > 0 and step <= oc.lr_warmup_steps
-        if oc.lr_decay_to == 1.0 and oc.xyz_decay_to == 1.0 and not warm \
-                and not (oc.lr_warmup_steps > 0 and step == oc.lr_warmup_steps + 1):
+        if is_constant(oc):
             return
-        t = (step - 1) / max(1, self.num_steps - 1)
-        ramp = 1.0
-        if warm:
-            ramp = oc.lr_warmup_from + (1.0 - oc.lr_warmup_from) * (step - 1) / max(
-                1, oc.lr_warmup_steps - 1)
-        factor = ramp * oc.lr_decay_to ** t
-        self.model.set_lr_factor(factor, {"means": oc.xyz_decay_to ** t})
+        factor, xyz = rate_factors(oc, step, self.num_steps)
+        self.model.set_lr_factor(factor, {"means": xyz})
         for group in self.camera_optimizer.param_groups:
             group["lr"] = oc.lr_camera * factor
 
