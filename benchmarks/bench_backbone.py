@@ -1,0 +1,113 @@
+"""Backbone targets (issue 13): `eogs` with the `cpu` preset on the built-in AOIs over seeds, and
+the convergence study with the `paper` preset, through `bench run` with accuracy curves.
+
+    python -m pytest benchmarks/bench_backbone.py --benchmark-only -s -k cpu      # ~10 min
+    python -m pytest benchmarks/bench_backbone.py --benchmark-only -s -k paper    # hours on a CPU
+
+Targets (cpu preset, `small` data, mean over seeds 0-2, forest masked): MAE <= 1.5 m on each
+AOI, building bias within +-1.5 m, <= 4 minutes per AOI on 2 cores. Quality and time are
+reported (and written to benchmarks/results/), not asserted: the machine is shared and noisy.
+Environment: HLCBENCH_BENCH_AOIS (comma-separated; default the three built-in AOIs),
+HLCBENCH_BENCH_SEEDS (default 0,1,2), HLCBENCH_BENCH_OUT (run folder; default a temporary
+one, so nothing is reused), HLCBENCH_BENCH_CURVE (curve interval; cpu 100, paper 250).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bench import records
+from bench.cli import main
+
+RESULTS = Path(__file__).resolve().parent / "results"
+AOIS = ("SYN_SUBURB", "SYN_DOWNTOWN", "SYN_HILLSIDE")
+
+
+def _aois() -> list[str]:
+    raw = os.environ.get("HLCBENCH_BENCH_AOIS", "")
+    return [a for a in raw.split(",") if a] or list(AOIS)
+
+
+def _run(preset: str, curve_every: int, seeds: str) -> Path:
+    out = Path(os.environ.get("HLCBENCH_BENCH_OUT") or tempfile.mkdtemp(prefix="bench-backbone-"))
+    code = main(["run", "--methods", "eogs", "--aois", ",".join(_aois()), "--preset", preset,
+                 "--seeds", seeds, "--curve-every", str(curve_every), "--threads", "2",
+                 "--out", str(out)])
+    assert code == 0, f"bench run failed (records in {out})"
+    return out
+
+
+def _summary(out: Path, preset: str) -> dict:
+    """Per AOI: mean and sd over seeds of MAE / PAG_2.5 / building and ground bias, wall time,
+    and the mean curve (step, MAE, building bias, relief slope)."""
+    rows: dict[str, list[dict]] = {}
+    for lr in records.load_records(out):
+        rec = lr.record
+        if rec.get("status") == "ok" and rec.get("preset") == preset and rec["method"] == "eogs":
+            rows.setdefault(rec["aoi"], []).append(rec)
+    summary = {}
+    for aoi, recs in sorted(rows.items()):
+        bias = [{r["class"]: r["bias"] for r in rec["class_breakdown"]} for rec in recs]
+
+        def stat(vals):
+            vals = np.asarray(vals, float)
+            return [float(vals.mean()), float(vals.std(ddof=1)) if len(vals) > 1 else 0.0]
+        curve = {}
+        for rec in recs:
+            for p in rec.get("curve") or []:
+                curve.setdefault(p["step"], []).append(p)
+        summary[aoi] = {
+            "seeds": sorted(rec["seed"] for rec in recs),
+            "mae": stat([rec["metrics"]["mae"] for rec in recs]),
+            "pag_2.5": stat([rec["metrics"]["pag_2.5"] for rec in recs]),
+            "building_bias": stat([b.get("building", np.nan) for b in bias]),
+            "ground_bias": stat([b.get("ground", np.nan) for b in bias]),
+            "train_plus_export_s": stat([rec["times_s"]["train"] + rec["times_s"]["export"]
+                                         for rec in recs]),
+            "gaussians": stat([rec["method_info"]["gaussians"] for rec in recs]),
+            "torch_threads": (recs[0].get("environment") or {}).get("torch_threads"),
+            "curve": [{"step": s, "mae": float(np.mean([p["mae"] for p in ps])),
+                       "building_bias": float(np.mean([p["class_bias"].get("building", np.nan)
+                                                       for p in ps])),
+                       "relief_slope": float(np.mean([p["relief_slope"] for p in ps])),
+                       "train_s": float(np.mean([p["train_s"] for p in ps]))}
+                      for s, ps in sorted(curve.items()) if len(ps) == len(recs)]}
+    return summary
+
+
+def _report(summary: dict, name: str, targets: bool) -> None:
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(summary, indent=1) + "\n")
+    for aoi, s in summary.items():
+        mae, bias, wall = s["mae"], s["building_bias"], s["train_plus_export_s"]
+        line = (f"{aoi}: MAE {mae[0]:.3f} +- {mae[1]:.3f} m, building bias {bias[0]:+.2f} +- "
+                f"{bias[1]:.2f} m, {wall[0]:.0f} s per run, seeds {s['seeds']}")
+        if targets:
+            line += (f" | MAE <= 1.5: {'met' if mae[0] <= 1.5 else 'NOT met'}; |bias| <= 1.5: "
+                     f"{'met' if abs(bias[0]) <= 1.5 else 'NOT met'}; <= 240 s: "
+                     f"{'met' if wall[0] <= 240 else 'NOT met'}")
+        print(line)
+
+
+def test_cpu_preset_over_seeds(benchmark):
+    out = {}
+    benchmark.pedantic(lambda: out.setdefault(
+        "dir", _run("cpu", int(os.environ.get("HLCBENCH_BENCH_CURVE", 100)),
+                    os.environ.get("HLCBENCH_BENCH_SEEDS", "0,1,2"))), rounds=1, iterations=1)
+    summary = _summary(out["dir"], "cpu")
+    _report(summary, "backbone_cpu", targets=True)
+    assert set(summary) == set(_aois())
+
+
+def test_paper_preset_convergence(benchmark):
+    out = {}
+    benchmark.pedantic(lambda: out.setdefault(
+        "dir", _run("paper", int(os.environ.get("HLCBENCH_BENCH_CURVE", 250)),
+                    os.environ.get("HLCBENCH_BENCH_SEEDS", "0"))), rounds=1, iterations=1)
+    summary = _summary(out["dir"], "paper")
+    _report(summary, "convergence_paper", targets=False)
+    assert set(summary) == set(_aois())
