@@ -13,6 +13,7 @@ Thresholds file (TOML; a ``.json`` file with the same structure also works)::
     aois = "all"                   # or a list
     mae_max = 4.0                  # <metric>_max / <metric>_min; "pag_2.5_min" or pag_2_5_min
     pag_2_5_min = 30.0
+    bias_building_min = -1.5       # per-class bias (bias_ground, bias_building, bias_tree, ...)
 
     [[improvement]]                # relative improvement of method over another, per AOI
     method = "hlcgs"
@@ -40,6 +41,9 @@ BUILTIN_DIR = Path(__file__).resolve().parent / "thresholds"
 LOWER_BETTER = {"mae", "rmse", "median_ae"}
 KNOWN = {"mae", "rmse", "median_ae", "bias", "completeness", "n_holes"}
 _PAG = re.compile(r"^pag_(\d+(?:[._]\d+)?)$")
+# per-class signed bias from the record's class breakdown (forest included): a compressed relief
+# shows as buildings too low, ground too high
+CLASS_BIAS = {f"bias_{c}" for c in ("ground", "building", "tree", "water")}
 
 
 class ThresholdError(ValueError):
@@ -48,7 +52,7 @@ class ThresholdError(ValueError):
 
 def metric_name(text: str) -> str | None:
     """The record's metric key for a name in a thresholds file (``pag_2_5`` -> ``pag_2.5``)."""
-    if text in KNOWN:
+    if text in KNOWN or text in CLASS_BIAS:
         return text
     m = _PAG.match(text)
     if m:
@@ -147,7 +151,7 @@ def metric_range(name: str) -> tuple[float, float]:
         return 0.0, 100.0
     if name == "completeness":
         return 0.0, 1.0
-    if name == "bias":
+    if name == "bias" or name in CLASS_BIAS:
         return -math.inf, math.inf
     return 0.0, math.inf  # mae, rmse, median_ae, n_holes
 
@@ -272,7 +276,14 @@ def _known(method: str, known: set[str], where: str) -> None:
 def _value(sel, method: str, aoi: str, metric: str) -> tuple[float | None, int]:
     from bench.report.runs import metric_stats
 
-    mean, _, n = metric_stats(sel.by_aoi(method).get(aoi, []), metric)
+    runs = sel.by_aoi(method).get(aoi, [])
+    if metric in CLASS_BIAS:
+        cls = metric[len("bias_"):]
+        vals = [row["bias"] for r in runs for row in (r.rec.get("class_breakdown") or [])
+                if row.get("class") == cls and row.get("cells")]
+        vals = [float(v) for v in vals if v is not None and math.isfinite(float(v))]
+        return (sum(vals) / len(vals) if vals else None), len(vals)
+    mean, _, n = metric_stats(runs, metric)
     return mean, n
 
 

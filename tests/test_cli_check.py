@@ -134,10 +134,12 @@ def test_shipped_synthetic_thresholds_cover_the_builtin_aois():
     data = load_thresholds(BUILTIN_DIR / "synthetic.toml")
     assert data["select"]["preset"] == "tiny" and data["select"]["data_preset"] == "tiny"
     checks = build_checks(data, data["select"]["aois"], {"eogs", "hlcgs"})
-    assert {c.aoi for c in checks} == set(AOIS)
+    from bench.synthetic import BUILTIN_AOIS
+
+    assert {c.aoi for c in checks} == set(BUILTIN_AOIS) and len(BUILTIN_AOIS) == 4
     assert {c.method for c in checks} == {"eogs", "hlcgs"}
-    assert sum(c.kind == "improvement" for c in checks) == 3
-    assert len(checks) == 2 * 3 * 2 + 3
+    assert sum(c.kind == "improvement" for c in checks) == 4
+    assert len(checks) == 2 * 4 * 2 + 4
 
 
 def test_improvement_with_an_interval_that_excludes_zero_passes(runs, tmp_path, capsys):
@@ -218,3 +220,34 @@ def test_malformed_interval_options(runs, tmp_path, capsys, extra, message):
                          "over = \"eogs\"\nmetric = \"median_ae\"\nmin_relative = 0\n"
                          "ci_excludes_zero = true\n")
     assert code == 2 and "ci_excludes_zero needs metric mae, rmse or pag_*" in err
+
+
+def test_class_bias_bounds_read_the_records_class_breakdown(tmp_path, capsys):
+    """bias_<class>_min / _max bound the mean per-class signed bias over seeds (a compressed
+    relief: buildings too low)."""
+    runs = tmp_path / "runs"
+    for seed, b in ((0, -1.0), (1, -2.0)):
+        fabricate(runs, "eogs", "SYN_SUBURB", seed, _err(1.0, seed), extra={"class_breakdown": [
+            {"class": "ground", "code": 2, "cells": 10, "bias": 0.5, "mae": 1.0},
+            {"class": "building", "code": 6, "cells": 10, "bias": b, "mae": 2.0},
+            {"class": "tree", "code": 5, "cells": 0, "bias": float("nan"), "mae": float("nan")}]})
+    assert metric_name("bias_building") == "bias_building"
+    code, out, _ = check(capsys, runs, tmp_path, """
+[[limit]]
+method = "eogs"
+bias_building_min = -1.6
+bias_ground_max = 0.6
+""")
+    assert code == 0 and "bias_building = -1.5 (mean of 2 seed(s))" in out
+    code, out, _ = check(capsys, runs, tmp_path, """
+[[limit]]
+method = "eogs"
+bias_building_min = -1.4
+""")
+    assert code == 1 and "FAIL eogs on SYN_SUBURB: bias_building >= -1.4: bias_building = -1.5" in out
+    code, out, _ = check(capsys, runs, tmp_path, """
+[[limit]]
+method = "eogs"
+bias_tree_min = -1.0
+""")
+    assert code == 1  # no tree cell in any record: the bound has no value and falls short

@@ -108,39 +108,61 @@ def test_completeness_counts_only_the_cells_the_model_covers(tiny_root, tmp_path
 
 
 def _flat_plane_metrics(root, aoi):
+    """The flat plane's metrics, plus its per-class bias (``bias_<class>``, forest included, as
+    the records' class breakdown)."""
+    from metrics.analyses import class_breakdown
     from metrics.evaluate import evaluate
     from metrics.truth import read_truth
 
     truth = read_truth(root / "truth" / aoi, aoi)
-    plane = np.full(truth.dsm.shape, float(np.median(truth.dsm)), np.float32)
-    return evaluate(Raster(plane, truth.transform, truth.crs), truth, "eogs").metrics
+    plane = Raster(np.full(truth.dsm.shape, float(np.median(truth.dsm)), np.float32),
+                   truth.transform, truth.crs)
+    out = dict(evaluate(plane, truth, "eogs").metrics)
+    ev = evaluate(plane, truth, "eogs", use_forest_mask=False)
+    for row in class_breakdown(ev.error, truth.cls, ev.valid).to_dict(orient="records"):
+        if row["cells"]:
+            out[f"bias_{row['class']}"] = row["bias"]
+    return out
 
 
 def test_shipped_limits_are_failed_by_a_flat_plane(tiny_root):
     """A threshold that a flat plane at the scene's median altitude meets guards nothing: the
     issue's wrong-CRS run (a constant DSM) passed CI that way. Every shipped mae_max is strictly
-    below the plane's MAE, and every [[limit]] entry has a bound the plane fails."""
+    below the plane's MAE, and every [[limit]] entry has a bound the plane fails (the plane of
+    the data preset the file selects)."""
     from bench.cli_check import BUILTIN_DIR, build_checks, load_thresholds
+    from bench.synthetic import ensure_cached
 
-    flat = {aoi: _flat_plane_metrics(tiny_root, aoi) for aoi in BUILTIN_AOIS}
-    assert 3.1 < flat["SYN_SUBURB"]["mae"] < 3.2 and 8.0 < flat["SYN_DOWNTOWN"]["mae"] < 8.2
+    roots = {"tiny": Path(tiny_root)}
+    flat: dict = {}
+
+    def plane(preset, aoi):
+        if (preset, aoi) not in flat:
+            root = roots.get(preset) or ensure_cached(preset, 0, list(BUILTIN_AOIS))
+            flat[preset, aoi] = _flat_plane_metrics(root, aoi)
+        return flat[preset, aoi]
+
+    assert 3.1 < plane("tiny", "SYN_SUBURB")["mae"] < 3.2
+    assert 8.0 < plane("tiny", "SYN_DOWNTOWN")["mae"] < 8.2
+    assert plane("tiny", "SYN_DOWNTOWN")["bias_building"] < -5  # roofs far above a plane
     files = sorted(BUILTIN_DIR.glob("*.toml"))
-    assert files
+    assert len(files) >= 2
     n_mae = 0
     for f in files:
         data = load_thresholds(f)
+        preset = data["select"].get("data_preset", "tiny")
         for i, entry in enumerate(data["limit"]):
             one = dict(data, limit=[entry], improvement=[])
             groups = {}
             for c in build_checks(one, data["select"]["aois"], {"eogs", "hlcgs"}):
-                v = flat[c.aoi][c.metric]
+                v = plane(preset, c.aoi)[c.metric]
                 passes = v <= c.bound if c.op == "<=" else v >= c.bound
                 groups.setdefault((c.method, c.aoi), []).append(passes)
                 if c.metric == "mae":
-                    assert c.bound < flat[c.aoi]["mae"], (f.name, c.describe(), flat[c.aoi])
+                    assert c.bound < plane(preset, c.aoi)["mae"], (f.name, c.describe())
                     n_mae += 1
             for key, passed in groups.items():
-                assert not all(passed), (f.name, f"limit #{i + 1}", key, flat[key[1]])
+                assert not all(passed), (f.name, f"limit #{i + 1}", key)
     assert n_mae >= 4
 
 
