@@ -1,6 +1,7 @@
-"""HLC-GS cost targets (issue 6): an HLC-GS training step <= 1.15x an EOGS step on the same scene
+"""HLC-GS cost targets (issue 14): an HLC-GS training step <= 1.10x an EOGS step on the same scene
 and backend, measured as a ratio in one run (paper: 7.22 vs 7.81 minutes per scene), and the cost
-of the height-layer statistics alone.
+of the height-layer statistics alone, and the contributor count K's trade-off between step
+cost and the share of opacity the contributor lists hold.
 
     python -m pytest benchmarks/bench_hlcgs.py --benchmark-only -s
 
@@ -22,9 +23,11 @@ e.g. HLCBENCH_BENCH_OPACITY=0.3 times steps with valid pixels and non-zero HLC g
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -38,7 +41,7 @@ from methods.registry import get
 
 torch.set_num_threads(2)
 
-TARGET_RATIO = 1.15
+TARGET_RATIO = 1.10  # issue 14 (was 1.15)
 
 
 def _contributors(H, W, K, seed=0):
@@ -117,25 +120,41 @@ def _interleaved(models: dict, first_step: int, steps: int) -> dict[str, float]:
     return {name: t / steps for name, t in times.items()}
 
 
-def test_hlcgs_step_over_eogs_step_after_t_start(benchmark):
+def _t_start_models(contributors: int | None = None) -> tuple[dict, int]:
+    """EOGS trained to HLC's T_start on the scene, its state loaded into an EOGS and an HLC-GS
+    model (``contributors``: HLC-GS's K, default the config's)."""
     from bench.synthetic import synthetic_scene
 
-    scene = synthetic_scene(os.environ.get("HLCBENCH_BENCH_AOI", "SYN_DOWNTOWN"),
-                            os.environ.get("HLCBENCH_BENCH_PRESET", "small"), 0)
-    steps = int(os.environ.get("HLCBENCH_BENCH_STEPS", "10"))
+    key = (os.environ.get("HLCBENCH_BENCH_AOI", "SYN_DOWNTOWN"),
+           os.environ.get("HLCBENCH_BENCH_PRESET", "small"))
+    scene = synthetic_scene(*key, 0)
     hlc_cls, eogs_cls = get("hlcgs"), get("eogs")
     hcfg = hlc_cls.default_config("cpu")
+    if contributors is not None:
+        hcfg = dataclasses.replace(hcfg, hlc=dataclasses.replace(hcfg.hlc,
+                                                                 contributors=contributors))
     t_start = hcfg.hlc.t_start
-    warm = eogs_cls()
-    warm.setup(scene, eogs_cls.default_config("cpu"), seed=0)
-    for step in range(1, t_start):
-        warm.train_step(step)
-    state = warm.state_dict()
+    state = _T_START_STATE.get(key)
+    if state is None:
+        warm = eogs_cls()
+        warm.setup(scene, eogs_cls.default_config("cpu"), seed=0)
+        for step in range(1, t_start):
+            warm.train_step(step)
+        state = _T_START_STATE[key] = warm.state_dict()
     models = {"eogs": eogs_cls(), "hlcgs": hlc_cls()}
     models["eogs"].setup(scene, eogs_cls.default_config("cpu"), seed=0)
     models["hlcgs"].setup(scene, hcfg, seed=0)
     for m in models.values():
         m.load_state_dict(state)
+    return models, t_start
+
+
+_T_START_STATE: dict = {}  # the EOGS state at T_start, shared by the benchmarks of one session
+
+
+def test_hlcgs_step_over_eogs_step_after_t_start(benchmark):
+    steps = int(os.environ.get("HLCBENCH_BENCH_STEPS", "10"))
+    models, t_start = _t_start_models()
     per_step = {}
 
     def run():
@@ -155,6 +174,36 @@ def test_hlcgs_step_over_eogs_step_after_t_start(benchmark):
           f"listed opacity share {stats.get('listed_opacity_share', float('nan')):.3f}")
     assert stats.get("steps", 0) >= steps  # HLC was on in every timed step
     assert ratio <= TARGET_RATIO
+
+
+@pytest.mark.parametrize("K", [8, 16, 32, 64, 128])
+def test_contributor_count_trade_off(benchmark, K):
+    """Cost against fidelity of the contributor lists: for K listed contributors per pixel, the
+    HLC-GS / EOGS step ratio from T_start and the share of each pixel's accumulated opacity the
+    lists hold (``listed_opacity_share``; what the layer statistics see). Appends one row per K to
+    benchmarks/results/hlcgs_contributors.json."""
+    steps = int(os.environ.get("HLCBENCH_BENCH_STEPS", "10"))
+    models, t_start = _t_start_models(K)
+    per_step = {}
+    benchmark.pedantic(lambda: per_step.update(_interleaved(models, t_start, steps)),
+                       rounds=1, iterations=1)
+    stats = models["hlcgs"].info().get("hlc_stats", {})
+    row = {"K": K, "ratio": per_step["hlcgs"] / per_step["eogs"],
+           "eogs_step_s": per_step["eogs"], "hlcgs_step_s": per_step["hlcgs"],
+           "listed_opacity_share": stats.get("listed_opacity_share"),
+           "valid_share": stats.get("valid_share"), "first_step": t_start,
+           "aoi": os.environ.get("HLCBENCH_BENCH_AOI", "SYN_DOWNTOWN")}
+    benchmark.extra_info.update(row)
+    results = Path(__file__).resolve().parent / "results" / "hlcgs_contributors.json"
+    results.parent.mkdir(exist_ok=True)
+    rows = [r for r in (json.loads(results.read_text()) if results.exists() else [])
+            if r["K"] != K or r["aoi"] != row["aoi"]]
+    tmp = results.with_suffix(".tmp")
+    tmp.write_text(json.dumps(sorted(rows + [row], key=lambda r: (r["aoi"], r["K"])), indent=1))
+    tmp.replace(results)
+    print(f"\nK = {K}: ratio {row['ratio']:.3f}, listed opacity share "
+          f"{row['listed_opacity_share']:.3f}, valid-pixel share {row['valid_share']:.3f}")
+    assert stats.get("steps", 0) >= steps
 
 
 def test_hlcgs_step_over_eogs_step(benchmark):

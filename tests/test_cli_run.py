@@ -315,7 +315,10 @@ def test_accuracy_curve_is_reporting_only(tiny_root, tmp_path, capsys):
     assert code == 0, err
     (plain,), (curved,) = records.load_records(tmp_path / "plain"), records.load_records(
         tmp_path / "curve")
-    assert plain.record["outputs"]["dsm.tif"] == curved.record["outputs"]["dsm.tif"]
+    # pixels, not file hashes: each GeoTIFF's tags name the run that wrote it
+    import rasterio
+    with rasterio.open(plain.folder / "dsm.tif") as a, rasterio.open(curved.folder / "dsm.tif") as b:
+        assert np.array_equal(a.read(1), b.read(1), equal_nan=True)
     assert plain.record["run_hash"] != curved.record["run_hash"]  # another run folder
     assert plain.record["config_hash"] == curved.record["config_hash"]  # the same method
     assert "curve" not in plain.record

@@ -65,7 +65,7 @@ def test_the_tomli_path_loads_the_shipped_thresholds(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "tomllib", None)  # `import tomllib` now fails
     assert toml_module() is tomli
     data = load_thresholds(BUILTIN_DIR / "synthetic.toml")
-    assert data["select"]["preset"] == "tiny" and len(data["limit"]) == 3
+    assert data["select"]["preset"] == "tiny" and len(data["limit"]) == 4
     bad = tmp_path / "bad.toml"
     bad.write_text("[[x]")
     with pytest.raises(ThresholdError, match="not valid TOML"):
