@@ -93,21 +93,19 @@ def _report(summary: dict, name: str, targets: bool) -> None:
         print(line)
 
 
-def test_cpu_preset_over_seeds(benchmark):
+def _study(benchmark, preset: str, curve_every: int, seeds: str, name: str, targets: bool):
     out = {}
-    benchmark.pedantic(lambda: out.setdefault(
-        "dir", _run("cpu", int(os.environ.get("HLCBENCH_BENCH_CURVE", 100)),
-                    os.environ.get("HLCBENCH_BENCH_SEEDS", "0,1,2"))), rounds=1, iterations=1)
-    summary = _summary(out["dir"], "cpu")
-    _report(summary, "backbone_cpu", targets=True)
+    benchmark.pedantic(lambda: out.setdefault("dir", _run(
+        preset, int(os.environ.get("HLCBENCH_BENCH_CURVE", curve_every)),
+        os.environ.get("HLCBENCH_BENCH_SEEDS", seeds))), rounds=1, iterations=1)
+    summary = _summary(out["dir"], preset)
+    _report(summary, name, targets=targets)
     assert set(summary) == set(_aois())
+
+
+def test_cpu_preset_over_seeds(benchmark):
+    _study(benchmark, "cpu", 100, "0,1,2", "backbone_cpu", targets=True)
 
 
 def test_paper_preset_convergence(benchmark):
-    out = {}
-    benchmark.pedantic(lambda: out.setdefault(
-        "dir", _run("paper", int(os.environ.get("HLCBENCH_BENCH_CURVE", 250)),
-                    os.environ.get("HLCBENCH_BENCH_SEEDS", "0"))), rounds=1, iterations=1)
-    summary = _summary(out["dir"], "paper")
-    _report(summary, "convergence_paper", targets=False)
-    assert set(summary) == set(_aois())
+    _study(benchmark, "paper", 250, "0", "convergence_paper", targets=False)
