@@ -7,7 +7,6 @@ PRESETS = ("spec", "paper", "cpu", "tiny")
 
 BUILTIN = {
     "eogs": "methods.eogs.method:EOGSMethod",
-    "eogs-fixed": "methods.eogs.method:EOGSFixedMethod",
     "hlcgs": "methods.hlcgs.method:HLCGSMethod",
     "hlcgs-no-rm": "methods.hlcgs.method:HLCGSNoRM",
     "hlcgs-no-drc": "methods.hlcgs.method:HLCGSNoDRC",

@@ -227,7 +227,7 @@ def fake_aoi_data(root, aoi, shape, seed=0, transform=TRANSFORM, crs="EPSG:32617
     return dsm
 
 
-STUDY_METHODS = {"eogs": 2.0, "eogs-fixed": 1.7, "eogs-replacement": 1.8, "dispersion-reg": 2.1,
+STUDY_METHODS = {"eogs": 2.0, "eogs-replacement": 1.8, "dispersion-reg": 2.1,
                  "hlcgs-no-rm": 1.2, "hlcgs-no-drc": 1.1, "hlcgs-no-sls": 1.5, "hlcgs": 1.0,
                  "third-party-a": 1.9, "third-party-b": 1.4}
 

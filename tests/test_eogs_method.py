@@ -12,7 +12,7 @@ from methods import registry
 from methods.eogs.cameras import scene_box
 from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule, short_run_schedule
 from methods.eogs.lr_schedule import is_constant, rate_factors
-from methods.eogs.method import EOGSFixedMethod, EOGSMethod
+from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, init_box, knn_log_scale
 from methods.eogs.rasterizer import listed_weights
 
@@ -43,8 +43,7 @@ def trained(scene, cfg, seed=0, steps=None, cls=EOGSMethod):
 
 # ---------------------------------------------------------------- registry and config
 def test_registry_and_presets():
-    assert {"eogs", "eogs-fixed"} <= set(registry.available())
-    assert registry.get("eogs") is EOGSMethod and registry.get("eogs-fixed") is EOGSFixedMethod
+    assert "eogs" in registry.available() and registry.get("eogs") is EOGSMethod
     spec = EOGSConfig()
     assert (spec.schedule.iterations, spec.schedule.shadow_start) == (5000, 1000)
     paper = EOGSMethod.default_config("paper").schedule
@@ -65,15 +64,11 @@ def test_registry_and_presets():
         apply_preset(EOGSConfig(), "fast")
 
 
-def test_eogs_is_faithful_and_eogs_fixed_turns_every_fix_on():
-    f = EOGSMethod.default_config("cpu").fixes
-    assert not (f.normalised_altitude or f.bounded_ambient or f.altitude_variance
-                or f.half_initial_scale)
-    g = EOGSFixedMethod.default_config("cpu").fixes
-    assert g.normalised_altitude and g.bounded_ambient and g.altitude_variance
-    assert g.half_initial_scale
-    assert EOGSFixedMethod.default_config("cpu").schedule == \
-        EOGSMethod.default_config("cpu").schedule
+def test_eogs_is_faithful_every_named_fix_off():
+    for preset in ("spec", "paper", "cpu", "tiny"):
+        f = EOGSMethod.default_config(preset).fixes
+        assert not (f.normalised_altitude or f.bounded_ambient or f.altitude_variance
+                    or f.half_initial_scale)
 
 
 def test_short_run_presets_scale_every_rate_after_a_warm_up_from_eogs_rates():

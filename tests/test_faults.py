@@ -390,7 +390,7 @@ def test_bad_method_config_is_one_line_before_any_work(tmp_path, capsys, setting
 def test_every_builtin_preset_config_validates():
     from methods.registry import get
 
-    for name in ("eogs", "eogs-fixed", "hlcgs", "hlcgs-no-rm", "dispersion-reg",
+    for name in ("eogs", "hlcgs", "hlcgs-no-rm", "dispersion-reg",
                  "eogs-replacement"):
         for preset in ("spec", "paper", "cpu", "tiny"):
             cls = get(name)

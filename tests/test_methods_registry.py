@@ -45,7 +45,7 @@ class _EP:
 
 def test_builtin_methods_registered():
     names = registry.available()
-    for n in ("eogs", "eogs-fixed", "hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls",
+    for n in ("eogs", "hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls",
               "dispersion-reg", "eogs-replacement", "eogs-eq1", "hlcgs-eq1"):
         assert n in names
         assert registry.get(n).name == n

@@ -22,7 +22,7 @@ import numpy as np
 from bench.records import STATUS_OK, load_records
 
 # Row order of the tables: the paper's, then any other method alphabetically.
-METHOD_ORDER = ("eogs", "eogs-eq1", "eogs-fixed", "eogs-replacement", "dispersion-reg",
+METHOD_ORDER = ("eogs", "eogs-eq1", "eogs-replacement", "dispersion-reg",
                 "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs", "hlcgs-eq1")
 
 

@@ -6,8 +6,9 @@ altitudes near 0 (docs/design.md, "The named EOGS fixes"): virtual views are she
 scene's mid altitude, and the 1.1x initialisation box grows about its centre. Both are fields, so the exact
 EOGS behaviour stays reachable.
 
-The named "fixes" (docs/design.md, same section) are all off here; the registered variant
-``eogs-fixed`` turns them on. A preset (:func:`apply_preset`) changes only the schedule and sizes,
+The named "fixes" (docs/design.md, same section) are options, all off here; none helped on
+every built-in AOI once the backbone converged (docs/backbone.md), so no registered variant
+turns them on (``--set fixes.bounded_ambient=true`` and the like still do). A preset (:func:`apply_preset`) changes only the schedule and sizes,
 never the method.
 """
 from __future__ import annotations
@@ -211,10 +212,3 @@ def apply_preset(config: EOGSConfig, preset: str) -> EOGSConfig:
         return dataclasses.replace(config, schedule=dataclasses.replace(
             config.schedule, iterations=PAPER_ITERATIONS))
     return short_run_schedule(config, CPU_ITERATIONS if preset == "cpu" else TINY_ITERATIONS)
-
-
-def enable_fixes(config: EOGSConfig) -> EOGSConfig:
-    """``config`` with every named fix on (the ``eogs-fixed`` variant)."""
-    fixes = dataclasses.replace(config.fixes, normalised_altitude=True, bounded_ambient=True,
-                                altitude_variance=True, half_initial_scale=True)
-    return dataclasses.replace(config, fixes=fixes)

@@ -37,7 +37,7 @@ from methods.eogs.allocator import retain_freed_memory
 from methods.eogs.altitude import altitude_variance, composite_altitude, sigma_h
 from methods.eogs.cameras import (Camera, pixel_uv, resample_from_view, sample_shear, scene_box,
                                   shear_map, sun_view_map)
-from methods.eogs.config import EOGSConfig, apply_preset, enable_fixes
+from methods.eogs.config import EOGSConfig, apply_preset
 from methods.eogs.export import NadirView, back_project, nadir_camera
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.model import (GaussianModel, initial_gaussians, init_box, rgb_to_sh,
@@ -382,14 +382,3 @@ class EOGSMethod(Method):
                 "parameters": n * 14 + sum(p.numel() for p in self.radiometry.parameters()),
                 "step": self.step, "spatial_lr_scale": self.spatial_lr_scale,
                 "timings_s": dict(self.timings)}
-
-
-class EOGSFixedMethod(EOGSMethod):
-    """EOGS with every named fix (docs/design.md) on: normalised altitude in the shadow test and the
-    consistency losses, bounded ambient factor, altitude-variance penalty, half initial scale."""
-
-    name = "eogs-fixed"
-
-    @classmethod
-    def default_config(cls, preset: str = "cpu"):
-        return enable_fixes(super().default_config(preset))
