@@ -19,7 +19,7 @@ from bench.report.panels import aoi_panels, colour_index, palette
 from bench.report.runs import load_selection
 from bench.report.tables import Table
 from cdp import Browser, chromium_path
-from test_cli_fakemethod import fabricate, fabricate_study
+from test_cli_fakemethod import STUDY_METHODS, fabricate, fabricate_study
 
 AOIS = ("SYN_A", "JAX_004")
 ROIS = {"SYN_A": (4, 6, 12, 10)}
@@ -94,9 +94,9 @@ def test_panels_share_one_range_and_show_the_truth(study):
     np.testing.assert_array_equal(dsm.panels[0].array, truth)
     allv = np.concatenate([p.array[np.isfinite(p.array)] for p in dsm.panels])
     assert (dsm.lo, dsm.hi) == pytest.approx(tuple(np.percentile(allv, [2, 98])))
-    assert len(dsm.panels) == 1 + 10
+    assert len(dsm.panels) == 1 + len(STUDY_METHODS)
     err = panels.row("abs_error")
-    assert err.lo == 0.0 and len(err.panels) == 10
+    assert err.lo == 0.0 and len(err.panels) == len(STUDY_METHODS)
     view = panels.row("view").panels[0].array
     assert view.dtype == np.uint8 and view.shape == (32, 40, 3)
     roi = panels.row("roi_dsm")
