@@ -95,6 +95,24 @@ def _write_outputs(folder: Path, result, grid, tags: dict) -> list[str]:
     return names
 
 
+def _unmasked(ev, dsm, truth, protocol: str, coverage=None):
+    """The evaluation of ``dsm`` without the forest mask: ``ev`` (the masked one) itself when the
+    truth has no forest."""
+    from metrics import evaluate
+
+    if not truth.forest.any():
+        return ev
+    return evaluate(dsm, truth, protocol, use_forest_mask=False, coverage=coverage)
+
+
+def _class_rows(ev_all, truth) -> list[dict]:
+    """Per-class cells, bias and MAE over every class, trees included (the record's
+    ``class_breakdown``)."""
+    from metrics.analyses import class_breakdown
+
+    return class_breakdown(ev_all.error, truth.cls, ev_all.valid).to_dict(orient="records")
+
+
 def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
     from metrics import evaluate
     from metrics.raster_io import write_raster
@@ -109,13 +127,9 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
                  tags=dict(raster_tags(job), protocol_version=ev.protocol["version"]))
     out = {"metrics": ev.metrics, "evaluation": ev.to_dict(), "protocol": ev.protocol,
            "dominant": None, "class_breakdown": None}
-    if truth.cls is not None:  # per-class bias over every class, trees included
-        from metrics.analyses import class_breakdown
-
-        ev_all = ev if not truth.forest.any() else evaluate(
-            folder / DSM_FILE, truth, job.protocol, use_forest_mask=False, coverage=coverage)
-        out["class_breakdown"] = class_breakdown(ev_all.error, truth.cls,
-                                                 ev_all.valid).to_dict(orient="records")
+    if truth.cls is not None:
+        out["class_breakdown"] = _class_rows(
+            _unmasked(ev, folder / DSM_FILE, truth, job.protocol, coverage), truth)
     out["dominant"] = evaluate_dominant_height(folder, truth, job.protocol, diagnostics)
     return out
 
@@ -128,7 +142,7 @@ def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
     from rasterio.transform import Affine
 
     from metrics import evaluate
-    from metrics.analyses import class_breakdown, relief_slope
+    from metrics.analyses import relief_slope
     from metrics.raster_io import Raster
 
     grid, truth = scene.grid, scene.truth
@@ -136,13 +150,12 @@ def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
     raster = Raster(np.asarray(result.elevation, dtype=np.float32), Affine(*grid.transform),
                     grid.crs, path=f"{job.label} at step {step}")
     ev = evaluate(raster, truth, job.protocol, use_forest_mask=True)
-    ev_all = ev if not truth.forest.any() else evaluate(raster, truth, job.protocol,
-                                                        use_forest_mask=False)
+    ev_all = _unmasked(ev, raster, truth, job.protocol)
     point = {"step": int(step), "train_s": round(float(train_s), 3),
              **{k: ev.metrics[k] for k in ("mae", "rmse", "median_ae", "pag_1", "pag_2.5",
                                            "pag_7.5")}}
     if truth.cls is not None:
-        rows = class_breakdown(ev_all.error, truth.cls, ev_all.valid).to_dict(orient="records")
+        rows = _class_rows(ev_all, truth)
         point["class_bias"] = {r["class"]: r["bias"] for r in rows if r["cells"]}
         point["class_mae"] = {r["class"]: r["mae"] for r in rows if r["cells"]}
     point["relief_slope"] = relief_slope(ev_all.registered, truth.dsm, ev_all.valid,

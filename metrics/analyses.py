@@ -282,8 +282,6 @@ def relief_slope(registered, truth_dsm, valid, cell_m: float, ground_window_m: f
     ``intercept`` (m) and ``cells``; NaN statistics when fewer than 10 cells qualify or the
     true heights above ground do not vary.
     """
-    from scipy import ndimage
-
     gt = np.asarray(truth_dsm, dtype=np.float64)
     pred = np.asarray(registered, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.report.figures import save
 from bench.report.items import Figure
 from bench.report.runs import Selection
 from bench.report.tables import Col, Table
@@ -127,7 +128,4 @@ def draw_convergence(by_aoi: dict[str, dict[str, dict]], path: Path) -> Path:
         bottom.grid(alpha=0.3)
         bottom.legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save(fig, path)
