@@ -145,6 +145,9 @@ def cmd_verify(args) -> int:
         print(f"{aoi}: {status}")
         for prob in rep.problems:
             print(f"  - {prob}")
+        if rep.reference_share is not None and rep.reference_share < 1.0:
+            print(f"  truth: {100 * rep.reference_share:.1f} % of the grid has a reference "
+                  "height (the rest are holes, left out of every evaluation)")
         for name, px in rep.residuals_px.items():
             print(f"  {name}: RPC-to-affine fit residual {px:.4f} px (RMS)")
         n_bad += bool(rep.problems)

@@ -304,6 +304,7 @@ class Verification:
     aoi: str
     problems: list[str]
     residuals_px: dict[str, float]
+    reference_share: float | None = None  # share of the truth grid with a height; None: no truth
 
 
 def verify_aoi(data_root, aoi: str, masks_dir=None) -> Verification:
@@ -315,4 +316,6 @@ def verify_aoi(data_root, aoi: str, masks_dir=None) -> Verification:
     for w in caught:
         problems.add(str(w.message))
     residuals = {v.name: v.fit_residual_px for v in scene.views} if scene else {}
-    return Verification(aoi=aoi, problems=problems.items, residuals_px=residuals)
+    share = scene.truth.reference_share if scene and scene.truth is not None else None
+    return Verification(aoi=aoi, problems=problems.items, residuals_px=residuals,
+                        reference_share=share)

@@ -292,7 +292,8 @@ def relief_slope(registered, truth_dsm, valid, cell_m: float, ground_window_m: f
     ground = ndimage.minimum_filter(gt, size=size, mode="nearest")
     spread = (ndimage.maximum_filter(gt, size=flat_window, mode="nearest")
               - ndimage.minimum_filter(gt, size=flat_window, mode="nearest"))
-    cells = valid & (spread < flat_tol_m) & np.isfinite(pred)
+    with np.errstate(invalid="ignore"):  # NaN truth cells (reference holes) never qualify
+        cells = valid & (spread < flat_tol_m) & np.isfinite(pred) & np.isfinite(ground)
     x, y = (gt - ground)[cells], (pred - ground)[cells]
     if x.size < 10 or np.ptp(x) <= 0:
         return {"slope": float("nan"), "intercept": float("nan"), "cells": int(x.size)}

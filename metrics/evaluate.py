@@ -5,7 +5,10 @@ a :mod:`metrics.protocols` recipe, and computes the metrics over the evaluated c
 :func:`evaluate_common` scores several DSMs of one AOI over the intersection of their evaluated
 cells (the paper's "strict common mask").
 
-Cells: *evaluable* = truth cells not excluded by the water mask (always), the forest mask
+Cells: *evaluable* = truth cells that have a reference height (a NaN / nodata truth cell is a
+hole of the reference, never scored; ``reference_share`` in the metrics is the share of the truth
+grid that has a value, with a warning below :data:`REFERENCE_SHARE_WARN`) and are not excluded
+by the water mask (always), the forest mask
 (``use_forest_mask``), the visibility mask (``use_vis_mask``) and ``extra_mask`` (True =
 exclude). ``completeness`` = share of evaluable cells that the prediction *covers*: its cropped
 value is finite (before registration) and, when a ``coverage`` raster is given, that raster is
@@ -31,6 +34,10 @@ from metrics.scores import DEFAULT_PAG, check_thresholds, error_metrics
 from metrics.truth import Truth
 
 LOW_COMPLETENESS = 0.5
+# A reference with more holes than this (s2p's stereo DSM of its Pleiades triplet has 17.7 %,
+# lidar DSMs well under 5 %) is scored on the cells that have a value, with a warning that the
+# metrics describe only that part of the grid.
+REFERENCE_SHARE_WARN = 0.9
 # A Gaussian model covers a DSM cell where the accumulated opacity O of its nadir render reaches
 # this. EOGS exports sum_i w_i a_i + (1 - O) min_alt, so below it more than 95 % of the exported
 # altitude is the background the renderer composites in, i.e. there is (next to) no Gaussian.
@@ -76,27 +83,38 @@ def _plain(v):
     return v
 
 
-def _check_truth(truth: Truth) -> np.ndarray:
+def _check_truth(truth: Truth, proto: Protocol) -> tuple[np.ndarray, np.ndarray]:
+    """The truth DSM as float32 and its reference cells (True = the truth has a height there;
+    NaN cells are the reference's holes). Refuses infinite heights, a truth with fewer reference
+    cells than the protocol evaluates at least, and masks of another shape."""
     dsm = np.asarray(truth.dsm)
     name = f"truth {truth.aoi!r}"
     if dsm.ndim != 2 or dsm.size == 0:
         raise EvaluationError(f"{name}: expected a non-empty 2-D DSM, got shape {dsm.shape}")
-    n_bad = int(np.count_nonzero(~np.isfinite(dsm)))
-    if n_bad:
-        raise EvaluationError(f"{name}: ground truth has {n_bad} NaN/inf cells of {dsm.size}")
+    n_inf = int(np.count_nonzero(np.isinf(dsm)))
+    if n_inf:
+        raise EvaluationError(f"{name}: ground truth has {n_inf} infinite cells of {dsm.size}")
+    reference = np.isfinite(dsm)
+    n_ref = int(reference.sum())
+    if n_ref < proto.min_evaluated_cells:
+        raise EvaluationError(f"{name}: only {n_ref} truth cells have a height ({dsm.size} in "
+                              f"the grid; protocol {proto.id!r} evaluates at least "
+                              f"{proto.min_evaluated_cells})")
     for mname in ("water", "forest", "visibility"):
         m = getattr(truth, mname)
         if m is not None and np.shape(m) != dsm.shape:
             raise EvaluationError(f"{name}: {mname} mask shape {np.shape(m)} differs from the "
                                   f"DSM's {dsm.shape}")
-    return dsm.astype(np.float32, copy=False)
+    return dsm.astype(np.float32, copy=False), reference
 
 
-def _excluded(truth: Truth, use_forest_mask: bool, use_vis_mask: bool, extra_mask,
-              warnings: list[str]) -> tuple[np.ndarray, dict]:
+def _excluded(truth: Truth, reference: np.ndarray, use_forest_mask: bool, use_vis_mask: bool,
+              extra_mask, warnings: list[str]) -> tuple[np.ndarray, dict]:
     shape = truth.dsm.shape
-    excl = np.asarray(truth.water, dtype=bool).copy()
-    info = {"water": int(excl.sum()), "forest": None, "visibility": None, "extra": None,
+    water = np.asarray(truth.water, dtype=bool)
+    excl = water | ~reference
+    info = {"water": int(water.sum()), "reference_holes": int(np.count_nonzero(~reference)),
+            "forest": None, "visibility": None, "extra": None,
             "forest_source": truth.forest_source}
     if use_forest_mask:
         if truth.forest_source == "none":
@@ -141,12 +159,13 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
     """Evaluate ``pred`` (Raster or GeoTIFF path) against ``truth`` under ``protocol``.
 
     Raises :class:`~metrics.errors.EvaluationError` (a ValueError) on unusable input: no or a
-    different CRS, no overlap with the truth grid, truth with NaN, masks of another shape, no
-    finite prediction over the evaluable cells, no evaluated cell.
+    different CRS, no overlap with the truth grid, infinite truth heights, masks of another
+    shape, no finite prediction over the evaluable cells, fewer truth cells with a height or
+    fewer evaluated cells than the protocol's ``min_evaluated_cells``.
     """
     proto = get_protocol(protocol)
     taus = check_thresholds(pag_thresholds)
-    gt = _check_truth(truth)
+    gt, reference = _check_truth(truth, proto)
     raster = _as_raster(pred)
     name = raster.path or "prediction"
     warnings: list[str] = []
@@ -156,7 +175,13 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
         warnings.append(f"truth grid {gt.shape[0]}x{gt.shape[1]} is not square: the full "
                         "georeferenced grid is used (EOGS's eval_dsm.py assumes a square tile)")
 
-    excl, mask_info = _excluded(truth, use_forest_mask, use_vis_mask, extra_mask, warnings)
+    reference_share = float(reference.mean())
+    if reference_share < REFERENCE_SHARE_WARN:
+        warnings.append(f"truth {truth.aoi!r}: {100 * (1 - reference_share):.1f} % of the truth "
+                        "grid has no reference height; the metrics describe the other "
+                        f"{100 * reference_share:.1f} %")
+    excl, mask_info = _excluded(truth, reference, use_forest_mask, use_vis_mask, extra_mask,
+                                warnings)
     evaluable = ~excl
     n_evaluable = int(evaluable.sum())
     if n_evaluable == 0:
@@ -193,8 +218,8 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
 
     # EOGS stores the registered DSM in the prediction's float32 and clips it in float32
     registered = reg.apply(mov).astype(np.float32)
-    lo = np.float32(gt.min()) - np.float32(proto.clip_margin)
-    hi = np.float32(gt.max()) + np.float32(proto.clip_margin)
+    lo = np.float32(gt[reference].min()) - np.float32(proto.clip_margin)
+    hi = np.float32(gt[reference].max()) + np.float32(proto.clip_margin)
     clipped = (registered < lo) | (registered > hi)
     registered = np.clip(registered, lo, hi)
     error = registered - gt
@@ -205,11 +230,16 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
     if n_eval == 0:
         raise EvaluationError(f"{name}: no cell is valid in both the registered prediction and "
                               "the truth")
+    if n_eval < proto.min_evaluated_cells:
+        raise EvaluationError(f"{name}: only {n_eval} cells are valid in both the registered "
+                              f"prediction and the truth (protocol {proto.id!r} evaluates at "
+                              f"least {proto.min_evaluated_cells})")
     error = np.where(valid, error, np.float32(np.nan)).astype(np.float32)
 
     metrics = error_metrics(error[valid], taus, what=name)
     metrics.update(completeness=float(completeness), n_holes=int(n_evaluable - n_covered),
                    n_evaluable=n_evaluable, n_cells=int(gt.size),
+                   reference_share=reference_share,
                    n_clipped=int(np.count_nonzero(clipped & valid)))
     if proto.subpixel:
         shift = {"dx": float(reg.dx), "dy": float(reg.dy)}

@@ -17,6 +17,11 @@ section 6.2):
 5. clip to ``[min(gt) - 10, max(gt) + 10]``;
 6. the metrics use every cell where the registered prediction is finite.
 
+Both protocols leave out the reference's own holes (NaN / nodata cells of the truth DSM: lidar
+gaps, a stereo DSM's unmatched cells), as they leave out water, and refuse an evaluation that
+ends with fewer than ``min_evaluated_cells`` cells (a 1 x 1 truth would otherwise score a
+perfect MAE from one cell).
+
 ``subpixel`` is for users who want a finer registration. It differs from ``eogs`` in:
 
 * masks are applied on the truth grid (to the truth before registration, and to the error after
@@ -34,6 +39,10 @@ from dataclasses import dataclass
 
 from metrics.errors import EvaluationError
 
+# An evaluation over fewer cells than this is refused: its MAE / PAG would describe a handful of
+# cells, not a DSM (a 10 x 10 patch at the DSMs' usual 0.5 m is 5 m x 5 m).
+MIN_EVALUATED_CELLS = 100
+
 
 @dataclass(frozen=True)
 class Protocol:
@@ -49,6 +58,7 @@ class Protocol:
     search_radius: int = 5  # px, per level
     min_side: int = 100  # recurse while min(H, W) > min_side
     clip_margin: float = 10.0  # metres beyond the truth's range
+    min_evaluated_cells: int = MIN_EVALUATED_CELLS  # fewer evaluated cells: refused
 
     def as_dict(self) -> dict:
         return {"id": self.id, "version": self.version}
@@ -79,4 +89,4 @@ def get_protocol(protocol: str | Protocol) -> Protocol:
         raise EvaluationError(f"unknown protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
 
 
-__all__ = ["Protocol", "PROTOCOLS", "get_protocol"]
+__all__ = ["Protocol", "PROTOCOLS", "get_protocol", "MIN_EVALUATED_CELLS"]

@@ -2,7 +2,8 @@
 
 Files, for an AOI ``NAME`` in ``truth_dir``:
 
-* ``NAME_DSM.tif`` -- the lidar DSM (band 1), required;
+* ``NAME_DSM.tif`` -- the lidar DSM (band 1), required; NaN / nodata cells are the reference's
+  holes (lidar gaps, a stereo DSM's unmatched cells), left out of every evaluation;
 * ``NAME_DSM.txt`` -- optional ``xoff yoff size res`` (left easting, bottom northing, side in
   pixels, metres per pixel); absent for IARPA, where the GeoTIFF bounds give the same 4-vector;
 * ``NAME_CLS_v2.tif`` (wins) or ``NAME_CLS.tif`` -- class raster, ASPRS codes: 9 water, 5 high
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from metrics.protocols import MIN_EVALUATED_CELLS
 from metrics.raster_io import RasterError, read_raster
 
 WATER_CLASS = 9
@@ -48,6 +50,11 @@ class Truth:
     @property
     def shape(self) -> tuple[int, int]:
         return self.dsm.shape
+
+    @property
+    def reference_share(self) -> float:
+        """The share of the grid's cells that have a reference height (1 = no holes)."""
+        return float(np.isfinite(self.dsm).mean())
 
 
 def dsm_path(truth_dir, aoi: str) -> Path:
@@ -88,9 +95,14 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
         raise TruthError(str(exc)) from None
     files["dsm"] = str(p_dsm)
     dsm = r.data
-    n_nan = int(np.count_nonzero(~np.isfinite(dsm)))
-    if n_nan:
-        raise TruthError(f"{p_dsm}: ground truth has {n_nan} NaN/nodata cells of {dsm.size}")
+    n_inf = int(np.count_nonzero(np.isinf(dsm)))
+    if n_inf:
+        raise TruthError(f"{p_dsm}: ground truth has {n_inf} infinite cells of {dsm.size}")
+    n_ref = int(np.count_nonzero(np.isfinite(dsm)))
+    if n_ref < MIN_EVALUATED_CELLS:  # NaN / nodata cells are the reference's holes
+        raise TruthError(f"{p_dsm}: only {n_ref} cells have a height ({dsm.size} in the grid, "
+                         f"NaN / nodata elsewhere); an evaluation needs at least "
+                         f"{MIN_EVALUATED_CELLS}")
     if r.crs is None:
         raise TruthError(f"{p_dsm}: ground-truth DSM has no CRS")
     h, w = dsm.shape

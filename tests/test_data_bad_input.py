@@ -89,16 +89,29 @@ def test_cls_other_shape(tiny_copy):
     assert cls.name in _one_line(exc)
 
 
-def test_nan_in_truth(tiny_copy):
+def test_truth_with_holes_is_read_and_its_share_reported(tiny_copy, capsys):
+    """NaN cells of a truth DSM are the reference's holes: the AOI reads, verify says how much of
+    the grid has a height; a truth with fewer than 100 cells with a height is refused."""
+    from bench.cli import main
+
     p = tiny_copy / "truth" / AOI / f"{AOI}_DSM.tif"
     with rasterio.open(p) as ds:
         dsm, tr, crs = ds.read(1), ds.transform, ds.crs
-    dsm[3, 4] = np.nan
-    dsm[5, 5] = np.nan
-    write_raster(p, dsm, tr, crs)
-    with pytest.raises(DatasetError, match="2 NaN") as exc:
+    holey = dsm.copy()
+    holey[:16, :] = np.nan  # a quarter of the 64 x 64 grid
+    write_raster(p, holey, tr, crs)
+    scene = read_aoi(tiny_copy, AOI)
+    assert scene.truth.reference_share == pytest.approx(0.75)
+    assert main(["data", "verify", "--data-root", str(tiny_copy), "--aois", AOI]) == 0
+    assert "75.0 % of the grid has a reference height" in capsys.readouterr().out
+    few = np.full(dsm.shape, np.nan, np.float32)
+    few.flat[:99] = dsm.flat[:99]
+    write_raster(p, few, tr, crs)
+    with pytest.raises(DatasetError, match=r"only 99 cells have a height \(4096 in the grid") as exc:
         read_aoi(tiny_copy, AOI)
     assert p.name in _one_line(exc)
+    assert main(["data", "verify", "--data-root", str(tiny_copy), "--aois", AOI]) == 1
+    assert "only 99 cells have a height (4096 in the grid" in capsys.readouterr().out
 
 
 def test_image_size_mismatch(tiny_copy):

@@ -465,10 +465,10 @@ def test_resampling_warning_names_the_resolution(tmp_path):
     from metrics.evaluate import evaluate
     from metrics.truth import truth_from_arrays
 
-    gt = np.arange(64, dtype=np.float32).reshape(8, 8)
-    truth = truth_from_arrays(gt, Affine(1, 0, 0, 0, -1, 8), "EPSG:32617")
+    gt = np.arange(256, dtype=np.float32).reshape(16, 16)
+    truth = truth_from_arrays(gt, Affine(1, 0, 0, 0, -1, 16), "EPSG:32617")
     fine = np.repeat(np.repeat(gt, 2, 0), 2, 1)
-    ev = evaluate(Raster(fine, Affine(0.5, 0, 0, 0, -0.5, 8), "EPSG:32617"), truth)
+    ev = evaluate(Raster(fine, Affine(0.5, 0, 0, 0, -0.5, 16), "EPSG:32617"), truth)
     (w,) = [w for w in ev.warnings if "nearest" in w]
     assert "resolution 0.5 x 0.5 differs from the truth's 1 x 1" in w and "offset" not in w
 

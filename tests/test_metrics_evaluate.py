@@ -192,6 +192,58 @@ def test_holes_counted_in_completeness():
     assert ev.metrics["n_eval"] == n_evaluable - 20
 
 
+def test_reference_holes_are_left_out_and_reported():
+    """A truth with holes (NaN: lidar gaps, unmatched stereo cells) is scored on the cells that
+    have a height: a +-0.25 m checkerboard error with equal counts of each sign over those cells
+    gives dz 0 and MAE = RMSE = 0.25 exactly, whatever the prediction does in the holes."""
+    protocol = "eogs"
+    gt = quarter_gt()
+    jj, ii = np.indices(gt.shape)
+    pred = gt + np.where((jj + ii) % 2 == 0, 0.25, -0.25)
+    holey = gt.copy()
+    holey[10:21, :] = np.nan  # 11 whole rows of 60: equal counts of both signs remain
+    pred[10:21, :] = 500.0  # garbage under the holes: must not enter anything
+    ev = evaluate(raster(pred), truth_from_arrays(holey, T, CRS), protocol)
+    n_ref = gt.size - 11 * W
+    assert ev.shift["dx"] == 0 and ev.shift["dy"] == 0 and ev.shift["dz"] == pytest.approx(0.0)
+    assert ev.metrics["mae"] == pytest.approx(0.25) and ev.metrics["rmse"] == pytest.approx(0.25)
+    assert ev.metrics["n_eval"] == n_ref and ev.metrics["n_evaluable"] == n_ref
+    assert ev.metrics["completeness"] == 1.0 and ev.metrics["n_holes"] == 0
+    assert ev.metrics["reference_share"] == pytest.approx(n_ref / gt.size)
+    assert ev.masks["reference_holes"] == 11 * W
+    assert not ev.valid[10:21].any() and ev.valid[:10].all()
+    assert any("18.3 % of the truth grid has no reference height" in w for w in ev.warnings)
+
+
+def test_reference_holes_subpixel_protocol():
+    """The subpixel protocol leaves the holes out too (its masks act on the truth grid)."""
+    gt = quarter_gt()
+    holey = gt.copy()
+    holey[:, 30:45] = np.nan
+    ev = evaluate(raster(gt + 1.0), truth_from_arrays(holey, T, CRS), "subpixel")
+    assert ev.metrics["mae"] == pytest.approx(0.0, abs=1e-5)
+    assert ev.metrics["n_eval"] == gt.size - 15 * H and not ev.valid[:, 30:45].any()
+    assert ev.metrics["reference_share"] == pytest.approx(45 / 60)
+
+
+def test_complete_reference_has_share_one_and_no_hole_warning():
+    gt = quarter_gt()
+    ev = evaluate(raster(gt + 1.0), truth_from_arrays(gt, T, CRS))
+    assert ev.metrics["reference_share"] == 1.0 and ev.masks["reference_holes"] == 0
+    assert not any("reference height" in w for w in ev.warnings)
+
+
+def test_too_few_evaluated_cells_is_refused():
+    """A complete truth but a prediction covering 99 cells: below the protocol's minimum."""
+    gt = quarter_gt()
+    pred = np.full(gt.shape, np.nan)
+    pred[:9, :11] = gt[:9, :11]
+    with pytest.raises(EvaluationError, match="only 99 cells are valid .* at least 100"):
+        evaluate(raster(pred), truth_from_arrays(gt, T, CRS))
+    pred[9, 0] = gt[9, 0]  # the 100th cell: accepted
+    assert evaluate(raster(pred), truth_from_arrays(gt, T, CRS)).metrics["n_eval"] == 100
+
+
 def test_crop_integer_offset_larger_grid():
     gt = quarter_gt()
     big = np.full((H + 12, W + 9), 7.0)
@@ -248,7 +300,8 @@ def test_prediction_path(tmp_path):
     ("other_crs", "differs from the truth"),
     ("no_overlap", "does not overlap"),
     ("all_nan", "no finite prediction"),
-    ("truth_nan", "NaN/inf cells"),
+    ("truth_inf", "1 infinite cells"),
+    ("truth_too_few", "only 99 truth cells have a height \\(3600 in the grid"),
     ("mask_shape", "water mask shape"),
     ("vis_shape", "visibility mask shape"),
     ("extra_shape", "extra_mask shape"),
@@ -270,9 +323,13 @@ def test_bad_input_raises_one_line_error(case, match):
         pred = raster(gt, Affine(RES, 0, X0 + 1000, 0, -RES, Y0))
     elif case == "all_nan":
         pred = raster(np.full(gt.shape, np.nan))
-    elif case == "truth_nan":
+    elif case == "truth_inf":
         bad = gt.copy()
-        bad[3, 3] = np.nan
+        bad[3, 3] = np.inf
+        truth = truth_from_arrays(bad, T, CRS)
+    elif case == "truth_too_few":  # holes everywhere but 99 cells: below the protocol's 100
+        bad = np.full(gt.shape, np.nan)
+        bad.flat[:99] = gt.flat[:99]
         truth = truth_from_arrays(bad, T, CRS)
     elif case == "mask_shape":
         truth.water = np.zeros((H - 1, W), bool)

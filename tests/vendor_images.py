@@ -70,10 +70,11 @@ def source_views(root, aoi: str = AOI) -> list[dict]:
 
 
 def write_vendor(views: list[dict], dst, rpc: str = "tags", sun: str = "nitf",
-                 dtype=np.uint8, rpc_edit=None) -> dict[str, Path]:
+                 dtype=np.uint8, rpc_edit=None, panchromatic: bool = False) -> dict[str, Path]:
     """Write each view as ``dst/<stem>.tif``. ``rpc``: "tags", "rpb", "txt" or "none"; ``sun``:
     "nitf" (TIFF tags), "imd" (sidecar) or "none"; ``rpc_edit(name, dict) -> dict`` alters a
-    view's RPC; ``dtype`` uint16 scales the pixels by 100."""
+    view's RPC; ``dtype`` uint16 scales the pixels by 100; ``panchromatic`` writes one band, the
+    mean of the three (as a Pleiades or WorldView panchromatic image)."""
     dst = Path(dst)
     dst.mkdir(parents=True, exist_ok=True)
     paths = {}
@@ -82,13 +83,17 @@ def write_vendor(views: list[dict], dst, rpc: str = "tags", sun: str = "nitf",
         d = dict(meta["rpc"])
         if rpc_edit is not None:
             d = rpc_edit(stem, d)
-        pixels = meta["pixels"].astype(dtype) * (100 if dtype == np.uint16 else 1)
+        pixels = meta["pixels"]
+        if panchromatic:
+            pixels = np.round(pixels.astype(np.float64).mean(axis=0, keepdims=True))
+        pixels = pixels.astype(dtype) * (100 if dtype == np.uint16 else 1)
         path = dst / f"{stem}.tif"
         kw = {"rpcs": rpcmod.rpc_from_dict(d)} if rpc == "tags" else {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             with rasterio.open(path, "w", driver="GTiff", width=meta["width"],
-                               height=meta["height"], count=3, dtype=pixels.dtype, **kw) as ds:
+                               height=meta["height"], count=len(pixels), dtype=pixels.dtype,
+                               **kw) as ds:
                 ds.write(pixels)
                 if sun == "nitf":
                     ds.update_tags(NITF_USE00A_SUN_EL=meta["sun_elevation"],

@@ -91,7 +91,24 @@ def results_tables(sel: Selection) -> list:
         if incomplete:
             t.notes.append(f"No mean for {', '.join(incomplete)}: runs missing on some "
                            f"{group} AOIs.")
+        holes = _reference_shares(sel, methods, g_aois)
+        if holes:
+            t.notes.append("Reference DSM with holes, scored on the cells that have a height: "
+                           + "; ".join(f"{a} {100 * v:.1f} % of its grid" for a, v in holes.items())
+                           + ".")
         out.append(t)
+    return out
+
+
+def _reference_shares(sel: Selection, methods: list[str], aois: list[str]) -> dict[str, float]:
+    """AOI -> the share of its truth grid with a reference height, for AOIs whose reference has
+    holes (records before the field existed have none, and count as complete)."""
+    out = {}
+    for a in aois:
+        vals = [r.metrics["reference_share"] for m in methods for r in sel.by_aoi(m).get(a, [])
+                if r.metrics and r.metrics.get("reference_share") is not None]
+        if vals and min(vals) < 1.0:
+            out[a] = min(vals)
     return out
 
 
