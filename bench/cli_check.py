@@ -7,6 +7,7 @@ Thresholds file (TOML; a ``.json`` file with the same structure also works)::
     preset = "tiny"                # method preset
     data_preset = "tiny"           # synthetic data preset (records of a --data-root: omit)
     aois = ["SYN_SUBURB"]          # what aois = "all" means below (default: every AOI run)
+    allow_failed = true            # optional: failed runs in the selection do not fail the check
 
     [[limit]]                      # per method and AOI: mean over seeds within bounds
     methods = ["eogs", "hlcgs"]    # or method = "eogs"
@@ -27,7 +28,9 @@ Thresholds file (TOML; a ``.json`` file with the same structure also works)::
     block = 16                     # optional: its block size in cells (default 16)
 
 The records used are those a report would use (:mod:`bench.report.runs`): successful runs, the
-reference variant of each method. A threshold for which no run exists falls short.
+reference variant of each method. A threshold for which no run exists falls short. A failed run
+of a checked method on a checked AOI (of the selected presets) fails the check too, named,
+unless ``[select] allow_failed = true``.
 """
 from __future__ import annotations
 
@@ -123,7 +126,17 @@ def _names(entry: dict, where: str, single: str, plural: str) -> list[str]:
         val = [val]
     if not isinstance(val, list) or not val or not all(isinstance(v, str) for v in val):
         raise ThresholdError(f"{where}: {single} / {plural} must be a name or a list of names")
-    return val
+    return _usable(val, f"{where}: {plural}")
+
+
+def _usable(names: list[str], where: str) -> list[str]:
+    """``names`` when each follows the name rule (:func:`methods.names.name_problem`)."""
+    from methods.names import name_problem
+
+    for n in names:
+        if name_problem(n) is not None:
+            raise ThresholdError(f"{where}: {name_problem(n)}")
+    return names
 
 
 def _aois(entry, where, all_aois) -> list[str]:
@@ -134,7 +147,7 @@ def _aois(entry, where, all_aois) -> list[str]:
         val = [val]
     if not isinstance(val, list) or not all(isinstance(v, str) for v in val) or not val:
         raise ThresholdError(f"{where}: aois must be \"all\" or a list of AOI names")
-    return val
+    return _usable(val, f"{where}: aois")
 
 
 def _number(v, where: str, key: str) -> float:
@@ -145,22 +158,14 @@ def _number(v, where: str, key: str) -> float:
     return float(v)
 
 
-def metric_range(name: str) -> tuple[float, float]:
-    """The values a metric can take (a bound outside them can never be met or never fail)."""
-    if name.startswith("pag_"):
-        return 0.0, 100.0
-    if name == "completeness":
-        return 0.0, 1.0
-    if name == "bias" or name in CLASS_BIAS:
-        return -math.inf, math.inf
-    return 0.0, math.inf  # mae, rmse, median_ae, n_holes
-
-
 def _bound(name: str, side: str, v: float, where: str, key: str) -> float:
+    """``v`` when a record could meet it (:func:`bench.record_schema.metric_range`: a bound
+    outside a metric's range can never be met or never fail)."""
+    from bench.record_schema import metric_range, range_text
+
     lo, hi = metric_range(name)
     if not lo <= v <= hi:
-        span = f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
-        raise ThresholdError(f"{where}: {key} = {v:g} is impossible ({name} is {span})")
+        raise ThresholdError(f"{where}: {key} = {v:g} is impossible ({name} is {range_text(name)})")
     return v
 
 
@@ -209,6 +214,7 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
         for key in ("method", "over"):
             if not isinstance(entry[key], str):
                 raise ThresholdError(f"{where}: {key} must be a method name")
+            _usable([entry[key]], f"{where}: {key}")
             _known(entry[key], known_methods, where)
         if entry["method"] == entry["over"]:
             raise ThresholdError(f"{where}: method and over are both {entry['method']!r} (a "
@@ -251,6 +257,7 @@ def check_aois(data: dict, known_aois: set[str]) -> None:
     named = select.get("aois") or []
     if not isinstance(named, list) or not all(isinstance(a, str) for a in named):
         raise ThresholdError(f"{path}: [select] aois must be a list of AOI names")
+    _usable(named, f"{path}: [select] aois")
     unknown = [a for a in named if a not in known_aois]
     if unknown:
         raise ThresholdError(f"{path}: [select] aois: unknown AOI(s) {', '.join(unknown)} (no "
@@ -261,6 +268,7 @@ def check_aois(data: dict, known_aois: set[str]) -> None:
             val = entry.get("aois", "all") if isinstance(entry, dict) else "all"
             names = [val] if isinstance(val, str) and val != "all" else \
                 val if isinstance(val, list) else []
+            _usable([a for a in names if isinstance(a, str)], f"{path}: {kind} #{i + 1}: aois")
             unknown = [a for a in names if isinstance(a, str) and a not in known]
             if unknown:
                 raise ThresholdError(f"{path}: {kind} #{i + 1}: aois: unknown AOI(s) "
@@ -358,8 +366,12 @@ def cmd_check(args) -> int:
     except ThresholdError as exc:
         raise UsageError(str(exc)) from None
     select = data.get("select") or {}
-    if not isinstance(select, dict) or set(select) - {"preset", "data_preset", "aois"}:
-        raise UsageError(f"{data['_path']}: [select] takes preset, data_preset, aois")
+    if not isinstance(select, dict) or \
+            set(select) - {"preset", "data_preset", "aois", "allow_failed"}:
+        raise UsageError(f"{data['_path']}: [select] takes preset, data_preset, aois, "
+                         "allow_failed")
+    if not isinstance(select.get("allow_failed", False), bool):
+        raise UsageError(f"{data['_path']}: [select] allow_failed must be true or false")
     if not args.runs.is_dir():
         raise UsageError(f"--runs {args.runs}: not a folder")
     bad: list[str] = []
@@ -393,11 +405,35 @@ def cmd_check(args) -> int:
     short = [(c, msg) for c, ok, msg in results if not ok]
     for c, ok, msg in results:
         print(f"{'ok  ' if ok else 'FAIL'} {c.describe()}: {msg}")
+    failed = failed_runs(recs, select, sel.preset, checks)
+    allowed = select.get("allow_failed", False)
+    for r in failed:
+        err = r.record.get("error") or {}
+        print(f"{'note' if allowed else 'FAIL'} failed run {r.record['method']} on "
+              f"{r.record['aoi']} seed {r.record['seed']}: {r.folder} ({err.get('type', '?')}: "
+              f"{err.get('message', 'no error recorded')})"
+              + ("; allowed by allow_failed = true" if allowed else ""))
     print(f"{len(results) - len(short)} of {len(results)} check(s) passed "
           f"({len(sel.runs)} record(s) of preset {sel.preset} under {args.runs}"
+          + (f"; {len(failed)} failed run(s)" if failed else "")
           + (f"; {len(bad)} unusable record(s) skipped)" if bad else ")"))
-    if short:
-        log.warning("\n".join([f"{len(short)} check(s) fall short:"]
-                               + [f"  - {c.describe()}: {msg}" for c, msg in short]))
+    lines = [f"  - {c.describe()}: {msg}" for c, msg in short]
+    lines += [] if allowed else [f"  - failed run {r.folder}" for r in failed]
+    if lines:
+        log.warning("\n".join([f"{len(lines)} check(s) fall short:"] + lines))
         return 1
     return 0
+
+
+def failed_runs(recs, select: dict, preset: str | None, checks: list[Check]) -> list:
+    """The failed records of a checked method on a checked AOI, of the selection's method
+    preset (and ``[select] data_preset``): a run that a passing check would otherwise hide."""
+    from bench.records import STATUS_FAILED
+
+    methods = {c.method for c in checks} | {c.over for c in checks if c.over}
+    aois = {c.aoi for c in checks}
+    return [r for r in recs if r.record.get("status") == STATUS_FAILED
+            and r.record["method"] in methods and r.record["aoi"] in aois
+            and r.record.get("preset") == preset
+            and ("data_preset" not in select or (r.record.get("data") or {}).get(
+                "synthetic_preset") == select["data_preset"])]

@@ -125,7 +125,8 @@ def cmd_list(args) -> int:
 
 
 def data_root_aois(root: Path) -> list[str]:
-    """The AOIs under ``--data-root``; a one-line UsageError (exit 2) when there are none."""
+    """The AOIs under ``--data-root``; a one-line UsageError (exit 2) when there are none or a
+    folder name breaks the name rule (:func:`methods.names.name_problem`)."""
     from bench.errors import UsageError
 
     if not root.is_dir():
@@ -133,6 +134,11 @@ def data_root_aois(root: Path) -> list[str]:
     aois = list_aois(root)
     if not aois:
         raise UsageError(f"{root}: no AOIs found (expected rpcs/<AOI>/*.json)")
+    from methods.names import name_problem
+
+    for aoi in aois:
+        if name_problem(aoi) is not None:
+            raise UsageError(f"{root / 'rpcs' / aoi}: AOI folder {name_problem(aoi)}")
     return aois
 
 

@@ -58,7 +58,10 @@ def json_safe(obj):
 
 
 def run_dir(out, aoi: str, method: str, dirname: str) -> Path:
-    return Path(out) / aoi / method / dirname
+    """``<out>/<AOI>/<method>/<dirname>``; a ValueError for a name that is no path part."""
+    from methods.names import path_part
+
+    return Path(out) / path_part(aoi, "AOI") / path_part(method, "method") / dirname
 
 
 def read_record(folder) -> dict | None:

@@ -1,7 +1,8 @@
 """Names of what the methods export and of the files the harness writes them to: the keys of
 :attr:`methods.base.DSMResult.diagnostics` that the harness and the reports look for, and the
-files of a run folder. A leaf (it imports nothing), so methods, harness and reports share one
-spelling of each.
+files of a run folder. A leaf (it imports only :mod:`re`), so methods, harness and reports share
+one spelling of each; and the one rule for the AOI and method names that become folder and file
+names (:func:`name_problem`).
 
 A run folder (``<out>/<AOI>/<method>/<seed>-<run hash, 8 hex>/``, :mod:`bench.records`) holds::
 
@@ -14,6 +15,7 @@ A run folder (``<out>/<AOI>/<method>/<seed>-<run hash, 8 hex>/``, :mod:`bench.re
     checkpoint.pt      torch.save of Method.state_dict()
     record.json        the run record, written last (docs/data.md, "Run folders")
 """
+import re
 
 # Diagnostic rasters of every Gaussian method (methods/eogs/method.py), per DSM cell.
 OPACITY = "opacity"  # accumulated opacity of the nadir render, in [0, 1]
@@ -48,3 +50,26 @@ def diagnostic_file(name: str) -> str:
 def diagnostic_error_file(name: str) -> str:
     """The error map of diagnostic ``name`` scored as a DSM (``error_H_dom.tif``)."""
     return f"error_{name}.tif"
+
+
+# AOI and method names become folder and file names (<out>/<AOI>/<method>/, <AOI>_dsm.png): so no
+# '/', no '..', no hidden name. `data import --aoi`, the data root's AOI folders, run records,
+# thresholds files and the report writers all apply this one rule.
+NAME_RULE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+NAME_CHARS = "use letters, digits, '_', '-' and '.' (a letter or digit first)"
+
+
+def name_problem(name) -> str | None:
+    """Why ``name`` cannot be an AOI or method name (a path part), or None when it can."""
+    if not isinstance(name, str) or not NAME_RULE.fullmatch(name):
+        return f"{name!r:.60} is not a usable name ({NAME_CHARS})"
+    return None
+
+
+def path_part(name, what: str = "name") -> str:
+    """``name`` itself when :func:`name_problem` finds nothing, else a ValueError naming
+    ``what``: the guard of a writer that puts a name from a record into a path."""
+    problem = name_problem(name)
+    if problem is not None:
+        raise ValueError(f"{what} {problem}")
+    return name

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import tempfile
 import warnings
@@ -23,9 +22,9 @@ from bench.data_import.bounds import BOUNDS_FILE, Bounds, bounds_geojson
 from bench.data_import.crop import footprint, off_nadir_deg, shifted_rpc, to_uint8
 from bench.data_import.sources import (SourceImage, find_images, open_source, read_sun_csv,
                                        resolve_sun_date)
+from methods.names import NAME_CHARS, name_problem
 from metrics.raster_io import atomic_write_text, write_rgb
 
-AOI_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 MIN_VIEWS = 2
 
 
@@ -133,8 +132,8 @@ def _write_view(stage: Path, src: SourceImage, row: ViewRow, opts: ImportOptions
 
 
 def _check(opts: ImportOptions) -> None:
-    if not AOI_NAME.match(opts.aoi):
-        raise ImportFailure(f"--aoi {opts.aoi!r}: use letters, digits, '_', '-' and '.'")
+    if name_problem(opts.aoi) is not None:
+        raise ImportFailure(f"--aoi {opts.aoi!r}: {NAME_CHARS}")
     if opts.n_test < 0 or opts.pad < 0 or opts.min_crop < 1 or not 0 < opts.min_coverage <= 1:
         raise ImportFailure("need --test >= 0, --pad >= 0, --min-crop >= 1 and "
                             "0 < --min-coverage <= 1")

@@ -60,7 +60,10 @@ def figure_panels(sel: Selection, aoi: str, cache: RasterCache) -> dict:
 
 
 def combined_path(out_dir, aoi: str, kind: str) -> Path:
-    return Path(out_dir) / f"{aoi}_{kind}.png"
+    """``<out_dir>/<AOI>_<kind>.png``; a ValueError for an AOI name that is no path part."""
+    from methods.names import path_part
+
+    return Path(out_dir) / f"{path_part(aoi, 'AOI')}_{kind}.png"
 
 
 def write_combined(panels: AOIPanels, out_dir) -> list[tuple[PanelRow, Path]]:

@@ -236,9 +236,10 @@ def write_panel_pngs(panels: AOIPanels, out_dir, max_side: int = 512
                      ) -> list[tuple[PanelRow, list[PanelFile], Path | None]]:
     """One PNG per panel under ``out_dir/<AOI>/`` (and a colour bar per row): per row, (row,
     its files, its colour-bar file or None)."""
+    from methods.names import path_part
     from metrics.raster_io import write_png
 
-    base = Path(out_dir) / slug(panels.aoi)
+    base = Path(out_dir) / slug(path_part(panels.aoi, "AOI"))
     out = []
     for k, row in enumerate(panels.rows):
         files = []
