@@ -4,6 +4,11 @@ and seed whose config agrees on every shared field, loads its checkpoint and ski
 ``checkpoint_ignores`` (dotted config paths) names fields that may differ because they act only
 after training (e.g. the export readout of ``eogs-eq1``). The class may define
 ``accepts_checkpoint(source_config: dict, config) -> bool`` to decide instead.
+
+A checkpoint is loaded only when its sha256 is the one its run record lists under ``outputs``,
+and only with ``torch.load(..., weights_only=True)`` (tensors, plain values and numeric numpy
+arrays): a replaced or crafted file is refused with one line (:class:`CheckpointError`) before
+any of it is unpickled, so it cannot run code.
 """
 from __future__ import annotations
 
@@ -14,6 +19,53 @@ from bench.config_paths import leaf_paths
 from bench.hashing import HASH_EXCLUDED, fingerprint, to_plain
 from bench.jobs import Job
 from methods.names import CHECKPOINT_FILE
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is not loaded; one line naming the file."""
+
+
+def _numpy_globals() -> list:
+    """What a numeric numpy array in a state dict unpickles through (hlcgs keeps its pre-HLC
+    risk raster as one): the array and dtype types and numpy's array rebuilder, no object
+    dtype."""
+    import numpy as np
+
+    try:
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # numpy < 2
+        from numpy.core.multiarray import _reconstruct
+    return [np.ndarray, np.dtype, _reconstruct] + [type(np.dtype(c)) for c in "?bBhHiIlLqQefd"]
+
+
+def load_checkpoint(folder, device: str) -> tuple[dict, str]:
+    """The state dict in run folder ``folder``'s checkpoint and its sha256, which must be the
+    one the folder's record lists; else :class:`CheckpointError`."""
+    import pickle
+
+    import torch
+
+    from metrics.truth import file_digest
+
+    path = Path(folder) / CHECKPOINT_FILE
+    rec = records.read_record(folder) or {}
+    listed = (rec.get("outputs") or {}).get(CHECKPOINT_FILE)
+    digest = file_digest(path)
+    if digest != listed:
+        raise CheckpointError(f"{path}: sha256 {digest[:16]}... is not the {str(listed)[:16]}... "
+                              "its record lists (file replaced?); not loaded")
+    try:
+        with torch.serialization.safe_globals(_numpy_globals()):
+            state = torch.load(path, map_location=device, weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as exc:
+        why = str(exc).strip().splitlines()
+        why = next((ln for ln in why if "got" in ln or "Unsupported" in ln), why[0] if why
+                   else type(exc).__name__)
+        raise CheckpointError(f"{path}: refused by torch.load(weights_only=True) "
+                              f"({why.strip()[:160]})") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a state dict ({type(state).__name__})")
+    return state, digest
 
 
 def configs_agree(source_cfg: dict, config, ignore=()) -> bool:

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import records
-from bench.checkpoints import find_checkpoint
+from bench.checkpoints import find_checkpoint, load_checkpoint
 from bench.dominant_height import evaluate_dominant_height
 from bench.hashing import fingerprint, to_plain
 from bench.jobs import Job
@@ -228,8 +228,6 @@ def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: floa
 
 def execute(job: Job, folder: Path, out, stream=None) -> dict:
     """Run ``job`` writing its files into ``folder``; returns the record (without status)."""
-    import torch
-
     from methods.registry import get
     from metrics.timing import PhaseTimer, memory_summary, reset_peak_cuda, reset_peak_rss
     from metrics.truth import file_digest
@@ -256,11 +254,9 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     losses: dict = {}
     if source is not None:
         with timer("setup"):
-            ckpt = source / CHECKPOINT_FILE
-            # our own run output (not third-party data); state dicts may hold numpy arrays
-            method.load_state_dict(torch.load(ckpt, map_location=job.device, weights_only=False))
-        rec["reused_checkpoint"] = {"run": str(Path(source).resolve()),
-                                    "sha256": file_digest(ckpt)}
+            state, digest = load_checkpoint(source, job.device)
+            method.load_state_dict(state)
+        rec["reused_checkpoint"] = {"run": str(Path(source).resolve()), "sha256": digest}
         rec["steps"] = 0
         progress.note(f"reusing the checkpoint of {source}")
     else:

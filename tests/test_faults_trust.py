@@ -31,6 +31,65 @@ def _files(root):
     return {p for p in root.rglob("*") if p.is_file()}
 
 
+# ------------------------------------------------------------ 1. checkpoints run no code
+
+class _Evil:
+    """Unpickling this calls ``open(marker, "w")``: what a crafted checkpoint would do."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return open, (self.marker, "w")
+
+
+@pytest.mark.parametrize("relist", [False, True], ids=["sha-mismatch", "sha-relisted"])
+def test_crafted_checkpoint_creates_nothing_and_is_refused(tiny_root, tmp_path, capsys, relist):
+    import torch
+
+    from metrics.truth import file_digest
+
+    out, marker = tmp_path / "runs", tmp_path / "pwned"
+    common = ["--aois", AOI, "--data-root", str(tiny_root), "--preset", "tiny", "--out", str(out)]
+    assert main(["run", "--methods", "test-plane", *common]) == 0
+    (src,) = records.load_records(out)
+    ckpt = src.folder / "checkpoint.pt"
+    torch.save(_Evil(marker), ckpt)
+    if relist:  # the record edited to list the crafted file: weights_only must still refuse it
+        outputs = dict(src.record["outputs"], **{"checkpoint.pt": file_digest(ckpt)})
+        _edit_record(src.folder, outputs=outputs)
+    capsys.readouterr()
+    assert main(["run", "--methods", "test-reuse", *common]) == 1
+    assert not marker.exists()
+    (rec,) = [r.record for r in records.load_records(out) if r.record["method"] == "test-reuse"]
+    assert rec["status"] == "failed" and rec["error"]["type"] == "CheckpointError"
+    msg = _one_line(rec["error"]["message"])
+    assert str(ckpt) in msg
+    assert ("weights_only=True" if relist else "its record lists") in msg
+    assert f"FAILED: CheckpointError: {ckpt}" in capsys.readouterr().err
+
+
+def test_state_dict_with_numpy_arrays_loads_weights_only(tmp_path):
+    """hlcgs keeps its pre-HLC risk raster as a float32 array: allowlisted, and read back."""
+    import torch
+
+    from bench.checkpoints import load_checkpoint
+    from metrics.truth import file_digest
+
+    folder = records.run_dir(tmp_path, AOI, "hlcgs", "0-abc")
+    st = records.Staging(folder)
+    state = {"step": 3, "rng": (3, (1, 2), None), "t": torch.ones(2),
+             "R_HLC_pre": {"raster": np.arange(6, dtype=np.float32).reshape(2, 3),
+                           "grid": {"transform": (1.0, 0.0), "crs": "EPSG:32617"}}}
+    torch.save(state, st.path / "checkpoint.pt")
+    st.commit({"status": "ok", "method": "hlcgs", "aoi": AOI, "seed": 0,
+               "outputs": {"checkpoint.pt": file_digest(st.path / "checkpoint.pt")}})
+    got, digest = load_checkpoint(folder, "cpu")
+    assert digest == file_digest(folder / "checkpoint.pt")
+    assert got["R_HLC_pre"]["raster"].dtype == np.float32 and got["rng"] == (3, (1, 2), None)
+    np.testing.assert_array_equal(got["R_HLC_pre"]["raster"], state["R_HLC_pre"]["raster"])
+
+
 # ------------------------------------------------------------ 2. names from records
 
 @pytest.mark.parametrize("name", ["../../../x", "a/b", "..", ".hidden"])
