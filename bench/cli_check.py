@@ -101,6 +101,9 @@ def load_thresholds(path) -> dict:
         text = path.read_text()
     except OSError as exc:
         raise ThresholdError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ThresholdError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") \
+            from None
     try:
         data = json.loads(text) if path.suffix == ".json" else toml_module().loads(text)
     except (ValueError, json.JSONDecodeError) as exc:

@@ -192,8 +192,10 @@ def cmd_import(args) -> int:
     from bench.data_import.bounds import BoundsError
     from bench.data_import.build import ImportFailure, import_aoi
     from bench.data_import.sources import SourceError
+    from bench.cli_run import check_output_folder
     from bench.errors import UsageError
 
+    check_output_folder(args.out, "--out", create=False)
     try:
         res = import_aoi(_import_options(args))
     except (AltitudeError, BoundsError, ImportFailure, SourceError) as exc:

@@ -49,6 +49,20 @@ def parse_roi(items) -> dict:
     return rois
 
 
+def check_rois(sel, rois: dict, cache) -> None:
+    """Each ``--roi`` window lies inside its AOI's truth grid (the error map of one of its runs):
+    a one-line UsageError (exit 2) otherwise. An AOI without such a run is left to the ROI
+    table, which says so."""
+    from bench.errors import UsageError
+
+    for aoi, (c, r, w, h) in rois.items():
+        runs = [run for m in sel.methods for run in sel.by_aoi(m).get(aoi, [])]
+        err = next((e for e in map(cache.error, runs) if e is not None), None)
+        if err is not None and (c + w > err.shape[1] or r + h > err.shape[0]):
+            raise UsageError(f"--roi {aoi}={c},{r},{w},{h}: not inside the {err.shape[0]}x"
+                             f"{err.shape[1]} (rows x columns) truth grid of {aoi}")
+
+
 def cmd_report(args) -> int:
     from bench.errors import UsageError
     from bench.logs import log
@@ -87,7 +101,11 @@ def cmd_report(args) -> int:
             written.append(write_frame(frame, path, kind))
         except ExportError as exc:
             raise UsageError(str(exc)) from None
-    report = build(sel, rois, str(args.runs))
+    from bench.report.maps import RasterCache
+
+    cache = RasterCache()
+    check_rois(sel, rois, cache)
+    report = build(sel, rois, str(args.runs), cache=cache)
     if args.html:
         from bench.report.html import write_html
 

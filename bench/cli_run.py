@@ -174,6 +174,24 @@ def _check_grid_gsd(gsd, root, aois) -> None:
                          "exported on the truth grid; select AOIs without truth")
 
 
+def check_data(jobs) -> None:
+    """Every AOI the jobs read loads (:func:`bench.dataset.read_aoi`): a bad data root is
+    refused with its first problem, one line and exit 2, before any job runs (instead of one
+    failed record per job)."""
+    import warnings
+
+    from bench.dataset import DatasetError, read_aoi
+    from bench.errors import UsageError
+
+    for root, aoi, gsd in dict.fromkeys((j.data_root, j.aoi, j.grid_gsd) for j in jobs):
+        try:
+            with warnings.catch_warnings():  # the jobs' own reads warn
+                warnings.simplefilter("ignore")
+                read_aoi(root, aoi, grid_gsd=gsd)
+        except DatasetError as exc:
+            raise UsageError(str(exc)) from None
+
+
 def cmd_run(args) -> int:
     from bench import records
     from bench.logs import log
@@ -189,6 +207,8 @@ def cmd_run(args) -> int:
                 if records.is_finished(records.run_dir(out, j.aoi, j.method, j.dirname))}
     todo = jobs if args.force else [j for j in jobs if id(j) not in finished]
     executor = None
+    if todo and not args.dry_run and args.data_root is not None:
+        check_data(todo)
     if todo and not args.dry_run:
         try:
             executor = make_executor(args.executor, args.scheduler, args.workers)

@@ -23,6 +23,7 @@ from bench import rpc as rpcmod
 from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
 from bench.footprint import grid_placement, placement_problem
 from bench.scene import DSMGrid, Scene, View
+from methods.names import name_problem
 from metrics.raster_io import rasterio_message
 from metrics.truth import Truth, TruthError, read_truth
 
@@ -55,50 +56,73 @@ def _read_split(path: Path, problems: Problems) -> list[str] | None:
     if not path.exists():
         problems.add(f"{path}: split file not found")
         return None
-    names = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
-    return [n[:-5] if n.endswith(".json") else n for n in names]
+    try:
+        names = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        problems.add(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})")
+        return None
+    names = [n[:-5] if n.endswith(".json") else n for n in names]
+    for n in names:
+        if name_problem(n) is not None:
+            problems.add(f"{path}: image {name_problem(n)}")
+    return [n for n in names if name_problem(n) is None]
 
 
 def _read_json(path: Path, problems: Problems) -> dict | None:
+    """The RPC JSON at ``path``, or None with every problem it has added to ``problems``."""
     try:
         meta = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         problems.add(f"{path}: not valid JSON ({exc})")
         return None
     if not isinstance(meta, dict):
         problems.add(f"{path}: top level is not an object")
         return None
+    found = _json_problems(meta)
+    for msg in found:
+        problems.add(f"{path}: {msg}")
+    return None if found else meta
+
+
+def _json_problems(meta: dict) -> list[str]:
+    """Every problem of an RPC JSON's fields (``meta`` gets its numbers converted and its RPC
+    as ``_rpc``); the checks that need a field run when that field is usable."""
+    out = []
     missing = [k for k in REQUIRED_FIELDS if k not in meta]
     if missing:
-        problems.add(f"{path}: missing field(s) {', '.join(missing)}")
-        return None
-    try:
-        meta["width"], meta["height"] = int(meta["width"]), int(meta["height"])
-        for k in ("sun_elevation", "sun_azimuth", "min_alt", "max_alt"):
-            meta[k] = float(meta[k])
-    except (TypeError, ValueError) as exc:
-        problems.add(f"{path}: non-numeric width/height/sun/altitude field ({exc})")
-        return None
+        out.append(f"missing field(s) {', '.join(missing)}")
+    bad = []
+    for k, kind in (("width", int), ("height", int), ("sun_elevation", float),
+                    ("sun_azimuth", float), ("min_alt", float), ("max_alt", float)):
+        if k in meta:
+            try:
+                meta[k] = kind(meta[k])
+            except (TypeError, ValueError, OverflowError) as exc:
+                bad.append(f"{k} ({exc})")
+    if bad:
+        out.append(f"non-numeric width/height/sun/altitude field ({'; '.join(bad)})")
+    num = {k: meta[k] for k in ("width", "height", "sun_elevation", "sun_azimuth", "min_alt",
+                                "max_alt") if isinstance(meta.get(k), (int, float))}
     nonfinite = [k for k in ("sun_elevation", "sun_azimuth", "min_alt", "max_alt")
-                 if not np.isfinite(meta[k])]
+                 if k in num and not np.isfinite(num[k])]
     if nonfinite:
-        problems.add(f"{path}: non-finite {', '.join(nonfinite)}")
-        return None
-    if not 0.0 < meta["sun_elevation"] <= 90.0:
-        problems.add(f"{path}: sun_elevation {meta['sun_elevation']} is not in (0, 90] degrees")
-        return None
-    if meta["width"] < 1 or meta["height"] < 1:
-        problems.add(f"{path}: width x height {meta['width']}x{meta['height']} is empty")
-        return None
-    if meta["max_alt"] <= meta["min_alt"]:
-        problems.add(f"{path}: max_alt {meta['max_alt']} <= min_alt {meta['min_alt']}")
-        return None
-    try:
-        meta["_rpc"] = rpcmod.rpc_from_dict(meta["rpc"])
-    except rpcmod.RPCError as exc:
-        problems.add(f"{path}: {exc}")
-        return None
-    return meta
+        out.append(f"non-finite {', '.join(nonfinite)}")
+    ok = {k: v for k, v in num.items() if k not in nonfinite}
+    if "sun_elevation" in ok and not 0.0 < ok["sun_elevation"] <= 90.0:
+        out.append(f"sun_elevation {ok['sun_elevation']} is not in (0, 90] degrees")
+    if "width" in ok and "height" in ok and (ok["width"] < 1 or ok["height"] < 1):
+        out.append(f"width x height {ok['width']}x{ok['height']} is empty")
+    if "min_alt" in ok and "max_alt" in ok and ok["max_alt"] <= ok["min_alt"]:
+        out.append(f"max_alt {ok['max_alt']} <= min_alt {ok['min_alt']}")
+    if "rpc" in meta:
+        try:
+            meta["_rpc"] = rpcmod.rpc_from_dict(meta["rpc"])
+            if not out:  # evaluating it needs the size and the altitude range
+                rpcmod.check_evaluable(meta["_rpc"], meta["width"], meta["height"],
+                                       (meta["min_alt"] + meta["max_alt"]) / 2)
+        except rpcmod.RPCError as exc:
+            out.append(str(exc))
+    return out
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -204,6 +228,9 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
                 problems.add(f"{rdir / split_name}: names {n}.json, which does not exist")
     if train is not None and not train:
         problems.add(f"{rdir / 'train.txt'}: no training images")
+    for n in sorted(set(train or []) & set(test or [])):
+        problems.add(f"{rdir}: image {n} is in both train.txt and test.txt (each image is in "
+                     "one list)")
     bounds = None
     if (rdir / BOUNDS_FILE).exists():
         try:
@@ -251,18 +278,20 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
 
     min_alt = min(c.min_alt for c in cams)
     max_alt = max(c.max_alt for c in cams)
-    lon0, lat0 = rpcmod.localize(cams[0].rpc, cams[0].width / 2, cams[0].height / 2, 0.0)
-    if truth is not None:
-        crs = CRS.from_user_input(truth.crs)
-        if not _truth_grid_usable(truth, crs, cams, float(lon0), float(lat0), problems):
-            return None
-    else:
-        crs = rpcmod.utm_crs_for(float(lon0), float(lat0))
+    crs = None
     try:
+        lon0, lat0 = rpcmod.localize(cams[0].rpc, cams[0].width / 2, cams[0].height / 2, 0.0)
+        if truth is not None:
+            crs = CRS.from_user_input(truth.crs)
+            if not _truth_grid_usable(truth, crs, cams, float(lon0), float(lat0), problems):
+                return None
+        else:
+            crs = rpcmod.utm_crs_for(float(lon0), float(lat0))
         frame = rpcmod.scene_frame(cams, crs)
         fits = [rpcmod.fit_affine(cam, crs, frame) for cam in cams]
-    except (ValueError, np.linalg.LinAlgError, rasterio.errors.RasterioError) as exc:
-        problems.add(f"{rdir}: the RPCs give no usable camera geometry in {crs.to_string()} "
+    except (ValueError, np.linalg.LinAlgError) + rpcmod.GDAL_ERRORS as exc:
+        where = f" in {crs.to_string()}" if crs is not None else ""
+        problems.add(f"{rdir}: the RPCs give no usable camera geometry{where} "
                      f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})")
         return None
     views = []

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import rasterio
+import rasterio.errors
 from rasterio.crs import CRS
 from rasterio.rpc import RPC
 from rasterio.transform import RPCTransformer
@@ -27,8 +29,29 @@ WGS84 = CRS.from_epsg(4326)
 LOCALIZE_OPTIONS = {"RPC_PIXEL_ERROR_THRESHOLD": 1e-6, "RPC_MAX_ITERATIONS": 50}
 
 
+try:  # GDAL's own errors (CPLE_*), raised by the RPC transformer; not in rasterio.errors
+    from rasterio._err import CPLE_BaseError
+except ImportError:  # pragma: no cover -- a rasterio that moved it
+    CPLE_BaseError = RuntimeError
+# what evaluating an RPC can raise besides a wrong argument
+GDAL_ERRORS = (CPLE_BaseError, rasterio.errors.RasterioError)
+
+
 class RPCError(ValueError):
     """An RPC dict that cannot be used."""
+
+
+def check_evaluable(rpc: RPC, width: int, height: int, alt: float) -> None:
+    """:class:`RPCError` when GDAL cannot localize the image centre at ``alt`` through ``rpc``
+    (e.g. a 1e300 coefficient: "Cannot invert geotransform") or lands it nowhere."""
+    try:
+        with rasterio.Env():  # GDAL's complaint goes to this exception, not to stderr
+            lon, lat = localize(rpc, width / 2, height / 2, alt)
+    except GDAL_ERRORS as exc:
+        raise RPCError(f"GDAL cannot evaluate the rpc ({str(exc).strip().splitlines()[0]})") \
+            from None
+    if not (np.all(np.isfinite(lon)) and np.all(np.isfinite(lat))):
+        raise RPCError("the rpc puts the image centre at a non-finite longitude / latitude")
 
 
 def rpc_from_dict(d: dict) -> RPC:

@@ -220,3 +220,129 @@ def test_record_of_an_aoi_without_truth_still_reads(tmp_path):
            "inputs": {"fingerprint": "fp", "files": {f"images/{AOI}/a.tif": "x"}}}
     assert record_problems(rec) == []
     assert record_problems(dict(rec, status="failed", metrics=None)) == []
+
+
+# ------------------------------------------------------------ 6. one line and exit 2, not a traceback
+
+def _edit_json(root, aoi, edit):
+    p = sorted((root / "rpcs" / aoi).glob("*_RGB.json"))[0]
+    meta = json.loads(p.read_text())
+    edit(meta)
+    p.write_text(json.dumps(meta))
+    return p
+
+
+def test_rpc_gdal_cannot_evaluate_is_named_and_verify_goes_on(tiny_copy, capsys):
+    from bench.dataset import DatasetError, read_aoi
+
+    p = _edit_json(tiny_copy, "SYN_DOWNTOWN", lambda m: m["rpc"]["row_num"].__setitem__(3, 1e300))
+    with pytest.raises(DatasetError) as exc:
+        read_aoi(tiny_copy, "SYN_DOWNTOWN")
+    assert _one_line(str(exc.value)) == \
+        f"{p}: GDAL cannot evaluate the rpc (Cannot invert geotransform)"
+    assert main(["data", "verify", "--data-root", str(tiny_copy)]) == 1
+    cap = capsys.readouterr()
+    assert f"  - {p}: GDAL cannot evaluate the rpc" in cap.out and "Traceback" not in cap.err
+    assert all(f"{a}: OK" in cap.out for a in ("SYN_HILLSIDE", "SYN_LAYERED", AOI))
+
+
+@pytest.fixture(scope="module")
+def vendor(tiny_root, tmp_path_factory):
+    from vendor_images import centre_bounds, source_views, write_vendor
+
+    views = source_views(tiny_root)
+    folder = tmp_path_factory.mktemp("vendor")
+    write_vendor(views, folder)
+    bounds = ",".join(map(repr, centre_bounds(tiny_root)[0]))
+    return folder, [f"--bounds={bounds}", f"--alt-range={views[0]['min_alt']:g},"
+                                          f"{views[0]['max_alt']:g}"]
+
+
+def _import(vendor, out, *extra):
+    folder, opts = vendor
+    return main(["data", "import", "--images", str(folder), "--aoi", "MY_AOI", *opts,
+                 "--out", str(out), *map(str, extra)])
+
+
+def test_import_with_a_binary_sun_file_is_one_line(vendor, tmp_path, capsys):
+    sun = tmp_path / "sun.csv"
+    sun.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x81" * 8)
+    assert _import(vendor, tmp_path / "root", "--sun", sun) == 2
+    err = _one_line(capsys.readouterr().err)
+    assert str(sun) in err and "not a text CSV" in err
+
+
+def test_import_out_that_is_a_file_or_unwritable_is_one_line(vendor, tmp_path, capsys,
+                                                            monkeypatch):
+    import errno
+    import tempfile
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert _import(vendor, afile) == 2
+    assert _one_line(capsys.readouterr().err) == f"error: --out {afile}: not a folder"
+    assert _import(vendor, afile / "sub") == 2
+    err = _one_line(capsys.readouterr().err)
+    assert f"--out {afile / 'sub'}: cannot write" in err
+
+    def denied(*a, **k):
+        raise PermissionError(errno.EACCES, "Permission denied", k.get("dir"))
+    monkeypatch.setattr(tempfile, "mkdtemp", denied)
+    assert _import(vendor, tmp_path / "ro") == 2
+    err = _one_line(capsys.readouterr().err)
+    assert f"--out {tmp_path / 'ro'}: cannot write" in err and "permission denied" in err.lower()
+
+
+def test_check_with_a_binary_thresholds_file_is_one_line(tmp_path, capsys):
+    fabricate(tmp_path / "runs", "eogs", AOI, 0, np.full((8, 8), 1.0, np.float32))
+    t = tmp_path / "t.toml"
+    t.write_bytes(b"\xff\xfe\x00\x81limit" * 4)
+    assert main(["check", "--thresholds", str(t), "--runs", str(tmp_path / "runs")]) == 2
+    err = _one_line(capsys.readouterr().err)
+    assert str(t) in err and "not a text file" in err
+
+
+def test_report_roi_outside_the_grid_is_one_line(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    fabricate(runs, "eogs", AOI, 0, np.full((8, 8), 1.0, np.float32))
+    assert main(["report", "--runs", str(runs), "--roi", f"{AOI}=4,2,10,3"]) == 2
+    assert _one_line(capsys.readouterr().err) == (
+        f"error: --roi {AOI}=4,2,10,3: not inside the 8x8 (rows x columns) truth grid of {AOI}")
+    assert main(["report", "--runs", str(runs), "--roi", f"{AOI}=4,2,4,3"]) == 0
+
+
+# ------------------------------------------------------------ 7. silent acceptances
+
+def test_verify_lists_every_problem_of_a_json(tiny_copy):
+    from bench.dataset import verify_aoi
+
+    def edit(m):
+        del m["sun_azimuth"]
+        m["width"], m["max_alt"], m["sun_elevation"] = "wide", m["min_alt"] - 1, 95.0
+    p = _edit_json(tiny_copy, AOI, edit)
+    mine = [q for q in verify_aoi(tiny_copy, AOI).problems if q.startswith(str(p))]
+    assert len(mine) == 4, mine
+    for part in ("missing field(s) sun_azimuth", "non-numeric width/height/sun/altitude field "
+                 "(width", "sun_elevation 95.0 is not in (0, 90] degrees", "max_alt "):
+        assert any(part in q for q in mine), (part, mine)
+
+
+def test_image_in_both_splits_fails_verify(tiny_copy, capsys):
+    rdir = tiny_copy / "rpcs" / AOI
+    first = (rdir / "train.txt").read_text().split()[0]
+    (rdir / "test.txt").write_text((rdir / "test.txt").read_text() + first + "\n")
+    assert main(["data", "verify", "--data-root", str(tiny_copy), "--aois", AOI]) == 1
+    stem = first.removesuffix(".json")
+    assert f"  - {rdir}: image {stem} is in both train.txt and test.txt" in \
+        capsys.readouterr().out
+
+
+def test_run_on_a_bad_data_root_refuses_before_any_work(tiny_copy, tmp_path, capsys):
+    p = sorted((tiny_copy / "rpcs" / AOI).glob("*_RGB.json"))[0]
+    p.write_text("{not json")
+    out = tmp_path / "runs"
+    assert main(["run", "--methods", "test-plane", "--data-root", str(tiny_copy), "--aois",
+                 f"SYN_DOWNTOWN,{AOI}", "--preset", "tiny", "--out", str(out)]) == 2
+    err = _one_line(capsys.readouterr().err)
+    assert err.startswith(f"error: {p}: not valid JSON")
+    assert not list(out.rglob("record.json"))

@@ -23,7 +23,7 @@ from bench.data_import.crop import footprint, off_nadir_deg, shifted_rpc, to_uin
 from bench.data_import.sources import (SourceImage, find_images, open_source, read_sun_csv,
                                        resolve_sun_date)
 from methods.names import NAME_CHARS, name_problem
-from metrics.raster_io import atomic_write_text, write_rgb
+from metrics.raster_io import atomic_write_text, output_error, write_rgb
 
 MIN_VIEWS = 2
 
@@ -184,8 +184,11 @@ def import_aoi(opts: ImportOptions) -> ImportResult:
         if unknown:
             notes.append(f"--sun {opts.sun_csv}: rows for no input image: {', '.join(unknown)}")
 
-    opts.out.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".import-{opts.aoi}-", dir=opts.out))
+    try:
+        opts.out.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".import-{opts.aoi}-", dir=opts.out))
+    except OSError as exc:
+        raise ImportFailure(f"--out {opts.out}: {output_error(exc, opts.out)}") from None
     try:
         for src, row in kept:
             _write_view(stage, src, row, opts)

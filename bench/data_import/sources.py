@@ -170,6 +170,8 @@ def read_sun_csv(path) -> dict[str, SunDate]:
         rows = list(csv.reader(path.read_text().splitlines()))
     except OSError as exc:
         raise SourceError(f"{path}: cannot read ({exc.strerror})") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise SourceError(f"{path}: not a text CSV ({str(exc).splitlines()[0]})") from None
     out = {}
     for k, row in enumerate(rows, start=1):
         row = [c.strip() for c in row]
