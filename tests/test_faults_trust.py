@@ -222,7 +222,7 @@ def test_record_of_an_aoi_without_truth_still_reads(tmp_path):
     assert record_problems(dict(rec, status="failed", metrics=None)) == []
 
 
-# ------------------------------------------------------------ 6. one line and exit 2, not a traceback
+# ------------------------------------------------------------ 6. one line and exit 2
 
 def _edit_json(root, aoi, edit):
     p = sorted((root / "rpcs" / aoi).glob("*_RGB.json"))[0]
@@ -346,3 +346,55 @@ def test_run_on_a_bad_data_root_refuses_before_any_work(tiny_copy, tmp_path, cap
     err = _one_line(capsys.readouterr().err)
     assert err.startswith(f"error: {p}: not valid JSON")
     assert not list(out.rglob("record.json"))
+
+
+# ------------------------------------------------------------ 8. CI thresholds and thread counts
+
+# MAE, PAG_2.5, PAG_7.5 of `bench run --data-preset tiny --preset tiny --threads N` (seed 0),
+# as measured for issue 27 and listed in bench/thresholds/synthetic.toml.
+MEASURED = {
+    1: {("eogs", "SYN_SUBURB"): (2.300, 63.01, 98.77),
+        ("hlcgs", "SYN_SUBURB"): (2.567, 57.89, 97.64),
+        ("eogs", "SYN_DOWNTOWN"): (5.910, 23.96, 72.25),
+        ("hlcgs", "SYN_DOWNTOWN"): (5.379, 28.82, 76.34),
+        ("eogs", "SYN_HILLSIDE"): (3.246, 39.95, 96.38),
+        ("hlcgs", "SYN_HILLSIDE"): (3.177, 40.38, 95.83),
+        ("eogs", "SYN_LAYERED"): (2.401, 59.88, 98.42),
+        ("hlcgs", "SYN_LAYERED"): (2.119, 69.89, 98.39)},
+    2: {("eogs", "SYN_SUBURB"): (2.367, 62.16, 97.97),
+        ("hlcgs", "SYN_SUBURB"): (2.452, 60.11, 97.20),
+        ("eogs", "SYN_DOWNTOWN"): (5.492, 28.94, 73.14),
+        ("hlcgs", "SYN_DOWNTOWN"): (5.445, 27.65, 76.19),
+        ("eogs", "SYN_HILLSIDE"): (3.285, 41.05, 96.23),
+        ("hlcgs", "SYN_HILLSIDE"): (3.110, 40.55, 96.31),
+        ("eogs", "SYN_LAYERED"): (2.410, 60.16, 98.39),
+        ("hlcgs", "SYN_LAYERED"): (2.151, 69.35, 98.39)},
+    4: {("eogs", "SYN_SUBURB"): (2.343, 62.83, 98.75),
+        ("hlcgs", "SYN_SUBURB"): (2.560, 58.84, 97.67),
+        ("eogs", "SYN_DOWNTOWN"): (5.570, 28.39, 72.51),
+        ("hlcgs", "SYN_DOWNTOWN"): (5.540, 28.00, 75.17),
+        ("eogs", "SYN_HILLSIDE"): (3.108, 42.47, 96.48),
+        ("hlcgs", "SYN_HILLSIDE"): (3.137, 40.75, 95.57),
+        ("eogs", "SYN_LAYERED"): (2.348, 59.97, 98.61),
+        ("hlcgs", "SYN_LAYERED"): (2.171, 69.35, 98.42)},
+}
+
+
+@pytest.mark.parametrize("threads", sorted(MEASURED))
+def test_shipped_ci_thresholds_hold_at_1_2_and_4_threads(threads):
+    from bench.cli_check import BUILTIN_DIR, build_checks, load_thresholds
+
+    data = load_thresholds(BUILTIN_DIR / "synthetic.toml")
+    runs = MEASURED[threads]
+
+    def value(method, aoi, metric):
+        return runs[method, aoi][("mae", "pag_2.5", "pag_7.5").index(metric)]
+
+    checks = build_checks(data, data["select"]["aois"], {"eogs", "hlcgs"})
+    assert checks
+    for c in checks:
+        v = value(c.method, c.aoi, c.metric)
+        if c.kind == "improvement":
+            b = value(c.over, c.aoi, c.metric)
+            v = (b - v) / b if c.metric == "mae" else (v - b) / b
+        assert (v <= c.bound if c.op == "<=" else v >= c.bound), (threads, c.describe(), v)
