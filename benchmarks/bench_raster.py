@@ -9,9 +9,9 @@
 
 Each benchmark's extra_info holds the contributing (Gaussian, pixel) pairs, pairs per second and
 the native phase split (binning / forward tiles / backward, ms, last round). With
-HLCBENCH_RASTER_PROTOTYPE pointing at the measured prototype (default
-/work/shared/prototypes/rasterizer, skipped when absent) it is timed on the same inputs too, so
-the ratio holds on a loaded machine.
+HLCBENCH_RASTER_PROTOTYPE pointing at the measured prototype (default: shared/prototypes/rasterizer
+in the repository, where a checkout has one; skipped when absent) it is timed on the same inputs
+too, so the ratio holds on a loaded machine.
 """
 from __future__ import annotations
 
@@ -144,8 +144,9 @@ def test_cpu_peak_memory_512(benchmark):
     assert extra_mb <= 100.0
 
 
-PROTO_DIR = Path(os.environ.get("HLCBENCH_RASTER_PROTOTYPE",
-                                "/work/shared/prototypes/rasterizer"))
+REPO = Path(__file__).resolve().parents[1]
+PROTO_DIR = Path(os.environ.get("HLCBENCH_RASTER_PROTOTYPE")
+                 or REPO / "shared" / "prototypes" / "rasterizer")
 
 
 @pytest.fixture(scope="module")

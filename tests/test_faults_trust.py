@@ -398,3 +398,21 @@ def test_shipped_ci_thresholds_hold_at_1_2_and_4_threads(threads):
             b = value(c.over, c.aoi, c.metric)
             v = (b - v) / b if c.metric == "mae" else (v - b) / b
         assert (v <= c.bound if c.op == "<=" else v >= c.bound), (threads, c.describe(), v)
+
+
+# ------------------------------------------------------------ 9. no machine's paths
+
+def test_benchmarks_hold_no_absolute_path_of_one_machine():
+    """A default such as /work/shared/... exists on one machine only: paths are relative to the
+    repository or come from the environment."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    found = []
+    for p in sorted((root / "benchmarks").rglob("*.py")):
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and \
+                    node.value.startswith(("/work", "/home", "/Users", "/tmp/")):
+                found.append(f"{p.relative_to(root)}:{node.lineno}: {node.value}")
+    assert not found, found
