@@ -331,8 +331,8 @@ def test_check_skips_bad_records_or_refuses_with_strict(runs_with_bad_records, t
 
 # ------------------------------------------------------------ 4. non-finite RPC and sun
 
-def _edit_first_json(root, edit):
-    p = sorted((root / "rpcs" / AOI).glob("*_RGB.json"))[0]
+def _edit_first_json(root, edit, aoi=AOI):
+    p = sorted((root / "rpcs" / aoi).glob("*_RGB.json"))[0]
     meta = json.loads(p.read_text())
     edit(meta)
     p.write_text(json.dumps(meta))

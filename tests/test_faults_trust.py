@@ -10,7 +10,7 @@ import test_cli_fakemethod  # noqa: F401 -- registers the fake methods
 from bench import records
 from bench.cli import main
 from test_cli_fakemethod import fabricate, fake_aoi_data
-from test_faults import _one_line
+from test_faults import _edit_first_json, _one_line
 
 AOI = "SYN_SUBURB"
 
@@ -224,18 +224,11 @@ def test_record_of_an_aoi_without_truth_still_reads(tmp_path):
 
 # ------------------------------------------------------------ 6. one line and exit 2
 
-def _edit_json(root, aoi, edit):
-    p = sorted((root / "rpcs" / aoi).glob("*_RGB.json"))[0]
-    meta = json.loads(p.read_text())
-    edit(meta)
-    p.write_text(json.dumps(meta))
-    return p
-
-
 def test_rpc_gdal_cannot_evaluate_is_named_and_verify_goes_on(tiny_copy, capsys):
     from bench.dataset import DatasetError, read_aoi
 
-    p = _edit_json(tiny_copy, "SYN_DOWNTOWN", lambda m: m["rpc"]["row_num"].__setitem__(3, 1e300))
+    p = _edit_first_json(tiny_copy, lambda m: m["rpc"]["row_num"].__setitem__(3, 1e300),
+                         "SYN_DOWNTOWN")
     with pytest.raises(DatasetError) as exc:
         read_aoi(tiny_copy, "SYN_DOWNTOWN")
     assert _one_line(str(exc.value)) == \
@@ -319,7 +312,7 @@ def test_verify_lists_every_problem_of_a_json(tiny_copy):
     def edit(m):
         del m["sun_azimuth"]
         m["width"], m["max_alt"], m["sun_elevation"] = "wide", m["min_alt"] - 1, 95.0
-    p = _edit_json(tiny_copy, AOI, edit)
+    p = _edit_first_json(tiny_copy, edit)
     mine = [q for q in verify_aoi(tiny_copy, AOI).problems if q.startswith(str(p))]
     assert len(mine) == 4, mine
     for part in ("missing field(s) sun_azimuth", "non-numeric width/height/sun/altitude field "
