@@ -23,7 +23,6 @@ from bench import rpc as rpcmod
 from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
 from bench.footprint import grid_placement, placement_problem
 from bench.scene import DSMGrid, Scene, View
-from methods.names import name_problem
 from metrics.raster_io import rasterio_message
 from metrics.truth import Truth, TruthError, read_truth
 
@@ -53,6 +52,9 @@ def list_aois(data_root) -> list[str]:
 
 
 def _read_split(path: Path, problems: Problems) -> list[str] | None:
+    """The image names of a split file; one that breaks the name rule is a problem."""
+    from methods.names import name_problem  # not at import: `bench --help` loads no methods.*
+
     if not path.exists():
         problems.add(f"{path}: split file not found")
         return None
