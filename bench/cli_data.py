@@ -125,7 +125,8 @@ def cmd_list(args) -> int:
 
 
 def data_root_aois(root: Path) -> list[str]:
-    """The AOIs under ``--data-root``; a one-line UsageError (exit 2) when there are none."""
+    """The AOIs under ``--data-root``; a one-line UsageError (exit 2) when there are none or a
+    folder name breaks the name rule (:func:`methods.names.name_problem`)."""
     from bench.errors import UsageError
 
     if not root.is_dir():
@@ -133,6 +134,11 @@ def data_root_aois(root: Path) -> list[str]:
     aois = list_aois(root)
     if not aois:
         raise UsageError(f"{root}: no AOIs found (expected rpcs/<AOI>/*.json)")
+    from methods.names import name_problem
+
+    for aoi in aois:
+        if name_problem(aoi) is not None:
+            raise UsageError(f"{root / 'rpcs' / aoi}: AOI folder {name_problem(aoi)}")
     return aois
 
 
@@ -189,8 +195,10 @@ def cmd_import(args) -> int:
     from bench.data_import.bounds import BoundsError
     from bench.data_import.build import ImportFailure, import_aoi
     from bench.data_import.sources import SourceError
+    from bench.cli_run import check_output_folder
     from bench.errors import UsageError
 
+    check_output_folder(args.out, "--out", create=False)
     try:
         res = import_aoi(_import_options(args))
     except (AltitudeError, BoundsError, ImportFailure, SourceError) as exc:
