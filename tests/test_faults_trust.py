@@ -330,6 +330,26 @@ def test_image_in_both_splits_fails_verify(tiny_copy, capsys):
         capsys.readouterr().out
 
 
+def test_a_one_cell_truth_scores_nothing(tmp_path):
+    """Item 5: a consistent 1 x 1 truth once scored MAE 0 / PAG 100 % from one cell. The
+    evaluation refuses it (the protocol's min_evaluated_cells), and so does reading it as an
+    AOI's truth, which is what data verify and bench run do first."""
+    from rasterio.transform import Affine
+
+    from metrics import EvaluationError, Raster, evaluate, truth_from_arrays
+    from metrics.raster_io import write_raster
+    from metrics.truth import TruthError, read_truth
+
+    t = Affine(0.5, 0, 436000.0, 0, -0.5, 3357000.0)
+    truth = truth_from_arrays(np.array([[12.0]], np.float32), t, "EPSG:32617", aoi="ONE")
+    with pytest.raises(EvaluationError, match="only 1 truth cells have a height"):
+        evaluate(Raster(np.array([[12.0]]), t, "EPSG:32617"), truth)
+    write_raster(tmp_path / "ONE_DSM.tif", np.array([[12.0]], np.float32), t, "EPSG:32617")
+    with pytest.raises(TruthError, match="only 1 cells have a height") as exc:
+        read_truth(tmp_path, "ONE")
+    assert "ONE_DSM.tif" in _one_line(str(exc.value))
+
+
 def test_run_on_a_bad_data_root_refuses_before_any_work(tiny_copy, tmp_path, capsys):
     p = sorted((tiny_copy / "rpcs" / AOI).glob("*_RGB.json"))[0]
     p.write_text("{not json")
