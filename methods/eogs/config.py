@@ -45,6 +45,9 @@ class InitConfig:
     """Gaussian initialisation (spec 4.1)."""
 
     density: float = 0.13  # Gaussians per cubic metre
+    # budget: at most this many initial Gaussians (0 = no cap, EOGS's rule); over a larger box
+    # the density drops to max_count / volume. Set by the short-run presets (SHORT_RUN_MAX_COUNT).
+    max_count: int = 0
     box_margin: float = 1.1  # keep points inside margin x the scene box
     box_about_centre: bool = True  # docs/design.md: grow the box about its centre (EOGS: about 0)
     colour: float = 1.1  # initial RGB on every channel

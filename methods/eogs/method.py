@@ -111,7 +111,7 @@ class EOGSMethod(Method):
         params = initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
                                    ic.knn, ic.min_sq_dist,
                                    0.5 if config.fixes.half_initial_scale else 1.0,
-                                   np.random.default_rng(self.seed))
+                                   np.random.default_rng(self.seed), ic.max_count)
         self.spatial_lr_scale = spatial_lr_scale(params["means"])
         oc = config.optim
         lrs = {"means": oc.lr_xyz * self.spatial_lr_scale, "f_dc": oc.lr_f_dc,

@@ -58,15 +58,20 @@ def knn_log_scale(points: np.ndarray, k: int, min_sq: float) -> np.ndarray:
 
 def initial_gaussians(lo: np.ndarray, hi: np.ndarray, scale_m: float, density: float,
                       colour: float, opacity: float, knn: int, min_sq: float,
-                      scale_factor: float, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+                      scale_factor: float, rng: np.random.Generator,
+                      max_count: int = 0) -> dict[str, torch.Tensor]:
     """Uniform random Gaussians in the box ``[lo, hi]`` (normalised units) at ``density`` per
-    cubic metre (spec 4.1), as float32 tensors keyed by :data:`PARAM_NAMES`.
+    cubic metre (spec 4.1), at most ``max_count`` of them when > 0, as float32 tensors keyed by
+    :data:`PARAM_NAMES`.
 
     EOGS draws ``int(0.13 * 8 s^3)`` points in [-1, 1]^3 and keeps those in the box; drawing
-    ``int(density * box volume)`` points in the box directly has the same density.
+    ``int(density * box volume)`` points in the box directly has the same density. A cap draws
+    fewer points in the same box (a lower density; the k-NN scales grow to match).
     """
     volume_m3 = float(np.prod(hi - lo)) * scale_m ** 3
     n = int(density * volume_m3)
+    if max_count > 0:
+        n = min(n, int(max_count))
     if n < 1:
         raise ValueError(f"density {density}/m^3 over {volume_m3:.1f} m^3 gives no Gaussian")
     pts = lo + (hi - lo) * rng.random((n, 3))
