@@ -3,6 +3,11 @@ the convergence study with the `paper` preset, through `bench run` with accuracy
 
     python -m pytest benchmarks/bench_backbone.py --benchmark-only -s -k cpu      # ~10 min
     python -m pytest benchmarks/bench_backbone.py --benchmark-only -s -k paper    # hours on a CPU
+    python -m pytest benchmarks/bench_backbone.py --benchmark-only -s -k full     # ~45 min
+
+The `full` study is the real-scale check (issue 31): `eogs`, `cpu` preset, `full` data (256 m
+tiles, 13 training views of 846 px) on SYN_DOWNTOWN and SYN_HILLSIDE, seed 0; target MAE
+within 1.3x of the `small` value and <= 20 min per job on 2 cores.
 
 Targets (cpu preset, `small` data, mean over seeds 0-2, forest masked): MAE <= 1.5 m on each
 AOI, building bias within +-1.5 m, <= 4 minutes per AOI on 2 cores. Quality and time are
@@ -32,11 +37,12 @@ def _aois() -> list[str]:
     return [a for a in raw.split(",") if a] or list(AOIS)
 
 
-def _run(preset: str, curve_every: int, seeds: str) -> Path:
+def _run(preset: str, curve_every: int, seeds: str, data_preset: str = "small",
+         aois: list[str] | None = None) -> Path:
     out = Path(os.environ.get("HLCBENCH_BENCH_OUT") or tempfile.mkdtemp(prefix="bench-backbone-"))
-    code = main(["run", "--methods", "eogs", "--aois", ",".join(_aois()), "--preset", preset,
-                 "--seeds", seeds, "--curve-every", str(curve_every), "--threads", "2",
-                 "--out", str(out)])
+    code = main(["run", "--methods", "eogs", "--aois", ",".join(aois or _aois()),
+                 "--preset", preset, "--data-preset", data_preset, "--seeds", seeds,
+                 "--curve-every", str(curve_every), "--threads", "2", "--out", str(out)])
     assert code == 0, f"bench run failed (records in {out})"
     return out
 
@@ -69,11 +75,15 @@ def _summary(out: Path, preset: str) -> dict:
             "train_plus_export_s": stat([rec["times_s"]["train"] + rec["times_s"]["export"]
                                          for rec in recs]),
             "gaussians": stat([rec["method_info"]["gaussians"] for rec in recs]),
+            "initial_gaussians": stat([rec["method_info"]["initial_gaussians"] for rec in recs]),
+            "phase_s": {k: stat([rec["method_info"]["timings_s"][k] for rec in recs])
+                        for k in recs[0]["method_info"].get("timings_s", {})},
             "torch_threads": (recs[0].get("environment") or {}).get("torch_threads"),
             "curve": [{"step": s, "mae": float(np.mean([p["mae"] for p in ps])),
                        "building_bias": float(np.mean([p["class_bias"].get("building", np.nan)
                                                        for p in ps])),
                        "relief_slope": float(np.mean([p["relief_slope"] for p in ps])),
+                       "gaussians": float(np.mean([p["gaussians"] for p in ps])),
                        "train_s": float(np.mean([p["train_s"] for p in ps]))}
                       for s, ps in sorted(curve.items()) if len(ps) == len(recs)]}
     return summary
@@ -93,14 +103,16 @@ def _report(summary: dict, name: str, targets: bool) -> None:
         print(line)
 
 
-def _study(benchmark, preset: str, curve_every: int, seeds: str, name: str, targets: bool):
+def _study(benchmark, preset: str, curve_every: int, seeds: str, name: str, targets: bool,
+           data_preset: str = "small", aois: list[str] | None = None):
     out = {}
     benchmark.pedantic(lambda: out.setdefault("dir", _run(
         preset, int(os.environ.get("HLCBENCH_BENCH_CURVE", curve_every)),
-        os.environ.get("HLCBENCH_BENCH_SEEDS", seeds))), rounds=1, iterations=1)
+        os.environ.get("HLCBENCH_BENCH_SEEDS", seeds), data_preset, aois)),
+        rounds=1, iterations=1)
     summary = _summary(out["dir"], preset)
     _report(summary, name, targets=targets)
-    assert set(summary) == set(_aois())
+    assert set(summary) == set(aois or _aois())
 
 
 def test_cpu_preset_over_seeds(benchmark):
@@ -109,3 +121,9 @@ def test_cpu_preset_over_seeds(benchmark):
 
 def test_paper_preset_convergence(benchmark):
     _study(benchmark, "paper", 250, "0", "convergence_paper", targets=False)
+
+
+def test_cpu_preset_full_data(benchmark):
+    """Real scale: the `full` data preset (256 m tiles), SYN_DOWNTOWN and SYN_HILLSIDE, seed 0."""
+    _study(benchmark, "cpu", 100, "0", "backbone_full", targets=False, data_preset="full",
+           aois=["SYN_DOWNTOWN", "SYN_HILLSIDE"])
