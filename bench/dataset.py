@@ -22,7 +22,7 @@ from rasterio.crs import CRS
 from bench import rpc as rpcmod
 from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
 from bench.footprint import grid_placement, placement_problem
-from bench.scene import DSMGrid, Scene, View
+from methods.scene import DSMGrid, Scene, View
 from metrics.raster_io import rasterio_message
 from metrics.truth import Truth, TruthError, read_truth
 

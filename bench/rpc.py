@@ -4,7 +4,7 @@ RPC-to-affine fit of docs/eogs.md section 2.
 Pixel convention, in this one place: an RPC's (col, row) is a pixel *centre* at integers (rpcm,
 EOGS). GDAL answers in its own pixel coordinates, whose origin is the first pixel's corner, so
 GDAL's (col, row) = RPC's + 0.5. That is exactly this project's continuous pixel coordinate
-``x = col + 0.5`` (see bench/scene.py), so :func:`localize` and :func:`project` take and return
+``x = col + 0.5`` (see methods/scene.py), so :func:`localize` and :func:`project` take and return
 continuous pixel coordinates and pass them to GDAL unchanged.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from rasterio.rpc import RPC
 from rasterio.transform import RPCTransformer
 from rasterio.warp import transform as warp_transform
 
-from bench.scene import AffineCamera, SceneFrame
+from methods.scene import AffineCamera, SceneFrame
 
 RPC_SCALAR_FIELDS = ("row_offset", "col_offset", "lat_offset", "lon_offset", "alt_offset",
                      "row_scale", "col_scale", "lat_scale", "lon_scale", "alt_scale")

@@ -9,7 +9,7 @@ The harness (``bench``) owns the loop::
         losses = method.train_step(step)
     result = method.export_dsm(scene.grid)
 
-Methods never read or write files: they get a :class:`bench.scene.Scene` and return arrays.
+Methods never read or write files: they get a :class:`methods.scene.Scene` and return arrays.
 """
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ class Method(abc.ABC):
 
     @abc.abstractmethod
     def export_dsm(self, grid) -> DSMResult:
-        """Elevation and diagnostics on a :class:`bench.scene.DSMGrid`."""
+        """Elevation and diagnostics on a :class:`methods.scene.DSMGrid`."""
 
     @abc.abstractmethod
     def state_dict(self) -> dict:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.scene import AffineCamera
+from methods.scene import AffineCamera
 from methods.eogs.cameras import (Camera, map_pixels, pixel_uv, resample, sample_shear,
                                   scene_box, shear_map, sun_view_map)
 from methods.eogs.method import image_gsd

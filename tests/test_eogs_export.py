@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.scene import DSMGrid, Scene, SceneFrame, View
+from methods.scene import DSMGrid, Scene, SceneFrame, View
 from methods.eogs.config import EOGSConfig
 from methods.eogs.export import NadirView, back_project, nadir_camera, splat_points
 from methods.eogs.method import EOGSMethod

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.scene import DSMGrid, Scene, SceneFrame, View
+from methods.scene import DSMGrid, Scene, SceneFrame, View
 from methods.dispersion_reg.loss import dispersion_loss
 from methods.eogs.config import EOGSConfig
 from methods.eogs.export import nadir_camera

@@ -1,7 +1,8 @@
 """Dependency rules of ``methods`` (as test_metrics_cli checks that metrics imports neither methods
 nor bench), read from every import statement of methods/**/*.py, top-level or inside a function:
 
-* nothing in methods imports bench beyond ``bench.scene`` (the leaf Scene types);
+* nothing in methods imports bench (the Scene / camera / DSM grid types that both use live in
+  the leaf methods/scene.py);
 * no method package imports a sibling method: hlcgs, dispersion_reg and replacement build on the
   backbone (eogs) and the shared layer library (layers) only; the libraries import no method
   built on them, and the interface / registry modules at the top import no package at all (the
@@ -29,7 +30,6 @@ ALLOWED = {
     "readout": {"eogs"},
 }
 FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py"}
-BENCH_ALLOWED = {"bench.scene"}
 
 
 def _package(rel: str) -> str | None:
@@ -71,9 +71,8 @@ def violations(rel: str, source: str) -> list[str]:
     out = []
     for name in sorted(imported_modules(source, rel)):
         top, _, rest = name.partition(".")
-        if top == "bench" and name != "bench" and not any(
-                name == b or name.startswith(b + ".") for b in BENCH_ALLOWED):
-            out.append(f"{rel} imports {name} (methods may use bench.scene only)")
+        if top == "bench":
+            out.append(f"{rel} imports {name} (methods import nothing of bench)")
         if top == "csrc" and rel != "methods/native/build.py":
             out.append(f"{rel} imports {name} (only methods/native/build.py builds native code)")
         if top != "methods" or not rest:
@@ -105,7 +104,9 @@ def test_the_rules_catch_planted_violations():
         ("methods/replacement/method.py", "from methods.hlcgs.objective import hlc_losses"):
             "may import ['eogs', 'layers']",
         ("methods/hlcgs/method.py", "def f():\n    from bench.harness import execute"):
-            "bench.scene only",
+            "nothing of bench",
+        ("methods/eogs/export.py", "from bench.scene import DSMGrid"): "nothing of bench",
+        ("methods/base.py", "import bench"): "nothing of bench",
         ("methods/hlcgs/objective.py", "from methods.native import layer_ops"):
             "may import ['eogs', 'layers']",
         ("methods/layers/statistics.py", "from methods.native import layer_ops"):
@@ -122,5 +123,5 @@ def test_the_rules_catch_planted_violations():
         found = violations(rel, source)
         assert any(message in v for v in found), (rel, source, found)
     assert violations("methods/hlcgs/method.py",
-                      "from bench.scene import DSMGrid\nfrom ..layers.backbone import X\n"
+                      "from methods.scene import DSMGrid\nfrom ..layers.backbone import X\n"
                       "from methods.eogs.method import EOGSMethod\nfrom . import objective") == []

@@ -73,7 +73,7 @@ class ImportResult:
     root: Path
     rows: list[ViewRow]
     alt: AltRange
-    grid: object  # bench.scene.DSMGrid the reader puts the DSM on
+    grid: object  # methods.scene.DSMGrid the reader puts the DSM on
     notes: list[str] = field(default_factory=list)
 
 

@@ -175,7 +175,7 @@ def ensure_cached(preset: str = "small", seed: int = 0, names=BUILTIN_AOIS) -> P
 
 
 def synthetic_scene(name: str, preset: str = "small", seed: int = 0):
-    """A built-in synthetic AOI as a :class:`bench.scene.Scene` (with truth)."""
+    """A built-in synthetic AOI as a :class:`methods.scene.Scene` (with truth)."""
     from bench.dataset import read_aoi
 
     return read_aoi(ensure_cached(preset, seed, [name]), name)

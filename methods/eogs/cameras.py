@@ -14,7 +14,7 @@ A camera maps normalised world points to view coordinates, ``(u, v, a) = A x + b
 EOGS pivots both at ``a0 = 0``; the default here pivots at the scene's mid altitude (docs/design.md:
 with terrain at 30-50 m a pivot at 0 moves the views by tens of pixels).
 
-Pixel convention (bench/scene.py): pixel ``k`` has its centre at ``u = (2k + 1) / W - 1``, which
+Pixel convention (methods/scene.py): pixel ``k`` has its centre at ``u = (2k + 1) / W - 1``, which
 is ``grid_sample``'s ``align_corners=False``. EOGS's ``linspace(-1, 1, W)`` grid with
 ``align_corners=True`` is available as an option (spec 3.4).
 """
@@ -38,7 +38,7 @@ class Camera:
 
     @staticmethod
     def from_affine(cam, device=None, dtype=torch.float32) -> "Camera":
-        """From a :class:`bench.scene.AffineCamera` (numpy)."""
+        """From a :class:`methods.scene.AffineCamera` (numpy)."""
         A = np.asarray(cam.A, dtype=np.float64)
         if A.shape != (3, 3) or np.asarray(cam.b).shape != (3,):
             raise ValueError(f"camera A must be 3x3 and b a 3-vector, got {A.shape}, "
@@ -128,7 +128,7 @@ def scene_box(cameras, min_alt: float, max_alt: float) -> tuple[np.ndarray, np.n
     """Component-wise min and max of the normalised scene vertices (spec 2.1, ``min_world`` /
     ``max_world``): every camera's four corner pixels localised at ``min_alt`` and ``max_alt``.
 
-    ``cameras`` are :class:`bench.scene.AffineCamera` (numpy).
+    ``cameras`` are :class:`methods.scene.AffineCamera` (numpy).
     """
     if not max_alt > min_alt:
         raise ValueError(f"max_alt ({max_alt}) must exceed min_alt ({min_alt})")

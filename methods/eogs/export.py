@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.scene import AffineCamera, DSMGrid, SceneFrame
+from methods.scene import AffineCamera, DSMGrid, SceneFrame
 
 
 def _check_north_up(grid: DSMGrid) -> tuple[float, float, float, float]:

@@ -143,7 +143,7 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     2-D covariance is the top-left 2 x 2 of J A Sigma A^T J, J = diag(W/2, H/2, 1), plus 0.3 on
     the diagonal, with Sigma = R S S^T R^T or ``covariances`` [N, 3, 3] when given (then
     log_scales and quats are ignored). Pixel coordinates x = (u + 1) W / 2, y = (v + 1) H / 2
-    (pixel k's centre at k + 0.5, bench/scene.py). A Gaussian is culled (radius 0, zero conic)
+    (pixel k's centre at k + 0.5, methods/scene.py). A Gaussian is culled (radius 0, zero conic)
     when its 2-D covariance is not positive definite or its radius square misses the image.
     Everything but the radii is differentiable.
 

@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from bench.scene import DSMGrid
+from methods.scene import DSMGrid
 from methods.eogs.eq1_readout import Eq1Readout
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics

@@ -1,7 +1,9 @@
-"""The `Scene` type: everything a method may know about one AOI.
+"""The data types between ``bench`` and the methods: the `Scene` (everything a method may know
+about one AOI), its views and affine cameras, its normalisation frame and the target DSM grid.
 
-A leaf module: it imports nothing else of this project, so `methods` can use it without
-depending on the rest of `bench`.
+A leaf module: it imports nothing of this project (neither ``bench`` nor another ``methods``
+module), so the AOI readers in ``bench`` build these types and :class:`methods.base.Method`
+states ``setup(scene)`` / ``export_dsm(grid)`` with them.
 
 Conventions (EOGS; docs/conventions.md and docs/eogs.md section 2), stated once here:
 
