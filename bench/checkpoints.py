@@ -1,9 +1,8 @@
-"""Checkpoint reuse: a method class with ``checkpoint_source = "<method>"`` (e.g. the post-hoc
-``eogs-replacement`` on ``eogs``) starts from a finished run of that method on the same inputs
-and seed whose config agrees on every shared field, loads its checkpoint and skips training.
-``checkpoint_ignores`` (dotted config paths) names fields that may differ because they act only
-after training (e.g. the export readout of ``eogs-eq1``). The class may define
-``accepts_checkpoint(source_config: dict, config) -> bool`` to decide instead.
+"""Checkpoint reuse, the harness's side of the contract that :class:`methods.base.Method`
+declares (``checkpoint_source``, ``checkpoint_ignores``, ``accepts_checkpoint``): a method with
+a ``checkpoint_source`` (e.g. the post-hoc ``eogs-replacement`` on ``eogs``) starts from a
+finished run of that method on the same inputs and seed whose config it accepts, loads its
+checkpoint and skips training.
 
 A checkpoint is loaded only when its sha256 is the one its run record lists under ``outputs``,
 and only with ``torch.load(..., weights_only=True)`` (tensors, plain values and numeric numpy
@@ -15,8 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from bench import records
-from bench.config_paths import leaf_paths
-from bench.hashing import HASH_EXCLUDED, fingerprint, to_plain
+from bench.hashing import fingerprint
 from bench.jobs import Job
 from methods.names import CHECKPOINT_FILE
 
@@ -68,49 +66,9 @@ def load_checkpoint(folder, device: str) -> tuple[dict, str]:
     return state, digest
 
 
-def configs_agree(source_cfg: dict, config, ignore=()) -> bool:
-    """Every field of the source config that ``config`` also has (by full dotted path, or as
-    the unique tail of one of its paths), except the dotted paths in ``ignore``, holds the same
-    value; at least one field is shared."""
-    mine = {p: to_plain(v) for p, v in leaf_paths(config).items()}
-    theirs = {}
-
-    def walk(d, prefix=""):
-        for k, v in d.items():
-            if isinstance(v, dict):
-                walk(v, f"{prefix}{k}.")
-            else:
-                theirs[f"{prefix}{k}"] = v
-    walk(source_cfg)
-    shared = 0
-    for p, v in theirs.items():
-        if p in HASH_EXCLUDED:
-            continue
-        match = p if p in mine else None
-        if match is None:
-            tails = [q for q in mine if q.endswith("." + p)]
-            match = tails[0] if len(tails) == 1 else None
-        if match is None or match in ignore:
-            continue
-        shared += 1
-        if mine[match] != v:
-            return False
-    return shared > 0
-
-
-def can_reuse(cls, source_config: dict, config) -> bool:
-    """Whether a run of ``cls`` with ``config`` may start from a source run with
-    ``source_config`` (the class's ``accepts_checkpoint`` if it has one, else
-    :func:`configs_agree`, less the class's ``checkpoint_ignores``)."""
-    accepts = getattr(cls, "accepts_checkpoint", None)
-    if accepts is not None:
-        return bool(accepts(source_config, config))
-    return configs_agree(source_config, config, tuple(getattr(cls, "checkpoint_ignores", ())))
-
-
 def find_checkpoint(out, job: Job, cls) -> Path | None:
     """The run folder of a finished ``cls.checkpoint_source`` run this job can start from."""
-    source = getattr(cls, "checkpoint_source", None)
+    source = cls.checkpoint_source
     if not source:
         return None
     base = Path(out) / job.aoi / source
@@ -129,6 +87,6 @@ def find_checkpoint(out, job: Job, cls) -> Path | None:
                 or rec.get("inputs", {}).get("fingerprint") != fp):
             continue
         finished = rec.get("finished", "")
-        if can_reuse(cls, rec["config"], job.config) and finished >= best_time:
+        if cls.accepts_checkpoint(rec["config"], job.config) and finished >= best_time:
             best, best_time = folder, rec.get("finished", "")
     return best

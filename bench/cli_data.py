@@ -4,7 +4,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from bench.dataset import list_aois, verify_aoi
+from bench.dataset import verify_aoi
+from bench.selection import data_root_aois, select_names
 
 
 def register(sub) -> None:
@@ -64,25 +65,14 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_import)
 
 
-def _select(names_arg: str, available: list[str], what: str) -> list[str]:
-    from bench.errors import UsageError
-
-    if names_arg == "all":
-        return list(available)
-    names = [n.strip() for n in names_arg.split(",") if n.strip()]
-    unknown = [n for n in names if n not in available]
-    if unknown:
-        raise UsageError(f"unknown {what} {', '.join(unknown)}; available: {', '.join(available)}")
-    return names
-
-
 def cmd_synth(args) -> int:
     from bench.errors import UsageError
-    from bench.synthetic import BUILTIN_AOIS, PRESETS, cache_root, generate
+    from bench.synthetic import BUILTIN_AOIS, DATA_PRESETS, cache_root, generate
 
-    if args.preset not in PRESETS:
-        raise UsageError(f"unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
-    names = _select(args.aois, list(BUILTIN_AOIS), "AOI")
+    if args.preset not in DATA_PRESETS:
+        raise UsageError(f"unknown preset {args.preset!r}; choose from "
+                         f"{', '.join(DATA_PRESETS)}")
+    names = select_names(args.aois, list(BUILTIN_AOIS), "AOI")
     out = args.out or cache_root() / f"{args.preset}-seed{args.seed}"
     from metrics.raster_io import output_error
 
@@ -124,28 +114,10 @@ def cmd_list(args) -> int:
     return 0
 
 
-def data_root_aois(root: Path) -> list[str]:
-    """The AOIs under ``--data-root``; a one-line UsageError (exit 2) when there are none or a
-    folder name breaks the name rule (:func:`methods.names.name_problem`)."""
-    from bench.errors import UsageError
-
-    if not root.is_dir():
-        raise UsageError(f"--data-root {root}: not a folder")
-    aois = list_aois(root)
-    if not aois:
-        raise UsageError(f"{root}: no AOIs found (expected rpcs/<AOI>/*.json)")
-    from methods.names import name_problem
-
-    for aoi in aois:
-        if name_problem(aoi) is not None:
-            raise UsageError(f"{root / 'rpcs' / aoi}: AOI folder {name_problem(aoi)}")
-    return aois
-
-
 def cmd_verify(args) -> int:
     aois = data_root_aois(args.data_root)
     n_bad = 0
-    for aoi in _select(args.aois, aois, "AOI"):
+    for aoi in select_names(args.aois, aois, "AOI"):
         rep = verify_aoi(args.data_root, aoi, args.masks_dir)
         status = "OK" if not rep.problems else f"{len(rep.problems)} problem(s)"
         print(f"{aoi}: {status}")
@@ -195,7 +167,7 @@ def cmd_import(args) -> int:
     from bench.data_import.bounds import BoundsError
     from bench.data_import.build import ImportFailure, import_aoi
     from bench.data_import.sources import SourceError
-    from bench.cli_run import check_output_folder
+    from bench.output_folder import check_output_folder
     from bench.errors import UsageError
 
     check_output_folder(args.out, "--out", create=False)

@@ -16,7 +16,7 @@ class _Default(str):
 
 def register(sub) -> None:
     from bench.suites import SUITES
-    from methods.builtin import PRESETS
+    from methods.builtin import METHOD_PRESETS
     from methods.registry import available
 
     p = sub.add_parser("run", help="train and evaluate methods on AOIs (resumable)")
@@ -36,7 +36,7 @@ def register(sub) -> None:
     p.add_argument("--seeds", default=_Default("0"),
                    help="comma-separated training seeds (default 0)")
     p.add_argument("--preset", default=_Default("cpu"),
-                   help=f"method preset: {' | '.join(PRESETS)} (default cpu)")
+                   help=f"method preset: {' | '.join(METHOD_PRESETS)} (default cpu)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V[,V...]",
                    help="config override, e.g. hlcgs.tau_c=0.35,0.40 (a list sweeps); repeatable")
     p.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default ./runs)")
@@ -63,47 +63,6 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_run)
 
 
-def _data_source(args):
-    """(data root or None for the built-in AOIs, selected AOI names, data preset)."""
-    from bench.cli_data import _select, data_root_aois
-    from bench.errors import UsageError
-
-    if args.data_root is not None:
-        if args.data_preset is not None:
-            raise UsageError("--data-preset applies to the built-in synthetic AOIs, not to "
-                             "--data-root")
-        root = args.data_root
-        return root, _select(args.aois, data_root_aois(root), "AOI"), None
-    from bench.synthetic import BUILTIN_AOIS, PRESETS
-
-    preset = args.data_preset or "small"
-    if preset not in PRESETS:
-        raise UsageError(f"--data-preset {preset!r}: choose from {', '.join(PRESETS)}")
-    return None, _select(args.aois, list(BUILTIN_AOIS), "AOI"), preset
-
-
-def check_output_folder(folder: Path, option: str, create: bool = True) -> None:
-    """A one-line UsageError (exit 2) unless ``folder`` is (or, with ``create``, can be made) a
-    folder this process can write into."""
-    import os
-    import tempfile
-
-    from bench.errors import UsageError
-    from metrics.raster_io import output_error
-
-    if folder.exists() and not folder.is_dir():
-        raise UsageError(f"{option} {folder}: not a folder")
-    if not create and not folder.exists():
-        return
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=folder)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise UsageError(f"{option}: {output_error(exc, folder)}") from None
-
-
 def apply_suite(args) -> None:
     """Fill the methods, and the seeds, preset and AOIs left at their defaults, from
     ``--suite`` (:mod:`bench.suites`)."""
@@ -124,18 +83,19 @@ def apply_suite(args) -> None:
 
 def plan(args):
     """Validate everything and expand the jobs; raises UsageError before any work."""
-    from bench.cli_data import _select
+    from bench.output_folder import check_output_folder
+    from bench.selection import data_source, select_names
     from bench.errors import JobError, UsageError
     from bench.jobs import expand_jobs, method_configs, parse_seeds
     from bench.provenance import resolve_device
     from methods.registry import available
 
     apply_suite(args)
-    methods = _select(args.methods, available(), "method")
+    methods = select_names(args.methods, available(), "method")
     try:
         seeds = parse_seeds(args.seeds)
         device = resolve_device(args.device)
-        root, aois, data_preset = _data_source(args)
+        root, aois, data_preset = data_source(args)
         method_configs(methods, args.preset, args.sets, device)  # bad keys / values / preset
     except (JobError, ValueError) as exc:
         raise UsageError(str(exc)) from None

@@ -8,28 +8,12 @@ import typing
 from typing import Any
 
 from bench.errors import JobError
-from bench.hashing import HASH_EXCLUDED, to_plain
-
-
-def leaf_paths(config, prefix: str = "") -> dict[str, Any]:
-    """Dotted path -> value of every non-dataclass field of a (nested) config dataclass."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(config):
-        val = getattr(config, f.name)
-        path = f"{prefix}{f.name}"
-        if dataclasses.is_dataclass(val) and not isinstance(val, type):
-            out.update(leaf_paths(val, path + "."))
-        else:
-            out[path] = val
-    return out
+from methods.config_tree import RUNTIME_FIELDS, key_matches, leaf_paths, to_plain
 
 
 def resolve_key(config, key: str) -> str | None:
     """The full dotted path that ``key`` names in ``config``, or None; raises on ambiguity."""
-    leaves = leaf_paths(config)
-    if key in leaves:
-        return key
-    tails = [p for p in leaves if p.endswith("." + key)]
+    tails = key_matches(leaf_paths(config), key)
     if len(tails) > 1:
         raise JobError(f"--set {key}: ambiguous, matches {', '.join(sorted(tails))}")
     return tails[0] if tails else None
@@ -57,4 +41,4 @@ def config_diff(config, base) -> dict[str, Any]:
     """Dotted path -> value of the fields where ``config`` differs from ``base`` (device aside)."""
     a, b = leaf_paths(config), leaf_paths(base)
     return {p: to_plain(v) for p, v in a.items()
-            if p not in HASH_EXCLUDED and to_plain(v) != to_plain(b.get(p, object()))}
+            if p not in RUNTIME_FIELDS and to_plain(v) != to_plain(b.get(p, object()))}

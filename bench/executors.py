@@ -76,18 +76,17 @@ def same_imports_plugin(paths: list[str], modules: list[str]):
 def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     """id(job) -> the jobs of this batch whose checkpoint it can reuse (same AOI, seed and
     inputs; method = its class's ``checkpoint_source``; agreeing configs)."""
-    from bench.checkpoints import can_reuse
     from methods.registry import get
 
     out: dict[int, list[Job]] = {}
     for job in jobs:
         cls = get(job.method)
-        source = getattr(cls, "checkpoint_source", None)
+        source = cls.checkpoint_source
         if not source:
             continue
         out[id(job)] = [j for j in jobs if j.method == source and j.aoi == job.aoi
                         and j.seed == job.seed and j.inputs == job.inputs
-                        and can_reuse(cls, j.config_dict, job.config)]
+                        and cls.accepts_checkpoint(j.config_dict, job.config)]
     return out
 
 

@@ -8,27 +8,11 @@ the same AOI name from two data roots never shares a run folder.
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from pathlib import Path
 
-HASH_EXCLUDED = ("device",)  # top-level config fields left out of the config hash
-
-
-def to_plain(obj):
-    """JSON-able copy of a config value (dataclasses, tuples, paths, numpy scalars)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, dict):
-        return {str(k): to_plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_plain(v) for v in obj]
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
-        return obj
-    if hasattr(obj, "item"):  # numpy scalar
-        return obj.item()
-    return str(obj)
+from methods.config_tree import RUNTIME_FIELDS, to_plain
 
 
 def canonical_json(obj) -> str:
@@ -40,9 +24,10 @@ def sha256_text(text: str) -> str:
 
 
 def config_hash(config_dict: dict) -> str:
-    """sha256 of the canonical config JSON, without :data:`HASH_EXCLUDED` fields."""
+    """sha256 of the canonical config JSON, without the
+    :data:`~methods.config_tree.RUNTIME_FIELDS` (where to run is not what to compute)."""
     return sha256_text(canonical_json({k: v for k, v in config_dict.items()
-                                       if k not in HASH_EXCLUDED}))
+                                       if k not in RUNTIME_FIELDS}))
 
 
 def aoi_inputs(data_root, aoi: str) -> dict[str, str]:

@@ -168,7 +168,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
     from methods.registry import get
 
     # a method whose checkpoint another selected method reuses runs first on each AOI
-    sources = {getattr(get(m), "checkpoint_source", None) for m in methods}
+    sources = {get(m).checkpoint_source for m in methods}
     order = {m: (m not in sources, i) for i, m in enumerate(methods)}
     jobs.sort(key=lambda j: (aois.index(j.aoi), order[j.method], j.seed))
     return jobs

@@ -7,7 +7,8 @@ import difflib
 from dataclasses import dataclass
 
 from bench.coercion import coerce, split_values
-from bench.config_paths import field_hint, leaf_paths, resolve_key, with_value
+from bench.config_paths import field_hint, resolve_key, with_value
+from methods.config_tree import leaf_paths
 from bench.errors import JobError
 
 

@@ -9,7 +9,14 @@ The harness (``bench``) owns the loop::
         losses = method.train_step(step)
     result = method.export_dsm(scene.grid)
 
-Methods never read or write files: they get a :class:`methods.scene.Scene` and return arrays.
+Methods never read or write files: they get a :class:`methods.scene.Scene` and return a
+:class:`DSMResult` on a :class:`methods.scene.DSMGrid`.
+
+Besides training, a method may start from a finished run of another method (the post-hoc
+baselines and readout variants): it names that method in :attr:`Method.checkpoint_source`; the
+harness then looks for a finished run of it on the same inputs and seed whose config the method
+accepts (:meth:`Method.accepts_checkpoint`, by default every shared config field equal except
+:attr:`Method.checkpoint_ignores`), loads its checkpoint and skips training.
 """
 from __future__ import annotations
 
@@ -19,6 +26,8 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+
+from methods.scene import DSMGrid, Scene
 
 
 @dataclass
@@ -34,11 +43,28 @@ class Method(abc.ABC):
 
     name: ClassVar[str]
     config_class: ClassVar[type]
+    # The registered method whose finished run's checkpoint this one starts from instead of
+    # training (None: it trains).
+    checkpoint_source: ClassVar[str | None] = None
+    # Dotted config paths that may differ from the source run's config (fields that act only
+    # after training, e.g. the export readout); used by the default accepts_checkpoint.
+    checkpoint_ignores: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def default_config(cls, preset: str = "cpu") -> Any:
-        """The method's config dataclass for a preset (``cpu`` or ``paper``)."""
+        """The method's config dataclass for one of :data:`methods.builtin.METHOD_PRESETS`
+        (``spec``, ``paper``, ``cpu``, ``tiny``)."""
         return cls.config_class()
+
+    @classmethod
+    def accepts_checkpoint(cls, source_config: dict, config) -> bool:
+        """Whether a run with ``config`` may start from a finished :attr:`checkpoint_source` run
+        whose record's config is ``source_config`` (plain dicts). Default
+        (:func:`methods.config_tree.configs_agree`): every shared field holds the same value,
+        except :attr:`checkpoint_ignores`."""
+        from methods.config_tree import configs_agree
+
+        return configs_agree(source_config, config, tuple(cls.checkpoint_ignores))
 
     @classmethod
     def validate_config(cls, config) -> None:
@@ -50,7 +76,7 @@ class Method(abc.ABC):
         validate_config(config)
 
     @abc.abstractmethod
-    def setup(self, scene, config, seed: int) -> None:
+    def setup(self, scene: Scene, config, seed: int) -> None:
         """Build the model for a scene (without truth)."""
 
     @property
@@ -63,8 +89,8 @@ class Method(abc.ABC):
         """One optimisation step (1-based); returns the loss values."""
 
     @abc.abstractmethod
-    def export_dsm(self, grid) -> DSMResult:
-        """Elevation and diagnostics on a :class:`methods.scene.DSMGrid`."""
+    def export_dsm(self, grid: DSMGrid) -> DSMResult:
+        """Elevation and diagnostics on ``grid``."""
 
     @abc.abstractmethod
     def state_dict(self) -> dict:

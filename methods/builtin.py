@@ -1,9 +1,10 @@
 """The built-in methods, as specs: registered name -> ``"module:Class"``, imported on first use
 (:func:`methods.registry.get`), so listing them imports no method and no torch."""
 
-# The presets of the built-in methods (methods/eogs/config.py PRESETS), for --help without
-# importing a method.
-PRESETS = ("spec", "paper", "cpu", "tiny")
+# The names of the method presets (Method.default_config(preset)), declared once: the built-in
+# configs (methods/eogs/config.py) define each of them, --help lists them without importing a
+# method.
+METHOD_PRESETS = ("spec", "paper", "cpu", "tiny")
 
 BUILTIN = {
     "eogs": "methods.eogs.method:EOGSMethod",

@@ -13,19 +13,15 @@ them without torch); :func:`get` imports the one asked for and checks that it is
 """
 from __future__ import annotations
 
-import importlib
 from importlib import metadata
 
 from methods.base import Method
 from methods.builtin import BUILTIN
+from methods.specs import import_spec, spec_of
 
 ENTRY_POINT_GROUP = "hlcbench.methods"
 
 _REGISTRY: dict[str, type[Method]] = {}  # classes loaded so far, and the registered ones
-
-
-def _spec_of(cls: type) -> str:
-    return f"{cls.__module__}:{cls.__qualname__}"
 
 
 def register(cls: type[Method]) -> type[Method]:
@@ -34,7 +30,7 @@ def register(cls: type[Method]) -> type[Method]:
         raise TypeError(f"register: {cls!r} is not a Method subclass")
     known = _REGISTRY.get(cls.name)
     if (known is not None and known is not cls) or (
-            cls.name in BUILTIN and BUILTIN[cls.name] != _spec_of(cls)):
+            cls.name in BUILTIN and BUILTIN[cls.name] != spec_of(cls)):
         raise ValueError(f"method name {cls.name!r} registered twice")
     _REGISTRY[cls.name] = cls
     return cls
@@ -47,15 +43,6 @@ def _entry_points() -> dict:
 def available() -> list[str]:
     """Names of every method (built-in, entry point or registered), without importing any."""
     return sorted(set(BUILTIN) | set(_entry_points()) | set(_REGISTRY))
-
-
-def import_spec(spec: str):
-    """The object a ``"module:attr.attr"`` spec names (the module imported now)."""
-    module, _, attr = spec.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 def get(name: str) -> type[Method]:
@@ -81,7 +68,7 @@ def runtime_modules() -> list[str]:
     points): what another process must import to know them."""
     specs = set(BUILTIN.values())
     return sorted({cls.__module__ for name, cls in _REGISTRY.items()
-                   if _spec_of(cls) not in specs and cls.__module__ != "__main__"})
+                   if spec_of(cls) not in specs and cls.__module__ != "__main__"})
 
 
 def create(name: str) -> Method:

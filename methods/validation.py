@@ -16,26 +16,8 @@ import dataclasses
 import math
 
 from methods.builtin import CONFIG_VALIDATORS
-from methods.registry import import_spec
-
-
-def leaves(config, prefix: str = ""):
-    """``(dotted path, value)`` of every non-dataclass field of a nested dataclass config."""
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            yield from leaves(value, f"{prefix}{f.name}.")
-        else:
-            yield f"{prefix}{f.name}", value
-
-
-def nodes(config, prefix: str = ""):
-    """``(dotted path, dataclass)`` of the config and every dataclass inside it."""
-    yield prefix.rstrip("."), config
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            yield from nodes(value, f"{prefix}{f.name}.")
+from methods.config_tree import leaves, nodes
+from methods.specs import import_spec, spec_of
 
 
 def check_finite(config) -> None:
@@ -58,7 +40,7 @@ def validate_config(config) -> None:
                 own()
             except ValueError as exc:
                 raise ValueError(f"{path + ': ' if path else ''}{exc}") from None
-    specs = {f"{c.__module__}:{c.__qualname__}" for c in type(config).__mro__}
+    specs = {spec_of(c) for c in type(config).__mro__}
     for type_spec, fn_spec in CONFIG_VALIDATORS.items():
         if type_spec in specs:
             import_spec(fn_spec)(config)

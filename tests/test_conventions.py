@@ -55,11 +55,14 @@ def test_run_help_lists_methods_presets_and_devices(capsys):
     assert "--threads" in out and "--workers" in out
 
 
-def test_builtin_presets_listed_for_help_are_the_eogs_presets():
-    from methods.builtin import PRESETS
-    from methods.eogs.config import PRESETS as EOGS_PRESETS
+def test_the_preset_names_declared_once_are_the_presets_the_configs_define():
+    from methods.builtin import METHOD_PRESETS
+    from methods.eogs.config import EOGSConfig, apply_preset
 
-    assert PRESETS == EOGS_PRESETS
+    for preset in METHOD_PRESETS:
+        apply_preset(EOGSConfig(), preset)
+    with pytest.raises(ValueError, match="unknown preset"):
+        apply_preset(EOGSConfig(), "nope")
 
 
 @pytest.mark.parametrize("where", ["before", "after"])

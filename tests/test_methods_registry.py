@@ -111,5 +111,6 @@ def test_cli_help_and_method_listing_import_no_torch_and_no_method():
     assert "--methods" in out["helps"][1] and "--thresholds" in out["helps"][2]
     mods = out["modules"]
     assert [m for m in mods if m.split(".")[0] == "torch"] == []
-    assert [m for m in mods if m.startswith("methods.")] == ["methods.base", "methods.builtin",
-                                                             "methods.registry"]
+    # the contract and its leaf types, no method package
+    assert [m for m in mods if m.startswith("methods.")] == [
+        "methods.base", "methods.builtin", "methods.registry", "methods.scene", "methods.specs"]

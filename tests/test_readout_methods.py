@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.checkpoints import can_reuse, configs_agree
+from methods.config_tree import configs_agree
 from bench.hashing import to_plain
 from methods.eogs.model import GaussianModel, rgb_to_sh
 from methods.registry import get
@@ -83,9 +83,9 @@ def test_variant_configs_differ_from_the_source_only_in_the_readout(source, vari
     src = to_plain(get(source).default_config("cpu"))
     cfg = cls.default_config("cpu")
     assert not configs_agree(src, cfg)  # the generic rule would refuse the readout change
-    assert can_reuse(cls, src, cfg)
+    assert cls.accepts_checkpoint(src, cfg)
     other = dict(src, schedule=dict(src["schedule"], iterations=7))  # a different training
-    assert not can_reuse(cls, other, cfg)
+    assert not cls.accepts_checkpoint(other, cfg)
 
 
 def test_eogs_eq1_reuses_the_eogs_run_and_only_re_exports(tiny_root, tmp_path, capsys):

@@ -42,7 +42,7 @@ class Preset:
     n_views: int
 
 
-PRESETS = {
+DATA_PRESETS = {
     "tiny": Preset(tile=32.0, cell=0.5, world_margin=14.0, image_margin=4.0, image_gsd=0.5, n_views=8),
     "small": Preset(tile=72.0, cell=0.5, world_margin=22.0, image_margin=10.0, image_gsd=0.5, n_views=12),
     "full": Preset(tile=256.0, cell=0.5, world_margin=30.0, image_margin=20.0, image_gsd=0.35, n_views=15),
@@ -72,9 +72,10 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0, bend: fl
     RPCs represent exactly and the affine fit cannot."""
     if name not in STYLES:
         raise KeyError(f"unknown synthetic AOI {name!r}; built-in: {', '.join(BUILTIN_AOIS)}")
-    if preset not in PRESETS:
-        raise KeyError(f"unknown synthetic preset {preset!r}; choose from {', '.join(PRESETS)}")
-    pr = PRESETS[preset]
+    if preset not in DATA_PRESETS:
+        raise KeyError(f"unknown synthetic preset {preset!r}; choose from "
+                       f"{', '.join(DATA_PRESETS)}")
+    pr = DATA_PRESETS[preset]
     style = STYLES[name]
     rng = np.random.default_rng([seed, BUILTIN_AOIS.index(name)])
     center = AOI_CENTERS[name]

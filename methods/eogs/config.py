@@ -16,10 +16,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from methods.builtin import METHOD_PRESETS
+
 PAPER_ITERATIONS = 10_000  # HLC-GS paper, section 4.2 ("optimized with Adam for 10,000 iterations")
 CPU_ITERATIONS = 600
 TINY_ITERATIONS = 40
-PRESETS = ("spec", "paper", "cpu", "tiny")
 SHORT_RUN_LR_SCALE = 8.0  # short-run presets: every learning rate x 8 (about 5000 / 600 steps)
 SHORT_RUN_WARMUP = 0.25  # ... reached after a linear warm-up over the first quarter of the steps
 
@@ -206,8 +207,9 @@ def apply_preset(config: EOGSConfig, preset: str) -> EOGSConfig:
     steps through :func:`short_run_schedule`. A preset changes the budget (schedule, rates),
     never the method's model or losses.
     """
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    if preset not in METHOD_PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of "
+                         f"{', '.join(METHOD_PRESETS)}")
     if preset == "spec":
         return dataclasses.replace(config, schedule=dataclasses.replace(config.schedule,
                                                                         iterations=5000))

@@ -3,7 +3,7 @@ to be exported with the altitude divided by the accumulated opacity (``normalise
 :func:`methods.eogs.altitude.composite_altitude`) instead of EOGS's background blend, training
 unchanged. A variant names the method it re-exports (``checkpoint_source``); the harness then
 reuses a finished run of it, the readout field being the one config field allowed to differ
-(``checkpoint_ignores``, bench/checkpoints.py).
+(``checkpoint_ignores``, :class:`methods.base.Method`).
 """
 from __future__ import annotations
 
