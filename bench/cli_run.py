@@ -128,7 +128,9 @@ def _check_grid_gsd(gsd, root, aois) -> None:
         return
     if not gsd > 0:
         raise UsageError(f"--grid-gsd {gsd:g}: must be > 0 metres")
-    with_truth = [a for a in aois if (Path(root) / "truth" / a / f"{a}_DSM.tif").exists()]
+    from metrics.layout import AOIPaths
+
+    with_truth = [a for a in aois if AOIPaths(root, a).has_truth()]
     if with_truth:
         raise UsageError(f"--grid-gsd: AOI(s) with truth ({', '.join(with_truth)}) are "
                          "exported on the truth grid; select AOIs without truth")
@@ -157,9 +159,7 @@ def cmd_run(args) -> int:
     from bench.logs import log
     from bench.errors import UsageError
     from bench.executors import make_executor
-    from bench.report.runs import Run
-    from bench.report.sections import summary_table
-    from methods.names import RECORD_FILE
+    from bench.run_summary import failure_lines, is_failure, job_state, summary_markdown
 
     jobs = plan(args)
     out = args.out
@@ -187,18 +187,10 @@ def cmd_run(args) -> int:
         t0 = time.perf_counter()
         try:
             for k, (job, rec) in enumerate(executor.run(todo, out, args.force), start=1):
-                if rec.get("busy"):
-                    state = f"skipped: {rec['error']['message']}"
-                elif rec.get("status") == records.STATUS_OK:
-                    m = rec.get("metrics") or {}
-                    score = (f"MAE {m['mae']:.3f} m, PAG_2.5 {m['pag_2.5']:.1f} %"
-                             if "mae" in m else (rec.get("metrics_note") or ""))
-                    state = "skipped (finished elsewhere)" if rec.get("skipped") else \
-                        f"done in {rec['times_s']['total']:.1f} s; {score}"
-                else:
+                state = job_state(rec)
+                if is_failure(rec):
                     failed.append((job, rec))
-                    state = f"FAILED: {rec['error']['type']}: {rec['error']['message']}"
-                (log.warning if state.startswith("FAILED") else log.info)(
+                (log.warning if is_failure(rec) else log.info)(
                     f"[{k}/{len(todo)}] {job.label}: {state}")
         except KeyboardInterrupt:
             print(file=sys.stderr)
@@ -208,25 +200,10 @@ def cmd_run(args) -> int:
         finally:
             executor.close()
         log.info(f"ran {len(todo)} job(s) in {time.perf_counter() - t0:.1f} s")
-    runs = []
-    for j in jobs:
-        folder = records.run_dir(out, j.aoi, j.method, j.dirname)
-        try:
-            rec = records.read_record(folder)
-        except records.RecordError as exc:
-            log.warning(str(exc))
-            continue
-        if rec is not None and rec.get("status") == records.STATUS_OK:
-            runs.append(Run(rec, folder))
-    if runs:
-        print(summary_table(runs).to_markdown())
+    table = summary_markdown(jobs, out, log.warning)
+    if table is not None:
+        print(table)
     if failed:
-        lines = [f"{len(failed)} job(s) failed:"]
-        for job, rec in failed:
-            where = records.run_dir(out, job.aoi, job.method, job.dirname) / RECORD_FILE
-            where = "no record written" if rec.get("committed") is False else where
-            lines.append(f"  {job.label}: {rec['error']['type']}: {rec['error']['message']} "
-                         f"({where})")
-        log.warning("\n".join(lines))
+        log.warning(failure_lines(failed, out))
         return 1
     return 0

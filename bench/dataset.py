@@ -1,9 +1,5 @@
-"""Reader for AOIs in the EOGS / EO-NeRF on-disk layout (docs/eogs.md section 1)::
-
-    <root>/images/<AOI>/<name>.tif
-    <root>/rpcs/<AOI>/<name>.json, train.txt, test.txt, aoi.geojson (optional bounds box)
-    <root>/truth/<AOI>/<AOI>_DSM.tif, <AOI>_DSM.txt (optional), <AOI>_CLS[_v2].tif (optional)
-    <masks>/tree_masks/<AOI>.png, <masks>/vis_masks/<AOI>.tif   (optional; <masks> = <root>/masks)
+"""Reader for AOIs in the EOGS / EO-NeRF on-disk layout (docs/eogs.md section 1), whose folders
+and files :mod:`metrics.layout` names; an RPC folder may also hold ``aoi.geojson`` (a bounds box).
 
 Each problem is a one-line message naming the file; :func:`read_aoi` raises the first,
 :func:`verify_aoi` returns them all.
@@ -23,6 +19,7 @@ from bench import rpc as rpcmod
 from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
 from bench.footprint import grid_placement, placement_problem
 from methods.scene import DSMGrid, Scene, View
+from metrics.layout import RPCS, AOIPaths, split_file
 from metrics.raster_io import rasterio_message
 from metrics.truth import Truth, TruthError, read_truth
 
@@ -45,7 +42,7 @@ class Problems:
 
 def list_aois(data_root) -> list[str]:
     """AOIs with at least one RPC JSON under ``<root>/rpcs/``."""
-    rdir = Path(data_root) / "rpcs"
+    rdir = Path(data_root) / RPCS
     if not rdir.is_dir():
         return []
     return sorted(p.name for p in rdir.iterdir() if p.is_dir() and any(p.glob("*.json")))
@@ -208,8 +205,8 @@ def _truth_grid_usable(truth: Truth, crs: CRS, cams, lon0: float, lat0: float,
 
 def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
           grid_gsd: float | None = None) -> Scene | None:
-    root = Path(data_root)
-    rdir, idir, tdir = root / "rpcs" / aoi, root / "images" / aoi, root / "truth" / aoi
+    paths = AOIPaths(data_root, aoi)
+    rdir, idir, tdir = paths.rpcs, paths.images, paths.truth
     if not rdir.is_dir():
         problems.add(f"{rdir}: AOI {aoi!r} not found (no RPC folder)")
         return None
@@ -217,19 +214,19 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
     if not jsons:
         problems.add(f"{rdir}: no RPC JSON files")
         return None
-    train = _read_split(rdir / "train.txt", problems)
-    test = _read_split(rdir / "test.txt", problems)
+    train = _read_split(rdir / split_file("train"), problems)
+    test = _read_split(rdir / split_file("test"), problems)
     metas = {}
     for p in jsons:
         meta = _read_json(p, problems)
         if meta is not None:
             metas[p.stem] = (p, meta)
-    for split_name, names in (("train.txt", train), ("test.txt", test)):
+    for split_name, names in ((split_file("train"), train), (split_file("test"), test)):
         for n in names or []:
             if n not in metas and not (rdir / f"{n}.json").exists():
                 problems.add(f"{rdir / split_name}: names {n}.json, which does not exist")
     if train is not None and not train:
-        problems.add(f"{rdir / 'train.txt'}: no training images")
+        problems.add(f"{rdir / split_file('train')}: no training images")
     for n in sorted(set(train or []) & set(test or [])):
         problems.add(f"{rdir}: image {n} is in both train.txt and test.txt (each image is in "
                      "one list)")
@@ -241,9 +238,9 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
             problems.add(str(exc))
 
     truth = None
-    if with_truth and (tdir / f"{aoi}_DSM.tif").exists():
-        if masks_dir is None and (root / "masks").is_dir():
-            masks_dir = root / "masks"
+    if with_truth and paths.has_truth():
+        if masks_dir is None and paths.masks.is_dir():
+            masks_dir = paths.masks
         try:
             truth = read_truth(tdir, aoi, masks_dir)
         except TruthError as exc:
@@ -311,7 +308,7 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
     else:
         grid, extent = _grid_from_views(views, frame, crs, grid_gsd, bounds)
     return Scene(name=aoi, views=tuple(views), frame=frame, min_alt=min_alt, max_alt=max_alt,
-                 grid=grid, truth=truth, source=str(root),
+                 grid=grid, truth=truth, source=str(paths.root),
                  info={"crs": crs.to_string(), "fit_max_px": max(v.fit_residual_px for v in views),
                        "grid_extent": extent})
 

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 
 from bench.harness import run_job
 from bench.jobs import Job
+from bench.run_record import RunRecord
 
 
 def _run_after(job: Job, out, force: bool, _after: list) -> dict:
@@ -90,13 +91,14 @@ def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     return out
 
 
-def _lost(job: Job, exc: BaseException) -> dict:
-    """A record-like dict for a job whose task died outside the harness (nothing committed)."""
-    return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "status": "failed",
-            "run_hash": job.run_hash, "committed": False,
-            "error": {"type": type(exc).__name__, "message": str(exc).splitlines()[0]
-                      if str(exc) else type(exc).__name__,
-                      "traceback": "".join(traceback.format_exception(exc, limit=6))}}
+def _lost(job: Job, exc: BaseException) -> RunRecord:
+    """The record of a job whose task died outside the harness (nothing committed)."""
+    from bench.run_record import STATUS_FAILED, new_record
+
+    return new_record({"method": job.method, "aoi": job.aoi, "seed": job.seed,
+                       "run_hash": job.run_hash}, STATUS_FAILED, error=exc,
+                      traceback="".join(traceback.format_exception(exc, limit=6)),
+                      committed=False)
 
 
 class LocalExecutor:

@@ -1,48 +1,39 @@
-"""Runs ONE job: load the AOI, set the method up, train with a progress line, export the DSM and
-its diagnostics as GeoTIFFs, evaluate against the truth, and commit the run record.
+"""Runs ONE job, orchestrating the parts that do the work: load the AOI, set the method up,
+train with a progress line, export the DSM, evaluate it, commit the run record.
 
 Data path (docs/design.md, "Data flow of one job"): AOI on disk -> ``Scene`` ->
 ``Method.setup(scene.for_training())`` -> ``train_step`` x T -> ``export_dsm(grid)`` ->
-``metrics.evaluate`` -> one immutable run record (:mod:`bench.records`).
-
-Files of a run folder: ``dsm.tif``; ``diag_<name>.tif`` per diagnostic raster; for a method that
-exports ``opacity``, ``coverage.tif`` (1 where it reaches
-:data:`metrics.evaluate.COVERAGE_OPACITY`: the cells that the evaluation's completeness counts
-as covered); with truth
-``error.tif`` (registered - truth on the truth grid, NaN outside the evaluated cells) and, when
-the method exports a dominant height ``H_dom``, ``error_H_dom.tif`` (that raster evaluated as a
-DSM, for the confidence-bin analysis); ``checkpoint.pt`` (``torch.save`` of ``state_dict()``);
-``record.json``.
+:func:`metrics.run_evaluation.evaluate_run` -> one immutable run record
+(:class:`bench.run_record.RunRecord`, committed by :mod:`bench.records`).
 
 A failing job (any exception) commits a record with ``status: "failed"`` and its error, so the
 other jobs go on and the next run retries it; an interrupt (Ctrl-C, SIGKILL) leaves only a
 staging folder, removed by the next attempt.
 
-The job's other parts: its record header (:mod:`bench.provenance`), the progress line
+The parts: the record header (:mod:`bench.provenance`), the progress line
 (:mod:`bench.progress`), starting from another run's checkpoint instead of training
-(:mod:`bench.checkpoints`) and the dominant-height evaluation of the layer methods
-(:mod:`bench.dominant_height`).
+(:mod:`bench.checkpoints`), the run folder's files (:mod:`bench.run_files`: rasters, error
+maps, checkpoint, digests) and the evaluation (:mod:`metrics.run_evaluation`).
 """
 from __future__ import annotations
 
-import errno
 import functools
 import random
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 
 from bench import records
 from bench.checkpoints import find_checkpoint, load_checkpoint
-from bench.dominant_height import evaluate_dominant_height
 from bench.hashing import fingerprint, to_plain
 from bench.jobs import Job
 from bench.progress import Progress
-from bench.provenance import base_record
-from methods.names import (CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE, ERROR_FILE, OPACITY,
-                           RECORD_FILE, UNITS, diagnostic_file)
+from bench.provenance import record_header
+from bench.run_record import STATUS_FAILED, STATUS_OK, RunRecord, new_record
+from bench.run_files import (coverage_file, dominant_file, output_digests, raster_tags,
+                             save_checkpoint, write_error_maps, write_outputs)
+from methods.names import CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE
 
 HISTORY_POINTS = 50
 
@@ -60,106 +51,36 @@ def _utc() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
-def raster_tags(job: Job) -> dict:
-    """The tags of every GeoTIFF a job writes: which run made it."""
-    from bench.version import package_version
-
-    return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "run_hash": job.run_hash,
-            "config_hash": job.config_hash, "protocol": job.protocol,
-            "software": f"hlc-bench {package_version() or ''}".strip()}
-
-
-def _write_outputs(folder: Path, result, grid, tags: dict) -> list[str]:
-    from metrics.raster_io import write_raster
-
-    elev = np.asarray(result.elevation, dtype=np.float32)
-    if elev.shape != grid.shape:
-        raise ValueError(f"export_dsm returned shape {elev.shape}, the grid is {grid.shape}")
-    write_raster(folder / DSM_FILE, elev, grid.transform, grid.crs, description="elevation",
-                 units="metre", tags=tags)
-    names = []
-    for name, arr in sorted(result.diagnostics.items()):
-        arr = np.asarray(arr, dtype=np.float32)
-        if arr.shape != grid.shape:
-            raise ValueError(f"diagnostic {name!r} has shape {arr.shape}, the grid is {grid.shape}")
-        write_raster(folder / diagnostic_file(name), arr, grid.transform, grid.crs,
-                     description=name, units=UNITS.get(name, ""), tags=tags)
-        names.append(name)
-    if OPACITY in result.diagnostics:
-        from metrics.evaluate import COVERAGE_OPACITY
-
-        with np.errstate(invalid="ignore"):
-            covered = np.asarray(result.diagnostics[OPACITY]) >= COVERAGE_OPACITY
-        write_raster(folder / COVERAGE_FILE, covered.astype(np.uint8), grid.transform, grid.crs,
-                     description=f"covered (opacity >= {COVERAGE_OPACITY:g})", tags=tags)
-    return names
-
-
-def _unmasked(ev, dsm, truth, protocol: str, coverage=None):
-    """The evaluation of ``dsm`` without the forest mask: ``ev`` (the masked one) itself when the
-    truth has no forest."""
-    from metrics import evaluate
-
-    if not truth.forest.any():
-        return ev
-    return evaluate(dsm, truth, protocol, use_forest_mask=False, coverage=coverage)
-
-
-def _class_rows(ev_all, truth) -> list[dict]:
-    """Per-class cells, bias and MAE over every class, trees included (the record's
-    ``class_breakdown``)."""
-    from metrics.analyses import class_breakdown
-
-    return class_breakdown(ev_all.error, truth.cls, ev_all.valid).to_dict(orient="records")
-
-
 def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
-    from metrics import evaluate
-    from metrics.raster_io import write_raster
+    """The run's evaluation (:func:`metrics.run_evaluation.evaluate_run`), its error maps
+    written into ``folder``; returns the record's fields."""
+    from metrics.run_evaluation import evaluate_run
 
-    coverage = folder / COVERAGE_FILE
-    coverage = coverage if coverage.is_file() else None
-    ev = evaluate(folder / DSM_FILE, truth, job.protocol, use_forest_mask=True, coverage=coverage)
+    coverage = coverage_file(folder)
+    dominant = dominant_file(folder, diagnostics)
+    ev = evaluate_run(folder / DSM_FILE, truth, job.protocol, coverage=coverage,
+                      dominant=dominant)
     if coverage is not None:  # the run folder's file, not the staging path it was read from
-        ev.masks["coverage"] = COVERAGE_FILE
-    write_raster(folder / ERROR_FILE, ev.error, truth.transform, truth.crs,
-                 description="registered DSM - truth", units="metre",
-                 tags=dict(raster_tags(job), protocol_version=ev.protocol["version"]))
-    out = {"metrics": ev.metrics, "evaluation": ev.to_dict(), "protocol": ev.protocol,
-           "dominant": None, "class_breakdown": None}
-    if truth.cls is not None:
-        out["class_breakdown"] = _class_rows(
-            _unmasked(ev, folder / DSM_FILE, truth, job.protocol, coverage), truth)
-    out["dominant"] = evaluate_dominant_height(folder, truth, job.protocol, diagnostics)
-    return out
+        ev.masked.masks["coverage"] = COVERAGE_FILE
+    write_error_maps(folder, ev, raster_tags(job))
+    return ev.record_fields(dominant_scored=dominant is not None)
 
 
 def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
     """The DSM of ``method`` as it stands after ``step`` steps, exported and scored against the
-    truth (reporting only: nothing of it reaches the method). MAE / RMSE / PAG with the forest
-    mask (the record's metrics), per-class bias and MAE without it, and the relief slope
-    (:func:`metrics.analyses.relief_slope`)."""
+    truth (reporting only: nothing of it reaches the method): the scores of
+    :meth:`metrics.run_evaluation.RunEvaluation.curve_scores`, and the Gaussian count."""
     from rasterio.transform import Affine
 
-    from metrics import evaluate
-    from metrics.analyses import relief_slope
     from metrics.raster_io import Raster
+    from metrics.run_evaluation import evaluate_run
 
-    grid, truth = scene.grid, scene.truth
+    grid = scene.grid
     result = method.export_dsm(grid)
     raster = Raster(np.asarray(result.elevation, dtype=np.float32), Affine(*grid.transform),
                     grid.crs, path=f"{job.label} at step {step}")
-    ev = evaluate(raster, truth, job.protocol, use_forest_mask=True)
-    ev_all = _unmasked(ev, raster, truth, job.protocol)
-    point = {"step": int(step), "train_s": round(float(train_s), 3),
-             **{k: ev.metrics[k] for k in ("mae", "rmse", "median_ae", "pag_1", "pag_2.5",
-                                           "pag_7.5")}}
-    if truth.cls is not None:
-        rows = _class_rows(ev_all, truth)
-        point["class_bias"] = {r["class"]: r["bias"] for r in rows if r["cells"]}
-        point["class_mae"] = {r["class"]: r["mae"] for r in rows if r["cells"]}
-    point["relief_slope"] = relief_slope(ev_all.registered, truth.dsm, ev_all.valid,
-                                         abs(truth.transform.a))["slope"]
+    scores = evaluate_run(raster, scene.truth, job.protocol).curve_scores()
+    point = {"step": int(step), "train_s": round(float(train_s), 3), **scores}
     info = method.info() if hasattr(method, "info") else {}
     if "gaussians" in info:
         point["gaussians"] = int(info["gaussians"])
@@ -193,30 +114,6 @@ def _train(method, job: Job, progress: Progress, history: list, curve=None) -> t
     return losses, curve_s
 
 
-def _save_checkpoint(state: dict, path: Path) -> None:
-    """``torch.save``, with a full disk or an unwritable folder said in one line (torch's zip
-    writer reports them as "unexpected pos")."""
-    import torch
-
-    from metrics.raster_io import OutputError, disk_full, output_error
-
-    try:
-        torch.save(state, path)
-    except OSError as exc:
-        raise output_error(exc, path) from None
-    except RuntimeError:
-        if disk_full(path):
-            raise OutputError(errno.ENOSPC, f"cannot write {path}: disk full") from None
-        raise
-
-
-def _error_entry(exc: BaseException, tb: str | None = None) -> dict:
-    """A record's ``error``: type, one-line message, traceback."""
-    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    return {"type": type(exc).__name__, "message": msg,
-            "traceback": tb if tb is not None else traceback.format_exc(limit=8)}
-
-
 @functools.lru_cache(maxsize=2)
 def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: float | None = None):
     """The AOI's Scene, cached by input fingerprint (jobs run AOI by AOI, so consecutive jobs on
@@ -230,7 +127,6 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     """Run ``job`` writing its files into ``folder``; returns the record (without status)."""
     from methods.registry import get
     from metrics.timing import PhaseTimer, memory_summary, reset_peak_cuda, reset_peak_rss
-    from metrics.truth import file_digest
 
     progress = Progress(job.label, 0, stream)
     rec: dict = {}
@@ -280,8 +176,8 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     rec["final_losses"] = losses
     with timer("export"):
         result = method.export_dsm(scene.grid)
-        rec["diagnostics"] = _write_outputs(folder, result, scene.grid, raster_tags(job))
-        _save_checkpoint(method.state_dict(), folder / CHECKPOINT_FILE)
+        rec["diagnostics"] = write_outputs(folder, result, scene.grid, raster_tags(job))
+        save_checkpoint(method.state_dict(), folder / CHECKPOINT_FILE)
     rec["method_info"] = to_plain(method.info())
     if scene.truth is not None:
         with timer("eval"):
@@ -298,8 +194,7 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     if "curve" in times:
         rec["times_s"]["curve"] = times["curve"]
     rec["memory"] = memory_summary(job.device if job.device.startswith("cuda") else None)
-    rec["outputs"] = {p.name: file_digest(p) for p in sorted(folder.iterdir())
-                      if p.is_file() and p.name != RECORD_FILE}
+    rec["outputs"] = output_digests(folder)
     return rec
 
 
@@ -322,28 +217,26 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
         old = None
         Progress(job.label, 0, stream).note(f"{exc}: the job runs again and that folder moves "
                                             f"to {records.SUPERSEDED}/")
-    if not force and old is not None and old.get("status") == records.STATUS_OK:
-        return dict(old, skipped=True)
+    if not force and old is not None and old.get("status") == STATUS_OK:
+        return RunRecord(old, skipped=True)
     if job.threads > 0:
         import torch
 
         torch.set_num_threads(job.threads)
-    rec = base_record(job)
-    rec["started"] = _utc()
+    header = record_header(job)
+    header["started"] = _utc()
     try:
         stage = records.Staging(final)
     except records.JobBusy as exc:
         Progress(job.label, 0, stream).note(f"skipped: {exc}")
-        return dict(rec, status=records.STATUS_FAILED, committed=False, busy=True,
-                    error=_error_entry(exc, tb=""))
+        return new_record(header, STATUS_FAILED, error=exc, traceback="", committed=False,
+                          busy=True)
     except OSError as exc:
-        return _not_committed(job, rec, output_error(exc), stream)
+        return _not_committed(job, header, output_error(exc), stream)
     try:
-        rec.update(execute(job, stage.path, out, stream))
-        rec["status"] = records.STATUS_OK
+        rec = new_record(header, STATUS_OK, execute(job, stage.path, out, stream))
     except Exception as exc:  # noqa: BLE001 -- recorded, the other jobs go on
-        rec["status"] = records.STATUS_FAILED
-        rec["error"] = _error_entry(exc)
+        rec = new_record(header, STATUS_FAILED, error=exc)
         Progress(job.label, 0, stream).note(f"FAILED: {rec['error']['type']}: "
                                             f"{rec['error']['message']}")
     except BaseException:
@@ -353,16 +246,16 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
     try:
         stage.commit(rec, force=force)
     except records.RecordExists:
-        return dict(records.read_record(final), skipped=True)
+        return RunRecord(records.read_record(final), skipped=True)
     except OSError as exc:
         stage.abort()
         return _not_committed(job, rec, output_error(exc), stream)
     return rec
 
 
-def _not_committed(job: Job, rec: dict, exc: OSError, stream) -> dict:
+def _not_committed(job: Job, rec: dict, exc: OSError, stream) -> RunRecord:
     """The record of a job whose run folder could not be written (nothing is left on disk)."""
-    rec.update(status=records.STATUS_FAILED, committed=False, finished=_utc(),
-               error=_error_entry(exc, tb=""))
+    rec = new_record({k: v for k, v in rec.items() if k != "error"}, STATUS_FAILED, error=exc,
+                     traceback="", committed=False, finished=_utc())
     Progress(job.label, 0, stream).note(f"FAILED, no record written: {rec['error']['message']}")
     return rec

@@ -30,20 +30,20 @@ def config_hash(config_dict: dict) -> str:
                                        if k not in RUNTIME_FIELDS}))
 
 
-def aoi_inputs(data_root, aoi: str) -> dict[str, str]:
+def input_digests(data_root, aoi: str) -> dict[str, str]:
     """sha256 of each input file of an AOI (images, RPC JSONs and splits, truth, masks), keyed
     by its path relative to the data root."""
+    from metrics.layout import AOI_FOLDERS, AOIPaths
     from metrics.truth import file_digest
 
     root = Path(data_root)
+    paths = AOIPaths(root, aoi)
     files = []
-    for sub in ("images", "rpcs", "truth"):
-        d = root / sub / aoi
+    for kind in AOI_FOLDERS:
+        d = paths.folder(kind)
         if d.is_dir():
             files += [p for p in d.rglob("*") if p.is_file() and not p.name.startswith(".")]
-    for rel in (f"masks/tree_masks/{aoi}.png", f"masks/vis_masks/{aoi}.tif"):
-        if (root / rel).is_file():
-            files.append(root / rel)
+    files += [p for p in (paths.tree_mask, paths.vis_mask) if p.is_file()]
     return {str(p.relative_to(root)): file_digest(p) for p in sorted(files)}
 
 

@@ -27,7 +27,7 @@ from typing import Any
 
 from bench.config_paths import config_diff, resolve_key, with_value
 from bench.errors import JobError
-from bench.hashing import (aoi_inputs, canonical_json, config_hash, fingerprint, sha256_text,
+from bench.hashing import (canonical_json, config_hash, fingerprint, input_digests, sha256_text,
                            to_plain)
 from bench.overrides import close_keys, method_overrides, parse_sets
 
@@ -142,7 +142,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
         raise JobError(f"--curve-every {curve_every}: must be >= 0")
     configs = method_configs(methods, preset, sets, device)
     jobs, seen = [], set()
-    inputs = {aoi: aoi_inputs(data_root, aoi) for aoi in aois}
+    inputs = {aoi: input_digests(data_root, aoi) for aoi in aois}
     for aoi in aois:
         fp = fingerprint(inputs[aoi])
         for m, cfg, diff in configs:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from bench.hashing import fingerprint
 from bench.jobs import Job
+from bench.run_record import RunRecord
 from bench.version import package_version
 from methods.machine import cpu_model
 
@@ -105,7 +106,9 @@ def environment() -> dict:
             "gpus": gpus}
 
 
-def base_record(job: Job) -> dict:
+def record_header(job: Job) -> RunRecord:
+    """The fields of ``job``'s record known before it runs (:class:`bench.run_record.RunRecord`'s
+    header)."""
     return {"method": job.method, "aoi": job.aoi, "seed": job.seed, "preset": job.preset,
             "config": job.config_dict, "config_hash": job.config_hash,
             "run_hash": job.run_hash, "config_diff": job.diff,

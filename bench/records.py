@@ -21,12 +21,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.run_record import FORMAT, STATUS_FAILED, STATUS_OK, RunRecord, record_problems, upgrade
 from methods.names import RECORD_FILE
 from metrics.raster_io import atomic_write_text
 
-FORMAT = "hlc-bench-run/1"
 SUPERSEDED = ".superseded"
-STATUS_OK, STATUS_FAILED = "ok", "failed"
+__all__ = ["FORMAT", "STATUS_OK", "STATUS_FAILED", "RunRecord", "read_record", "load_records",
+           "Staging", "run_dir", "iter_run_dirs", "is_finished", "json_safe"]
 
 
 class RecordExists(FileExistsError):
@@ -64,8 +65,9 @@ def run_dir(out, aoi: str, method: str, dirname: str) -> Path:
     return Path(out) / path_part(aoi, "AOI") / path_part(method, "method") / dirname
 
 
-def read_record(folder) -> dict | None:
-    """The record in a run folder, or None when there is none."""
+def read_record(folder) -> RunRecord | None:
+    """The record in a run folder (upgraded to :data:`~bench.run_record.FORMAT` when it is of
+    an earlier format), or None when there is none."""
     path = Path(folder) / RECORD_FILE
     try:
         text = path.read_text()
@@ -78,9 +80,10 @@ def read_record(folder) -> dict | None:
         rec = json.loads(text)
     except json.JSONDecodeError as exc:
         raise RecordError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(rec, dict) or rec.get("format") != FORMAT:
+    upgraded = upgrade(rec)
+    if upgraded is None:
         raise RecordError(f"{path}: not a run record (format {FORMAT!r} expected)")
-    return rec
+    return upgraded
 
 
 def is_finished(folder) -> bool:
@@ -112,7 +115,7 @@ def iter_run_dirs(runs_dir):
 
 @dataclass
 class LoadedRecord:
-    record: dict
+    record: RunRecord
     folder: Path
 
 
@@ -121,11 +124,9 @@ def load_records(runs_dir, status: str | None = None, strict: bool = False,
     """Every usable record under ``runs_dir`` (optionally only those with ``status``).
 
     A record that cannot be read or does not have the shape of a run record
-    (:func:`bench.record_schema.record_problems`) raises :class:`RecordError` with ``strict``;
+    (:func:`bench.run_record.record_problems`) raises :class:`RecordError` with ``strict``;
     otherwise it is left out and its one-line problem appended to ``bad``.
     """
-    from bench.record_schema import record_problems
-
     out = []
     for folder in iter_run_dirs(runs_dir):
         try:
@@ -236,7 +237,7 @@ class Staging:
         os.rename(self.final, dst)
         return dst
 
-    def commit(self, record: dict, force: bool = False) -> Path:
+    def commit(self, record: RunRecord, force: bool = False) -> Path:
         """Write ``record.json`` and move the folder into place.
 
         An existing successful record is only moved aside with ``force``; otherwise

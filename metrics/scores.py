@@ -4,6 +4,7 @@
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
@@ -47,4 +48,24 @@ def error_metrics(errors: np.ndarray, pag_thresholds: Iterable[float] = DEFAULT_
     return out
 
 
-__all__ = ["error_metrics", "pag_key", "check_thresholds", "DEFAULT_PAG"]
+def metric_range(name: str) -> tuple[float, float]:
+    """The values metric ``name`` can take: PAG in percent, completeness a share, errors and
+    counts (``n_*``) non-negative; any other metric (bias, a third party's) unbounded. Run
+    records (:mod:`bench.run_record`) and regression thresholds are checked against it."""
+    if name.startswith("pag_"):
+        return 0.0, 100.0
+    if name == "completeness":
+        return 0.0, 1.0
+    if name in ("mae", "rmse", "median_ae") or name.startswith("n_"):
+        return 0.0, math.inf
+    return -math.inf, math.inf
+
+
+def range_text(name: str) -> str:
+    """``[0, 100]`` or ``>= 0``: the range of :func:`metric_range` in words."""
+    lo, hi = metric_range(name)
+    return f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
+
+
+__all__ = ["error_metrics", "pag_key", "check_thresholds", "DEFAULT_PAG", "metric_range",
+           "range_text"]

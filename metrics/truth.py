@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from metrics import layout
+
 from metrics.protocols import MIN_EVALUATED_CELLS
 from metrics.raster_io import RasterError, read_raster
 
@@ -57,10 +59,6 @@ class Truth:
         return float(np.isfinite(self.dsm).mean())
 
 
-def dsm_path(truth_dir, aoi: str) -> Path:
-    return Path(truth_dir) / f"{aoi}_DSM.tif"
-
-
 def _read_grid4(txt: Path) -> tuple[float, float, int, float]:
     try:
         vals = np.loadtxt(txt, dtype=np.float64).ravel()
@@ -86,7 +84,7 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
     """Read and check the ground truth of ``aoi`` in ``truth_dir`` (see the module docstring)."""
     truth_dir = Path(truth_dir)
     files: dict[str, str] = {}
-    p_dsm = dsm_path(truth_dir, aoi)
+    p_dsm = truth_dir / layout.truth_dsm_file(aoi)
     if not p_dsm.exists():
         raise TruthError(f"{p_dsm}: ground-truth DSM not found")
     try:
@@ -108,7 +106,7 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
     h, w = dsm.shape
     t = r.transform
     bounds_grid4 = (float(t.c), float(t.f + t.e * h), min(h, w), float(t.a))
-    p_txt = truth_dir / f"{aoi}_DSM.txt"
+    p_txt = truth_dir / layout.truth_grid_file(aoi)
     if p_txt.exists():
         grid4 = _read_grid4(p_txt)
         files["dsm_txt"] = str(p_txt)
@@ -121,7 +119,7 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
         grid4 = bounds_grid4
 
     cls = None
-    for name in (f"{aoi}_CLS_v2.tif", f"{aoi}_CLS.tif"):
+    for name in layout.truth_class_files(aoi):
         p_cls = truth_dir / name
         if p_cls.exists():
             try:
@@ -133,8 +131,8 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
             files["cls"] = str(p_cls)
             break
     water = (cls == WATER_CLASS) if cls is not None else np.zeros(dsm.shape, bool)
-    p_water = truth_dir / f"{aoi}_WATER.png"
-    if files.get("cls", "").endswith(f"{aoi}_CLS.tif") and p_water.exists():
+    p_water = truth_dir / layout.truth_water_file(aoi)
+    if files.get("cls", "").endswith(layout.truth_class_files(aoi)[1]) and p_water.exists():
         # EOGS eval_dsm.py: a WATER.png next to CLS.tif (not CLS_v2) replaces its water mask
         wpng = _read_png(p_water)
         if wpng.shape != dsm.shape:
@@ -147,7 +145,7 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
     visibility = None
     if masks_dir is not None:
         masks_dir = Path(masks_dir)
-        p_tree = masks_dir / "tree_masks" / f"{aoi}.png"
+        p_tree = layout.tree_mask_file(masks_dir, aoi)
         if p_tree.exists():
             keep = _read_png(p_tree)
             if keep.shape != dsm.shape:
@@ -155,7 +153,7 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
             forest = keep <= 0.5
             forest_source = "tree_mask"
             files["tree_mask"] = str(p_tree)
-        p_vis = masks_dir / "vis_masks" / f"{aoi}.tif"
+        p_vis = layout.vis_mask_file(masks_dir, aoi)
         if p_vis.exists():
             try:
                 vis = read_raster(p_vis, dtype=np.float64).data
@@ -209,5 +207,5 @@ def file_digest(path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-__all__ = ["Truth", "TruthError", "read_truth", "truth_from_arrays", "dsm_path", "file_digest",
+__all__ = ["Truth", "TruthError", "read_truth", "truth_from_arrays", "file_digest",
            "WATER_CLASS", "FOREST_CLASS"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.cli_check import BUILTIN_DIR, build_checks, load_thresholds, metric_name
+from bench.thresholds import BUILTIN_DIR, build_checks, load_thresholds, metric_name
 from test_cli_fakemethod import fabricate
 
 AOIS = ("SYN_SUBURB", "SYN_DOWNTOWN", "SYN_HILLSIDE")

@@ -160,12 +160,12 @@ def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu",
     base = 10.0
     inputs = {"fingerprint": fingerprint}
     if data_root is not None:
-        from bench.hashing import aoi_inputs
+        from bench.hashing import input_digests
         from metrics.raster_io import read_raster
-        from metrics.truth import dsm_path
+        from metrics.layout import AOIPaths
 
-        base = read_raster(dsm_path(Path(data_root) / "truth" / aoi, aoi)).data
-        inputs["files"] = aoi_inputs(data_root, aoi)
+        base = read_raster(AOIPaths(data_root, aoi).truth_dsm).data
+        inputs["files"] = input_digests(data_root, aoi)
     write_raster(st.path / "dsm.tif", np.where(np.isfinite(error), base + error, np.nan),
                  transform, crs)
     outputs = {"error.tif": "x", "dsm.tif": "x"}
@@ -206,7 +206,7 @@ def fake_aoi_data(root, aoi, shape, seed=0, transform=TRANSFORM, crs="EPSG:32617
     """A minimal data root for ``aoi``: a truth DSM (ground, blocks and a slope), its class
     raster and one RGB view, in the real layout (no RPCs: enough for reports, not training)."""
     from metrics.raster_io import write_raster, write_rgb
-    from metrics.truth import dsm_path
+    from metrics.layout import AOIPaths
 
     rng = np.random.default_rng([seed, len(aoi)])
     h, w = shape
@@ -218,8 +218,8 @@ def fake_aoi_data(root, aoi, shape, seed=0, transform=TRANSFORM, crs="EPSG:32617
         bh, bw = rng.integers(3, max(4, h // 5)), rng.integers(3, max(4, w // 5))
         dsm[r:r + bh, c:c + bw] += rng.uniform(4.0, 20.0)
         cls[r:r + bh, c:c + bw] = 6
-    truth = Path(root) / "truth" / aoi
-    write_raster(dsm_path(truth, aoi), dsm.astype(np.float32), transform, crs)
+    truth = AOIPaths(root, aoi).truth
+    write_raster(AOIPaths(root, aoi).truth_dsm, dsm.astype(np.float32), transform, crs)
     write_raster(truth / f"{aoi}_CLS.tif", cls, transform, crs)
     shade = (dsm - dsm.min()) / max(float(np.ptp(dsm)), 1e-6)
     rgb = np.stack([shade * 200 + 30, shade * 170 + 50, (1 - shade) * 120 + 60], -1)

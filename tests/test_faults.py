@@ -130,7 +130,7 @@ def test_shipped_limits_are_failed_by_a_flat_plane(tiny_root):
     issue's wrong-CRS run (a constant DSM) passed CI that way. Every shipped mae_max is strictly
     below the plane's MAE, and every [[limit]] entry has a bound the plane fails (the plane of
     the data preset the file selects)."""
-    from bench.cli_check import BUILTIN_DIR, build_checks, load_thresholds
+    from bench.thresholds import BUILTIN_DIR, build_checks, load_thresholds
     from bench.synthetic import ensure_cached
 
     roots = {"tiny": Path(tiny_root)}

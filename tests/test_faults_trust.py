@@ -214,7 +214,7 @@ def test_record_without_metrics_on_an_aoi_with_truth_is_flagged(tmp_path, capsys
 
 
 def test_record_of_an_aoi_without_truth_still_reads(tmp_path):
-    from bench.record_schema import record_problems
+    from bench.run_record import record_problems
 
     rec = {"status": "ok", "method": "eogs", "aoi": AOI, "seed": 0, "metrics": None,
            "inputs": {"fingerprint": "fp", "files": {f"images/{AOI}/a.tif": "x"}}}
@@ -395,7 +395,7 @@ MEASURED = {
 
 @pytest.mark.parametrize("threads", sorted(MEASURED))
 def test_shipped_ci_thresholds_hold_at_1_2_and_4_threads(threads):
-    from bench.cli_check import BUILTIN_DIR, build_checks, load_thresholds
+    from bench.thresholds import BUILTIN_DIR, build_checks, load_thresholds
 
     data = load_thresholds(BUILTIN_DIR / "synthetic.toml")
     runs = MEASURED[threads]

@@ -60,7 +60,8 @@ def test_the_tomli_path_loads_the_shipped_thresholds(monkeypatch, tmp_path):
     """Python 3.10 has no tomllib: force the fallback to the tomli package."""
     import tomli
 
-    from bench.cli_check import BUILTIN_DIR, ThresholdError, load_thresholds, toml_module
+    from bench.thresholds import BUILTIN_DIR, ThresholdError, load_thresholds
+    from bench.toml_compat import toml_module
 
     monkeypatch.setitem(sys.modules, "tomllib", None)  # `import tomllib` now fails
     assert toml_module() is tomli
@@ -111,8 +112,8 @@ def test_no_source_needs_python_311():
             uses = _newer_uses(path)
             if uses:
                 found[str(path.relative_to(ROOT))] = uses
-    assert found == {"bench/cli_check.py": ["tomllib"]}, found
-    text = (ROOT / "bench" / "cli_check.py").read_text()
+    assert found == {"bench/toml_compat.py": ["tomllib"]}, found
+    text = (ROOT / "bench" / "toml_compat.py").read_text()
     assert "except ModuleNotFoundError:\n        import tomli as tomllib" in text
 
 
@@ -141,7 +142,7 @@ def _pins() -> dict[str, str]:
 def test_constraints_pin_every_dependency_within_its_bounds():
     from packaging.requirements import Requirement
 
-    from bench.cli_check import toml_module
+    from bench.toml_compat import toml_module
 
     project = toml_module().loads((ROOT / "pyproject.toml").read_text())["project"]
     reqs = [Requirement(r) for r in project["dependencies"]]

@@ -23,7 +23,10 @@ from bench.data_import.crop import footprint, off_nadir_deg, shifted_rpc, to_uin
 from bench.data_import.sources import (SourceImage, find_images, open_source, read_sun_csv,
                                        resolve_sun_date)
 from methods.names import NAME_CHARS, name_problem
+from metrics.layout import IMAGES, RPCS, SPLITS, AOIPaths, split_file
 from metrics.raster_io import atomic_write_text, output_error, write_rgb
+
+IMPORTED = (IMAGES, RPCS)  # the folders an import writes (a truth is the user's)
 
 MIN_VIEWS = 2
 
@@ -118,7 +121,7 @@ def _write_view(stage: Path, src: SourceImage, row: ViewRow, opts: ImportOptions
         valid &= np.isfinite(raw)
     pixels = to_uint8(raw, valid)
     rpc = shifted_rpc(src.rpc, x0, y0)
-    write_rgb(stage / "images" / opts.aoi / f"{src.name}.tif", np.moveaxis(pixels, 0, -1),
+    write_rgb(AOIPaths(stage, opts.aoi).images / f"{src.name}.tif", np.moveaxis(pixels, 0, -1),
               rpcs=rpc)
     meta = {"img": f"{src.name}.tif", "width": w, "height": h,
             "sun_elevation": repr(row.sun_elevation), "sun_azimuth": repr(row.sun_azimuth),
@@ -128,7 +131,7 @@ def _write_view(stage: Path, src: SourceImage, row: ViewRow, opts: ImportOptions
                        "bands": list(src.bands), "source_dtype": src.dtype,
                        "stretch": None if src.dtype == "uint8" else "percentiles 0.5-99.5",
                        "off_nadir_deg": row.off_nadir_deg, "sun_source": row.sun_source}}
-    atomic_write_text(stage / "rpcs" / opts.aoi / f"{src.name}.json", json.dumps(meta, indent=1))
+    atomic_write_text(AOIPaths(stage, opts.aoi).rpcs / f"{src.name}.json", json.dumps(meta, indent=1))
 
 
 def _check(opts: ImportOptions) -> None:
@@ -137,19 +140,19 @@ def _check(opts: ImportOptions) -> None:
     if opts.n_test < 0 or opts.pad < 0 or opts.min_crop < 1 or not 0 < opts.min_coverage <= 1:
         raise ImportFailure("need --test >= 0, --pad >= 0, --min-crop >= 1 and "
                             "0 < --min-coverage <= 1")
-    existing = [opts.out / sub / opts.aoi for sub in ("images", "rpcs")
-                if (opts.out / sub / opts.aoi).exists()]
+    existing = [AOIPaths(opts.out, opts.aoi).folder(k) for k in IMPORTED
+                if AOIPaths(opts.out, opts.aoi).folder(k).exists()]
     if existing and not opts.force:
         raise ImportFailure(f"{existing[0]}: AOI {opts.aoi} exists already (--force replaces it)")
 
 
 def _move_into_place(stage: Path, out: Path, aoi: str) -> None:
-    for sub in ("images", "rpcs"):
-        dst = out / sub / aoi
+    for kind in IMPORTED:
+        dst = AOIPaths(out, aoi).folder(kind)
         if dst.exists():
             shutil.rmtree(dst)
         dst.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(stage / sub / aoi, dst)
+        os.replace(AOIPaths(stage, aoi).folder(kind), dst)
 
 
 def import_aoi(opts: ImportOptions) -> ImportResult:
@@ -192,9 +195,9 @@ def import_aoi(opts: ImportOptions) -> ImportResult:
     try:
         for src, row in kept:
             _write_view(stage, src, row, opts)
-        rdir = stage / "rpcs" / opts.aoi
-        for split in ("train", "test"):
-            atomic_write_text(rdir / f"{split}.txt", "".join(
+        rdir = AOIPaths(stage, opts.aoi).rpcs
+        for split in SPLITS:
+            atomic_write_text(rdir / split_file(split), "".join(
                 f"{r.name}.json\n" for _, r in kept if r.split == split))
         props = {"aoi": opts.aoi, "bounds": opts.bounds.as_list(),
                  "alt_range": [opts.alt.min_alt, opts.alt.max_alt], "alt_source": opts.alt.source,
@@ -213,7 +216,7 @@ def import_aoi(opts: ImportOptions) -> ImportResult:
         _move_into_place(stage, opts.out, opts.aoi)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
-    if (opts.out / "truth" / opts.aoi).is_dir():
-        notes.append(f"{opts.out / 'truth' / opts.aoi} exists: runs will be scored against it "
+    if AOIPaths(opts.out, opts.aoi).truth.is_dir():
+        notes.append(f"{AOIPaths(opts.out, opts.aoi).truth} exists: runs will be scored against it "
                      "and put the DSM on its grid")
     return ImportResult(opts.aoi, opts.out, rows, opts.alt, scene.grid, notes)

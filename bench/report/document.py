@@ -33,7 +33,7 @@ class Section:
 
 SECTIONS: list[Section] = [
     Section("results", "Per-AOI results", sections.results_tables),
-    *(Section(key, title, fn, ("sel", "cache")) for key, title, fn in paired.SECTIONS),
+    *(Section(key, title, fn, ("sel", "cache")) for key, title, fn in paired.PAIRED_SECTIONS),
     Section("ablation", "Ablation", sections.ablation_table),
     Section("replacement", "Post-hoc replacement", sections.replacement_table, ("sel", "cache")),
     Section("dispersion", "Height-dispersion regularisation", sections.dispersion_table),

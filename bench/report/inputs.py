@@ -70,9 +70,9 @@ def verified_truth(aoi: str, runs: list[Run]) -> tuple[Raster | None, str]:
     """(the truth DSM of ``aoi`` the runs were scored against, its path relative to the data
     root), or (None, why not)."""
     from metrics.raster_io import RasterError, read_raster
-    from metrics.truth import dsm_path
+    from metrics.layout import AOIPaths
 
-    rel = dsm_path(Path("truth") / aoi, aoi).as_posix()
+    rel = AOIPaths("", aoi).truth_dsm.as_posix()
     path, why = _verified(runs, rel)
     if path is not None:
         try:

@@ -3,7 +3,7 @@ compares, the claim check (does HLC-GS beat EOGS?), the readout decomposition an
 near truth height edges. Built from run records and their error maps only, like every section
 (:mod:`bench.report.sections`); each builder takes ``(sel, cache)`` and returns a list of
 :class:`~bench.report.tables.Table` (numbers: the estimate and the interval's ends as columns)
-and note strings. :data:`SECTIONS` is what the report adds (``bench.report.document``).
+and note strings. :data:`PAIRED_SECTIONS` is what the report adds (``bench.report.document``).
 
 Differences are ``candidate - baseline`` from :func:`metrics.paired.paired_bootstrap`: per AOI
 and seed on the strict common mask, the mean over seeds, pooled as the mean over AOIs, with a
@@ -238,7 +238,7 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
 
 
 # (key, title, builder) of the sections this module adds to bench.report.document.SECTIONS
-SECTIONS = (("claim", "Claim check", claim_check),
-            ("paired", "Paired comparisons", paired_tables),
-            ("readout", "Readout decomposition", readout_table),
-            ("edge_error", "Error near height discontinuities", edge_error_tables))
+PAIRED_SECTIONS = (("claim", "Claim check", claim_check),
+                   ("paired", "Paired comparisons", paired_tables),
+                   ("readout", "Readout decomposition", readout_table),
+                   ("edge_error", "Error near height discontinuities", edge_error_tables))

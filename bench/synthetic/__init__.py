@@ -21,6 +21,8 @@ from bench.rpc import rpc_from_dict
 from bench.synthetic.camera import camera_to_rpc, make_camera
 from bench.synthetic.layout import STYLES, build_world
 from bench.synthetic.render import Radiometry, Surface, render_view, tree_tint
+from metrics.layout import (AOI_FOLDERS, AOIPaths, split_file, truth_class_files,
+                            truth_grid_file)
 from metrics.raster_io import atomic_write_text, write_raster, write_rgb
 
 BUILTIN_AOIS = tuple(STYLES)
@@ -90,16 +92,17 @@ def generate_aoi(root, name: str, preset: str = "small", seed: int = 0, bend: fl
     h_mid = 0.5 * (float(np.median(world.terrain)) + float(np.median(world.height)))
 
     root = Path(root)
-    idir, rdir, tdir = (root / sub / name for sub in ("images", "rpcs", "truth"))
+    paths = AOIPaths(root, name)
+    idir, rdir, tdir = paths.images, paths.rpcs, paths.truth
     for d in (idir, rdir, tdir):
         d.mkdir(parents=True, exist_ok=True)
     left, top = center[0] - pr.tile / 2, center[1] + pr.tile / 2
     transform = (pr.cell, 0.0, left, 0.0, -pr.cell, top)
-    write_raster(tdir / f"{name}_DSM.tif", dsm, transform, CRS_UTM17N,
+    write_raster(paths.truth_dsm, dsm, transform, CRS_UTM17N,
                  description="elevation (synthetic truth)", units="metre")
-    write_raster(tdir / f"{name}_CLS.tif", cls, transform, CRS_UTM17N, nodata=0,
+    write_raster(tdir / truth_class_files(name)[1], cls, transform, CRS_UTM17N, nodata=0,
                  description="class (ASPRS: 2 ground, 5 high vegetation, 6 building, 9 water)")
-    atomic_write_text(tdir / f"{name}_DSM.txt", f"{left} {center[1] - pr.tile / 2} {n} {pr.cell}\n")
+    atomic_write_text(tdir / truth_grid_file(name), f"{left} {center[1] - pr.tile / 2} {n} {pr.cell}\n")
 
     surf = Surface(world)
     side = pr.tile + 2 * pr.image_margin
@@ -146,12 +149,12 @@ def generate(out, names=BUILTIN_AOIS, preset: str = "small", seed: int = 0,
         tmp = Path(tempfile.mkdtemp(prefix=f".synth-{name}-", dir=out))
         try:
             summaries.append(generate_aoi(tmp, name, preset, seed, bend))
-            for sub in ("images", "rpcs", "truth"):
-                dst = out / sub / name
+            for kind in AOI_FOLDERS:
+                dst = AOIPaths(out, name).folder(kind)
                 if dst.exists():
                     shutil.rmtree(dst)
                 dst.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(tmp / sub / name, dst)
+                os.replace(AOIPaths(tmp, name).folder(kind), dst)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     return summaries
@@ -163,12 +166,13 @@ def ensure_cached(preset: str = "small", seed: int = 0, names=BUILTIN_AOIS) -> P
     root = cache_root() / f"{preset}-seed{seed}"
     stamp = root / ".generator"
     current = stamp.is_file() and stamp.read_text().strip() == str(GENERATOR_VERSION)
-    missing = [n for n in names if not current or not (root / "rpcs" / n / "test.txt").exists()
-               or not (root / "truth" / n / f"{n}_DSM.txt").exists()]
+    missing = [n for n in names if not current
+               or not (AOIPaths(root, n).rpcs / split_file("test")).exists()
+               or not (AOIPaths(root, n).truth / truth_grid_file(n)).exists()]
     if missing:
         generate(root, missing, preset, seed)
         if not current:
-            others = [n for n in BUILTIN_AOIS if n not in missing and (root / "rpcs" / n).is_dir()]
+            others = [n for n in BUILTIN_AOIS if n not in missing and AOIPaths(root, n).rpcs.is_dir()]
             if others:  # nothing of the older generator stays
                 generate(root, others, preset, seed)
         atomic_write_text(stamp, f"{GENERATOR_VERSION}\n")

@@ -40,7 +40,7 @@ REPO = HERE.parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from bench.cli_check import toml_module  # noqa: E402  (stdlib only)
+from bench.toml_compat import toml_module  # noqa: E402  (stdlib only)
 PYPROJECT = REPO / "pyproject.toml"
 IMAGE_LIST = HERE / "image_packages.txt"
 CONSTRAINTS = REPO / "constraints.txt"  # the versions CI tests with: the carried ones too
