@@ -153,8 +153,8 @@ def test_export_diagnostics_hook_and_splat_helper():
 
         def export_diagnostics(self, nadir):
             out = super().export_diagnostics(nadir)
-            seen["contributors"] = nadir["result"].contributors
-            out["first_id"] = nadir["view"].splat_to_grid(nadir["result"].contributors[..., 0]
+            seen["contributors"] = nadir.result.contributors
+            out["first_id"] = nadir.view.splat_to_grid(nadir.result.contributors[..., 0]
                                                           .float())
             return out
 

@@ -11,6 +11,7 @@ import torch
 from methods import registry
 from methods.eogs.cameras import scene_box
 from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule, short_run_schedule
+from methods.eogs.hooks import MainRender
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, init_box, knn_log_scale
@@ -200,8 +201,9 @@ def test_train_step_order_hooks_and_colour_normalisation(scene):
             return 3
 
         def extra_losses(self, step, main):
-            seen.update(main)
-            return {"hook": 0.5 * main["opacities"].sum() / len(main["opacities"])}
+            seen.update({f.name: getattr(main, f.name) for f in dataclasses.fields(main)},
+                        payload=main)
+            return {"hook": 0.5 * main.opacities.sum() / len(main.opacities)}
 
     m = Hooked()
     m.setup(scene.for_training(), small_config(iterations=6), seed=0)
@@ -215,7 +217,7 @@ def test_train_step_order_hooks_and_colour_normalisation(scene):
     p = seen["projection"]
     _, omega, _ = listed_weights(seen["result"], p.means2d, p.conics, seen["opacities"], p.altitude)
     assert omega.shape[-1] == 3 and seen["result"].num_contributors.max() <= 3
-    assert seen["step"] == 1
+    assert seen["step"] == 1 and isinstance(seen["payload"], MainRender)
     assert {"projection", "opacities", "view", "camera", "gsd", "altitude"} <= set(seen)
     assert seen["gsd"] == pytest.approx(0.5, rel=0.05)  # the tiny AOI's image GSD
     out = m.train_step(2)

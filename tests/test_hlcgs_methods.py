@@ -156,7 +156,7 @@ def test_hlcgs_training_terms_are_eta_times_the_weighted_losses():
     assert step == 2 and set(terms) == {"hlc_dom", "hlc_sec", "hlc_far"}
     hc = m.config.hlc
     with torch.no_grad():
-        stats = contributor_statistics(main["result"], main["projection"], main["opacities"], main["gsd"], hc)
+        stats = contributor_statistics(main.result, main.projection, main.opacities, main.gsd, hc)
         ref = hlc_losses(stats, hc)
     e = eta(2, hc)
     assert e == pytest.approx(1.5e-2 / 4)
@@ -193,16 +193,16 @@ def test_dispersion_reg_term():
     m.train_step(1)
     step, main, terms = spy.seen[-1]
     assert set(terms) == {"dispersion"}
-    res, proj, cam = main["result"], main["projection"], main["camera"]
+    res, proj, cam = main.result, main.projection, main.camera
     from methods.eogs.rasterizer import contributor_weights, rasterize
 
     with torch.no_grad():  # the reference: the id lists of a PyTorch render of the same view
-        ids = rasterize(proj.means2d, proj.conics, main["opacities"], proj.altitude[:, None],
+        ids = rasterize(proj.means2d, proj.conics, main.opacities, proj.altitude[:, None],
                         proj.altitude, cam.width, cam.height, backend="torch",
                         num_contributors=m.config.hlc.contributors)
         assert torch.equal(ids.num_contributors, res.num_contributors)
         _, _, omega, h = contributor_weights(ids.contributors, proj.means2d, proj.conics,
-                                             main["opacities"], proj.altitude, backend="torch")
+                                             main.opacities, proj.altitude, backend="torch")
         ref = dispersion_loss(omega, h, ids.num_contributors.long(), m.config.hlc)
     assert terms["dispersion"].item() == pytest.approx(eta(1, m.config.hlc) * ref.item(), rel=1e-5)
     # Both Gaussians have pixel opacity a(u): omega = a, a (1 - a), so sigma_h = 4 sqrt(1 - a) /

@@ -13,7 +13,7 @@ Hooks for subclasses (HLC-GS and other backbones' users):
 * :meth:`contributors_needed` (0 here) -- how many contributors per pixel the main render keeps;
 * :meth:`extra_losses` -- more loss terms from the main render's pieces, added to the total;
 * :meth:`export_contributors_needed` and :meth:`export_diagnostics` -- the same for the nadir view
-  of the DSM export; ``nadir["view"].splat_to_grid(values)`` puts any nadir-view raster onto the
+  of the DSM export; ``nadir.view.splat_to_grid(values)`` puts any nadir-view raster onto the
   DSM grid exactly as the elevation.
 
 No ground truth is used: :meth:`setup` drops ``scene.truth`` itself, and the init box and the
@@ -39,6 +39,7 @@ from methods.eogs.cameras import (Camera, pixel_uv, resample_from_view, sample_s
                                   shear_map, sun_view_map)
 from methods.eogs.config import EOGSConfig, apply_preset
 from methods.eogs.export import NadirView, back_project, nadir_camera
+from methods.eogs.hooks import MainRender, NadirRender
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.model import (GaussianModel, initial_gaussians, init_box, rgb_to_sh,
                                 spatial_lr_scale)
@@ -142,27 +143,20 @@ class EOGSMethod(Method):
         """Contributors per pixel the main render must list at ``step`` (0: none)."""
         return 0
 
-    def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
-        """More loss terms, added unweighted to the total. ``main`` holds the main render's
-        pieces: ``result`` (RasterResult with ``num_contributors=contributors_needed(step)``;
-        read the lists through ``rasterizer.listed_contributors``: the native CPU render keeps the
-        listed weights and no ids),
-        ``projection``, ``opacities`` [N], ``view`` (training-view index), ``camera``
-        (:class:`Camera`), ``gsd`` (m / px of that view), ``altitude`` [H, W] (the altitude the
-        shadow and consistency terms use), ``opacity`` [H, W], ``pivot`` (metres; the altitude
-        features are ``a - pivot``), ``step``."""
+    def extra_losses(self, step: int, main: MainRender) -> dict[str, torch.Tensor]:
+        """More loss terms, added unweighted to the total, from the main render's pieces
+        (:class:`methods.eogs.hooks.MainRender`)."""
         return {}
 
     def export_contributors_needed(self) -> int:
         """Contributors per pixel the nadir render of :meth:`export_dsm` must list."""
         return 0
 
-    def export_diagnostics(self, nadir: dict) -> dict[str, np.ndarray]:
-        """Per-cell diagnostics on the DSM grid from the nadir render's pieces (see
-        :meth:`export_dsm`); subclasses extend the returned dict."""
-        view: NadirView = nadir["view"]
-        return {"opacity": view.splat_to_grid(nadir["opacity"]),
-                "sigma_h": view.splat_to_grid(nadir["sigma_h"])}
+    def export_diagnostics(self, nadir: NadirRender) -> dict[str, np.ndarray]:
+        """Per-cell diagnostics on the DSM grid from the nadir render's pieces
+        (:class:`methods.eogs.hooks.NadirRender`); subclasses extend the returned dict."""
+        return {"opacity": nadir.view.splat_to_grid(nadir.opacity),
+                "sigma_h": nadir.view.splat_to_grid(nadir.sigma_h)}
 
     # ------------------------------------------------------------------ rendering
     def _render(self, cam: Camera, colours: torch.Tensor | None, moments: int,
@@ -270,9 +264,9 @@ class EOGSMethod(Method):
                 var = altitude_variance(m1, res.features[..., 4], acc, cfg.opacity_eps)
                 terms["altitude_variance"] = L.altitude_variance_penalty(var)
                 weights["altitude_variance"] = fx.altitude_variance_weight
-            main = {"result": res, "projection": proj, "opacities": opac, "view": i,
-                    "camera": cam, "gsd": self.gsd[i], "altitude": alt, "opacity": acc,
-                    "pivot": self.pivot, "step": step}
+            main = MainRender(result=res, projection=proj, opacities=opac, view=i, camera=cam,
+                              gsd=self.gsd[i], altitude=alt, opacity=acc, pivot=self.pivot,
+                              step=step)
             extra = self.extra_losses(step, main)
             for key in extra:
                 if key in terms:
@@ -322,10 +316,8 @@ class EOGSMethod(Method):
         back-project each pixel to UTM (E, N, h) and splat it onto the grid (3x3 blocks, holes
         NaN). Diagnostics: accumulated opacity and sigma_h on the same grid, plus a subclass's.
 
-        The nadir pieces handed to :meth:`export_diagnostics`: ``result`` (with
-        ``export_contributors_needed()`` contributors), ``projection``, ``opacities``,
-        ``camera``, ``altitude`` [H, W] (the elevation before splatting), ``opacity``,
-        ``sigma_h``, ``pivot`` and ``view`` (:class:`NadirView`).
+        The nadir pieces go to :meth:`export_diagnostics` as a
+        :class:`methods.eogs.hooks.NadirRender`.
         """
         ec = self.config.export
         cam_np = nadir_camera(self.scene.frame, grid, ec.pixel_pitch, ec.margin_cells)
@@ -339,10 +331,10 @@ class EOGSMethod(Method):
         enh = back_project(cam_np, self.scene.frame, u.numpy(), v.numpy(),
                            alt.double().cpu().numpy())
         view = NadirView(cam_np, grid, enh[..., 0], enh[..., 1], ec.splat_radius)
-        nadir = {"result": res, "projection": proj, "opacities": opac, "camera": cam,
-                 "altitude": alt, "opacity": acc,
-                 "sigma_h": sigma_h(m1, m2, acc, self.config.opacity_eps), "pivot": self.pivot,
-                 "view": view}
+        nadir = NadirRender(result=res, projection=proj, opacities=opac, camera=cam,
+                            altitude=alt, opacity=acc,
+                            sigma_h=sigma_h(m1, m2, acc, self.config.opacity_eps),
+                            pivot=self.pivot, view=view)
         return DSMResult(elevation=view.splat_to_grid(enh[..., 2]),
                          diagnostics=self.export_diagnostics(nadir))
 

@@ -26,6 +26,7 @@ import torch
 
 from methods.scene import DSMGrid
 from methods.eogs.eq1_readout import Eq1Readout
+from methods.eogs.hooks import MainRender, NadirRender
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics
 from methods.layers.layer_stats import LayerStats
@@ -56,14 +57,14 @@ class HLCGSMethod(LayerBackbone):
         self._stat_sums: dict[str, torch.Tensor] = {}
         self._stat_steps = 0
 
-    def extra_losses(self, step: int, main: dict) -> dict[str, torch.Tensor]:
+    def extra_losses(self, step: int, main: MainRender) -> dict[str, torch.Tensor]:
         if not hlc_active(step, self.config.hlc):
             return {}
         hc = self.config.hlc
-        stats = contributor_statistics(main["result"], main["projection"], main["opacities"],
-                                       main["gsd"], hc, image_order=False)
+        stats = contributor_statistics(main.result, main.projection, main.opacities,
+                                       main.gsd, hc, image_order=False)
         losses = hlc_losses(stats, hc)
-        self._accumulate(stats, losses, main["opacity"])
+        self._accumulate(stats, losses, main.opacity)
         return weighted_terms(losses.dom, losses.sec, losses.far, hc, eta(step, hc))
 
     @torch.no_grad()
@@ -96,9 +97,9 @@ class HLCGSMethod(LayerBackbone):
         self._pre_risk = self.export_dsm(grid).diagnostics[R_HLC]
         self._pre_risk_grid = grid
 
-    def layer_diagnostics(self, nadir: dict, stats: LayerStats) -> dict[str, np.ndarray]:
+    def layer_diagnostics(self, nadir: NadirRender, stats: LayerStats) -> dict[str, np.ndarray]:
         out = super().layer_diagnostics(nadir, stats)
-        if self._pre_risk is not None and nadir["view"].grid == self._pre_risk_grid:
+        if self._pre_risk is not None and nadir.view.grid == self._pre_risk_grid:
             out[R_HLC_PRE] = self._pre_risk
         return out
 

@@ -15,6 +15,7 @@ from typing import ClassVar
 import numpy as np
 
 from methods.eogs.config import EOGSConfig, apply_preset
+from methods.eogs.hooks import NadirRender
 from methods.eogs.method import EOGSMethod, image_gsd
 
 from .config import HLCConfig
@@ -54,17 +55,17 @@ class LayerBackbone(EOGSMethod):
     def export_contributors_needed(self) -> int:
         return self.config.hlc.contributors
 
-    def nadir_statistics(self, nadir: dict) -> LayerStats:
+    def nadir_statistics(self, nadir: NadirRender) -> LayerStats:
         """Layer statistics of the export's nadir render (``nadir`` as in export_diagnostics)."""
-        gsd = image_gsd(nadir["camera"], self.scene.frame.scale)
-        return contributor_statistics(nadir["result"], nadir["projection"], nadir["opacities"],
+        gsd = image_gsd(nadir.camera, self.scene.frame.scale)
+        return contributor_statistics(nadir.result, nadir.projection, nadir.opacities,
                                       gsd, self.config.hlc)
 
-    def layer_diagnostics(self, nadir: dict, stats: LayerStats) -> dict[str, np.ndarray]:
+    def layer_diagnostics(self, nadir: NadirRender, stats: LayerStats) -> dict[str, np.ndarray]:
         """Grid rasters from the nadir statistics; subclasses extend the dict."""
-        return splat_layer_rasters(nadir["view"], stats)
+        return splat_layer_rasters(nadir.view, stats)
 
-    def export_diagnostics(self, nadir: dict) -> dict[str, np.ndarray]:
+    def export_diagnostics(self, nadir: NadirRender) -> dict[str, np.ndarray]:
         out = super().export_diagnostics(nadir)
         out.update(self.layer_diagnostics(nadir, self.nadir_statistics(nadir)))
         return out

@@ -6,9 +6,9 @@ Imports only the rasterizer front-end and the layer statistics, so any EOGS-base
 (``eogs`` itself included) can export them: render the nadir view with
 ``num_contributors = HLCConfig().contributors``, then::
 
-    stats = contributor_statistics(nadir["result"], nadir["projection"], nadir["opacities"],
+    stats = contributor_statistics(nadir.result, nadir.projection, nadir.opacities,
                                    gsd, HLCConfig())
-    diagnostics.update(splat_layer_rasters(nadir["view"], stats))
+    diagnostics.update(splat_layer_rasters(nadir.view, stats))
 """
 from __future__ import annotations
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from methods.base import DSMResult
+from methods.eogs.hooks import NadirRender
 from methods.layers.backbone import LayerBackbone
 from methods.layers.layer_stats import LayerStats
 from methods.names import REPLACED
@@ -22,13 +23,13 @@ class EOGSReplacementMethod(LayerBackbone):
     name = "eogs-replacement"
     checkpoint_source = "eogs"
 
-    def layer_diagnostics(self, nadir: dict, stats: LayerStats) -> dict[str, np.ndarray]:
+    def layer_diagnostics(self, nadir: NadirRender, stats: LayerStats) -> dict[str, np.ndarray]:
         out = super().layer_diagnostics(nadir, stats)
-        hc, view = self.config.hlc, nadir["view"]
+        hc, view = self.config.hlc, nadir.view
         # The nadir camera is vertical: a pixel's (E, N) does not depend on its altitude and its
         # back-projected h is the altitude, so splatting the new altitude at the same points is
         # the export of the new readout.
-        alt, replaced = dominant_readout(nadir["altitude"], stats.H_dom, stats.C_dom, stats.G_dom,
+        alt, replaced = dominant_readout(nadir.altitude, stats.H_dom, stats.C_dom, stats.G_dom,
                                          stats.n_layers, hc.tau_c, hc.tau_g)
         out[REPLACED] = view.splat_to_grid(replaced.float())
         out[_ELEVATION] = view.splat_to_grid(alt)
