@@ -31,6 +31,9 @@ constexpr float ALPHA_MAX = 0.99f;
 constexpr float T_EPS = 1e-4f;
 constexpr float POWER_MAX = 4.5f;  // 0.5 * 3^2: the 3-sigma ellipse
 constexpr int TILE = 16;           // tile side in pixels (both backends bin into 16 x 16 tiles)
+// Added to the diagonal of every projected 2-D covariance (pixels^2): vanilla 3DGS's low-pass
+// filter, docs/eogs.md 3.2 item 3; methods/eogs/rasterizer.py's COV2D_DILATION is the same.
+constexpr float COV2D_DILATION = 0.3f;
 
 HD inline float bits_to_float(int32_t i) {
 #if defined(__CUDA_ARCH__)

@@ -49,8 +49,8 @@ __global__ void k_project(ProjectArgs a) {
   gm::project_factor(M, R, s, L);
   float sxx, sxy, syy;
   gm::cov2d_from_factor(L, &sxx, &sxy, &syy);
-  sxx += 0.3f;  // docs/eogs.md 3.2 item 3
-  syy += 0.3f;
+  sxx += gm::COV2D_DILATION;
+  syy += gm::COV2D_DILATION;
   float ca, cb, cc;
   const bool ok = gm::conic_from_cov(sxx, sxy, syy, &ca, &cb, &cc);
   const float det = sxx * syy - sxy * sxy;
@@ -84,8 +84,8 @@ __global__ void k_project_backward(ProjectGradArgs g) {
   gm::project_factor(M, R, s, L);
   float sxx, sxy, syy;
   gm::cov2d_from_factor(L, &sxx, &sxy, &syy);
-  sxx += 0.3f;
-  syy += 0.3f;
+  sxx += gm::COV2D_DILATION;
+  syy += gm::COV2D_DILATION;
   float ca, cb, cc, gs[3] = {0.f, 0.f, 0.f}, gq[4] = {0.f, 0.f, 0.f, 0.f};
   if (gm::conic_from_cov(sxx, sxy, syy, &ca, &cb, &cc)) {
     float gsxx, gsxy, gsyy;

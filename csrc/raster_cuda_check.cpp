@@ -14,14 +14,14 @@
 
 namespace {
 
-// 2-D covariance (with the 0.3 dilation) of scales s, quaternion q through M (2 x 3).
+// 2-D covariance (with the COV2D_DILATION low-pass) of scales s, quaternion q through M (2 x 3).
 void cov2d(const float* M, const float* q, const float* s, float* out) {
   float R[9], qn[4], L[6];
   gm::quat_to_rotmat(q, R, qn);
   gm::project_factor(M, R, s, L);
   gm::cov2d_from_factor(L, &out[0], &out[1], &out[2]);
-  out[0] += 0.3f;
-  out[2] += 0.3f;
+  out[0] += gm::COV2D_DILATION;
+  out[2] += gm::COV2D_DILATION;
 }
 
 double exp_error() {

@@ -9,6 +9,7 @@ import torch
 from methods.eogs import rasterizer
 from methods.eogs.raster_torch import random_scene, rasterize_per_pixel
 from methods.eogs.rasterizer import contributor_weights, rasterize, render
+from methods.native import backends as native_backends
 from methods.native import build as native_build
 
 
@@ -198,7 +199,7 @@ def test_auto_backend_choice_and_fallback_warning(monkeypatch):
     # no native build: one warning naming the reason, then the torch backend
     monkeypatch.setattr(native_build, "cpu_available", lambda: False)
     monkeypatch.setattr(native_build, "build_error", lambda backend="cpu": "no C++ compiler found")
-    monkeypatch.setattr(rasterizer, "_warned", set())
+    monkeypatch.setattr(native_backends, "_warned", set())
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler found"):
         r1 = rasterize(m, c, o, f, alt, 16, 16)
     with warnings.catch_warnings():
@@ -211,3 +212,20 @@ def test_missing_compiler_is_a_clear_build_error(monkeypatch):
     monkeypatch.setenv("CXX", "no-such-compiler-hlcbench")
     with pytest.raises(native_build.NativeBuildError, match="no C\\+\\+ compiler"):
         native_build._build(native_build._CPU)
+
+
+def test_the_covariance_dilation_is_one_named_constant():
+    """0.3 px^2 on the projected covariance's diagonal: COV2D_DILATION in csrc/gauss_math.h, used
+    by the CUDA kernels and their check (no literal there), equal to the torch front-end's."""
+    import re
+    from pathlib import Path
+
+    from methods.eogs.rasterizer import COV2D_DILATION
+
+    csrc = Path(__file__).resolve().parents[1] / "csrc"
+    header = re.search(r"constexpr float COV2D_DILATION = ([0-9.]+)f;",
+                       (csrc / "gauss_math.h").read_text())
+    assert header is not None and float(header.group(1)) == COV2D_DILATION
+    for name in ("raster_cuda.cu", "raster_cuda_check.cpp"):
+        source = (csrc / name).read_text()
+        assert "gm::COV2D_DILATION" in source and not re.search(r"\b0\.3f\b", source), name

@@ -19,14 +19,13 @@ with one warning; torch for float64).
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 import torch
 from torch import Tensor
 
-from methods.native import build, raster_ops
+from methods.native import backends, build, raster_ops
 
 from .raster_torch import contributor_weights as contributor_weights_torch
 from .raster_torch import rasterize_torch
@@ -35,9 +34,7 @@ __all__ = ["Projection", "RasterResult", "project_gaussians", "rasterize", "rend
            "contributor_weights", "BACKENDS"]
 
 BACKENDS = ("auto", "torch", "cpu", "cuda")
-COV2D_DILATION = 0.3  # docs/eogs.md 3.2 item 3 (vanilla 3DGS low-pass filter)
-
-_warned: set[str] = set()
+COV2D_DILATION = 0.3  # docs/eogs.md 3.2 item 3 (vanilla 3DGS low-pass); csrc/gauss_math.h's too
 
 
 @dataclass
@@ -209,32 +206,12 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     return Projection(torch.stack([x, y], -1), conics, uva[:, 2], radii)
 
 
-def _warn_once(key: str, msg: str) -> None:
-    if key not in _warned:
-        _warned.add(key)
-        warnings.warn(msg, RuntimeWarning, stacklevel=4)
-
-
 def _resolve_backend(backend: str, device: torch.device, dtype: torch.dtype) -> str:
-    if backend not in BACKENDS:
-        raise ValueError(f"rasterize: backend must be one of {BACKENDS}, got {backend!r}")
-    if backend == "torch":
-        return "torch"
+    """:func:`methods.native.backends.resolve` for a render on ``device`` in ``dtype``."""
     native = "cuda" if device.type == "cuda" else "cpu"
-    if backend in ("cpu", "cuda"):
-        if device.type != backend or dtype != torch.float32:
-            raise ValueError(f"rasterize: backend {backend!r} needs float32 {backend.upper()} "
-                             f"tensors, got {dtype} on {device}")
-        (build.load_cpu if backend == "cpu" else build.load_cuda)()
-        return backend  # (the load above raised NativeBuildError with the reason otherwise)
-    if device.type not in ("cpu", "cuda") or dtype != torch.float32:
-        return "torch"  # float64 (gradcheck) or another device: the exact reference
-    available = (build.cpu_available if native == "cpu"
-                 else build.cuda_available)()
-    if available:
-        return native
-    _warn_once(native, build.fallback_warning(native, "rasterize"))
-    return "torch"
+    native_ok = device.type in ("cpu", "cuda") and dtype == torch.float32
+    return backends.resolve(backend, BACKENDS, native, native_ok, "rasterize",
+                            f"float32 {backend.upper()} tensors", f"{dtype} on {device}")
 
 
 def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
@@ -328,18 +305,12 @@ def contributor_weights(contributors: Tensor, means2d: Tensor, conics: Tensor,
     _check_shape(conics, "conics", (N, 3), fn)
     _check_shape(opacities, "opacities", (N,), fn)
     _check_shape(altitude, "altitude", (N,), fn)
-    if backend not in ("auto", "torch", "cpu"):
-        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'cpu', got {backend!r}")
     tensors = (means2d, conics, opacities, altitude)
     native_ok = all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors) \
         and contributors.device.type == "cpu"
-    if backend == "cpu" and not native_ok:
-        raise ValueError(f"{fn}: backend 'cpu' needs float32 CPU tensors, got "
-                         f"{means2d.dtype} on {means2d.device}")
-    if backend == "cpu" or (backend == "auto" and native_ok and build.cpu_available()):
+    if backends.resolve(backend, ("auto", "torch", "cpu"), "cpu", native_ok, fn,
+                        "float32 CPU tensors", f"{means2d.dtype} on {means2d.device}") == "cpu":
         return raster_ops.contributor_weights_cpu(contributors, *tensors)
-    if backend == "auto" and native_ok:
-        _warn_once("cpu", build.fallback_warning("cpu", fn))
     if contributors.dtype != torch.int64:
         contributors = contributors.long()
     return contributor_weights_torch(contributors, *tensors)

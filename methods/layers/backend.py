@@ -3,38 +3,24 @@
 itself (:func:`walk_native`). The only module of the library that imports native code."""
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import Tensor
 
-from methods.native import build, layer_ops
+from methods.native import backends, layer_ops
 
 from .config import HLCConfig
 from .contributors import entry_rows
 
 BACKENDS = ("auto", "torch", "cpu")
-_warned: set[str] = set()
 
 
 def resolve_backend(backend: str, x: Tensor) -> str:
     """"cpu" (the native walk, csrc/layers_cpu.cpp) or "torch" for contributor tensor ``x``:
     "auto" takes the native one for float32/float64 CPU tensors when the extension builds (with a
     one-time warning when it does not), "torch" and "cpu" force one."""
-    if backend not in BACKENDS:
-        raise ValueError(f"layer_statistics: backend must be one of {BACKENDS}, got {backend!r}")
     native_ok = x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
-    if backend == "cpu" and not native_ok:
-        raise ValueError(f"layer_statistics: backend 'cpu' needs float32/float64 CPU tensors, got {x.dtype} on {x.device}")
-    if backend == "torch" or not native_ok:
-        return "torch"
-    if backend == "cpu" or build.cpu_available():
-        return "cpu"
-    if "cpu" not in _warned:
-        _warned.add("cpu")
-        warnings.warn(build.fallback_warning("cpu", "layer_statistics"), RuntimeWarning,
-                      stacklevel=3)
-    return "torch"
+    return backends.resolve(backend, BACKENDS, "cpu", native_ok, "layer_statistics",
+                            "float32/float64 CPU tensors", f"{x.dtype} on {x.device}")
 
 
 def native_rows(x: Tensor) -> Tensor:
