@@ -14,7 +14,7 @@ BUILTIN = {
     "hlcgs-no-sls": "methods.hlcgs.method:HLCGSNoSLS",
     "dispersion-reg": "methods.dispersion_reg.method:DispersionRegMethod",
     "eogs-replacement": "methods.replacement.method:EOGSReplacementMethod",
-    "eogs-eq1": "methods.readout.method:EOGSEq1Method",
+    "eogs-eq1": "methods.eogs.eq1_readout:EOGSEq1Method",
     "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
 }
 

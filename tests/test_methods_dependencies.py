@@ -27,7 +27,6 @@ ALLOWED = {
     "hlcgs": {"eogs", "layers"},
     "dispersion_reg": {"eogs", "layers"},
     "replacement": {"eogs", "layers"},
-    "readout": {"eogs"},
 }
 FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py"}
 
