@@ -101,10 +101,12 @@ def _tile_major(x, H, W, fill):
 
 
 def test_tile_major_inputs_give_the_same_statistics_and_tile_major_gradients():
-    """The native render's layout (ListedContributors): the walk reads the [tiles, K, 256]
+    """The native render's tile order (RasterResult.listed): the walk reads the [tiles, K, 256]
     blocks in place; mapped back to the image, the statistics and gradients equal those of the
     same contributors in [H, W, K] (padding lanes: no contributors, so invalid)."""
-    from methods.eogs.rasterizer import ListedContributors
+    from functools import partial
+
+    from methods.eogs.rasterizer import tiles_to_image
 
     cfg = HLCConfig()
     H, W = 37, 45  # 3 x 3 tiles, the last row and column partial
@@ -118,8 +120,7 @@ def test_tile_major_inputs_give_the_same_statistics_and_tile_major_gradients():
                          per_entry=False, backend="cpu")
     losses = hlc_losses(s, cfg)
     (losses.dom + losses.sec + 0.5 * losses.far + 1e-3 * s.opacity.sum()).backward()
-    to_image = ListedContributors(*(x.transpose(1, 2) for x in tiles[:3]), tiles[3], height=H,
-                                  width=W).to_image
+    to_image = partial(tiles_to_image, H, W)
     back = s.map_pixels(to_image)
     assert float(s.valid.sum()) == float(ref.valid.sum()) > 0  # padding lanes are not valid
     for f in PIXEL:

@@ -135,14 +135,14 @@ def test_render_listed_weights_match_contributor_weights_with_gradients(K):
         ins = [t.clone().requires_grad_(True) for t in (m, c, o, f, alt)]
         r = rasterize(*ins, 45, 37, num_contributors=K, backend="cpu")
         if fused:
-            L = r.listed  # tile-major: 3 x 3 tiles of 16 x 16 lanes, zero outside the image
-            assert [t.shape for t in (L.alpha, L.omega, L.h)] == [(9, K, 256)] * 3
+            L = r.listed  # tile order: 3 x 3 tiles of 16 x 16 lanes, zero outside the image
+            assert [t.shape for t in (L.alpha, L.omega, L.h)] == [(9, 256, K)] * 3
             assert L.count.shape == (9, 256)
             assert torch.equal(L.to_image(L.count), r.num_contributors.long())
             outside = torch.ones(48, 48, dtype=torch.bool)
             outside[:37, :45] = False
             outside = outside.reshape(3, 16, 3, 16).transpose(1, 2).reshape(9, 256)
-            assert not L.count[outside].any() and not L.omega.detach().transpose(1, 2)[outside].any()
+            assert not L.count[outside].any() and not L.omega.detach()[outside].any()
             outs = listed_weights(r, ins[0], ins[1], ins[2], ins[4])
             assert not outs[0].requires_grad
         else:

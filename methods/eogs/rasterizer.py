@@ -19,6 +19,7 @@ with one warning; torch for float64).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -50,37 +51,13 @@ class Projection:
 TILE = 16  # the native rasterizers' tile side, in pixels
 
 
-@dataclass
-class ListedContributors:
-    """Each pixel's first K contributors as the native CPU render composited them, tile-major:
-    pixel (x, y) is lane (y % 16) * 16 + x % 16 of tile (y // 16) * tiles_x + x // 16, tiles
-    covering the image row-major. ``alpha``, ``omega``, ``h`` [tiles, K, 256] (0 past a lane's
-    count and outside the image; omega and h differentiable through the render's backward, alpha
-    detached); ``count`` [tiles, 256] int64 listed entries per lane. The layer statistics read
-    this layout in place (one block of lanes per tile)."""
-
-    alpha: Tensor
-    omega: Tensor
-    h: Tensor
-    count: Tensor
-    height: int
-    width: int
-
-    def to_image(self, x: Tensor) -> Tensor:
-        """A per-lane tensor [tiles, 256, ...] (or [tiles * 256, ...]) in image order
-        [H, W, ...]."""
-        th, tw = -(-self.height // TILE), -(-self.width // TILE)
-        per_tile = x.dim() >= 2 and x.shape[:2] == (th * tw, TILE * TILE)
-        rest = x.shape[2:] if per_tile else x.shape[1:]
-        x = x.reshape(th, tw, TILE, TILE, *rest).transpose(1, 2)
-        return x.reshape(th * TILE, tw * TILE, *rest)[:self.height, :self.width]
-
-
 class Contributors(NamedTuple):
-    """A render's listed contributors in the [..., K] form of the layer statistics: ``alpha``,
-    ``omega``, ``h`` [..., K] front to back, ``count`` [...] int64 valid entries, pixels in some
-    order over the leading dimensions; ``to_image`` puts a per-pixel [...] tensor in image order
-    [H, W]."""
+    """The one type of a render's listed contributors at the front-end, in the [..., K] form of
+    the layer statistics: ``alpha``, ``omega``, ``h`` [..., K] front to back (0 past a pixel's
+    count), ``count`` [...] int64 valid entries, pixels in some order over the leading
+    dimensions; ``to_image`` puts a per-pixel [...] tensor in image order [H, W]. The pixel
+    order is the backend's business: image order [H, W] from :func:`contributor_weights`, tile
+    order [tiles, 256] from the native CPU render (which the layer walk reads in place)."""
 
     alpha: Tensor
     omega: Tensor
@@ -100,7 +77,27 @@ class RasterResult:
     pairs: Tensor | None = None  # int64 scalar: contributing (Gaussian, pixel) pairs
     # the listed contributors' alpha, omega and h as composited (native CPU backend only): what
     # contributor_weights computes, omega and h differentiable through the render's own backward
-    listed: ListedContributors | None = None
+    # (alpha detached), in tile order
+    listed: Contributors | None = None
+
+
+def tiles_to_image(height: int, width: int, x: Tensor) -> Tensor:
+    """A per-lane tensor [tiles, 256, ...] (or [tiles * 256, ...]) of the native CPU render in
+    image order [H, W, ...]: pixel (x, y) is lane (y % 16) * 16 + x % 16 of tile
+    (y // 16) * tiles_x + x // 16, tiles covering the image row-major."""
+    th, tw = -(-height // TILE), -(-width // TILE)
+    per_tile = x.dim() >= 2 and x.shape[:2] == (th * tw, TILE * TILE)
+    rest = x.shape[2:] if per_tile else x.shape[1:]
+    x = x.reshape(th, tw, TILE, TILE, *rest).transpose(1, 2)
+    return x.reshape(th * TILE, tw * TILE, *rest)[:height, :width]
+
+
+def _tile_contributors(alpha: Tensor, omega: Tensor, h: Tensor, count: Tensor, height: int,
+                       width: int) -> Contributors:
+    """The native CPU render's lists ([tiles, K, 256] blocks, [tiles, 256] counts) as
+    :class:`Contributors` [tiles, 256, K] views of them."""
+    return Contributors(alpha.transpose(1, 2), omega.transpose(1, 2), h.transpose(1, 2), count,
+                        functools.partial(tiles_to_image, height, width))
 
 
 def _check_size(width, height, fn: str) -> tuple[int, int]:
@@ -275,8 +272,7 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
         out = rasterize_torch(means2d, conics, opacities, features, altitude, width, height,
                               background, num_contributors)
     features, opacity, contrib, ncontrib, pairs, *listed = out
-    listed = ListedContributors(*listed[0], height=height, width=width) if listed and listed[0] \
-        else None
+    listed = _tile_contributors(*listed[0], height, width) if listed and listed[0] else None
     return RasterResult(features, opacity, contrib, ncontrib, pairs, listed)
 
 
@@ -333,10 +329,8 @@ def listed_contributors(result: RasterResult, means2d: Tensor, conics: Tensor,
     was made from: the render's own ``listed`` tensors where the backend kept them (native CPU,
     tile order; omega and h differentiate through the render's backward, no second pass over the
     lists), else :func:`contributor_weights` of its ids (image order)."""
-    L = result.listed
-    if L is not None:
-        return Contributors(L.alpha.transpose(1, 2), L.omega.transpose(1, 2), L.h.transpose(1, 2),
-                            L.count, L.to_image)
+    if result.listed is not None:
+        return result.listed
     if result.contributors is None:
         raise ValueError("listed_contributors: the render has no contributor lists "
                          "(rasterize with num_contributors > 0)")

@@ -26,7 +26,7 @@ def resolve_backend(backend: str, x: Tensor) -> str:
 def native_rows(x: Tensor) -> Tensor:
     """[..., K] -> the native walk's input, without a copy where the storage allows: the blocks
     [tiles, K, 256] of which x is a [tiles, 256, K] view (the native render's lists, see
-    ``rasterizer.ListedContributors``), else [K, P] rows (free for entry-major storage)."""
+    ``rasterizer.RasterResult.listed``), else [K, P] rows (free for entry-major storage)."""
     if x.dim() == 3 and x.shape[1] == layer_ops.BLOCK_LANES and x.transpose(1, 2).is_contiguous():
         return x.transpose(1, 2)
     return entry_rows(x, x.shape[-1])

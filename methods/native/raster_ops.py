@@ -15,7 +15,7 @@ from .op_errors import clean_errors
 class _RasterizeCPU(torch.autograd.Function):
     """Native CPU rasterisation. With num_contributors = K > 0 it also returns the listed
     contributors' (alpha, omega, h) [tiles, K, 256] as composited (tile-major, see
-    ``rasterizer.ListedContributors``) and their counts [tiles, 256]; omega and h are
+    ``rasterizer.RasterResult.listed``) and their counts [tiles, 256]; omega and h are
     differentiable (their gradients enter the same backward pass, as per-pair weight and altitude
     gradients), alpha is not."""
 
@@ -180,7 +180,7 @@ def rasterize_cpu(means2d: Tensor, conics: Tensor, opacities: Tensor, features: 
                   num_contributors: int = 0, contributor_ids: bool = True):
     """Native CPU rasterisation; same returns as ``raster_torch.rasterize_torch``, plus the
     listed contributors' (alpha, omega, h, count) (tile-major, see
-    ``rasterizer.ListedContributors``). ``contributor_ids=False`` skips the [H, W, K] id lists
+    ``rasterizer.RasterResult.listed``). ``contributor_ids=False`` skips the [H, W, K] id lists
     (contributors None): the listed weights are what they would serve.
 
     Inputs must be float32 CPU tensors (the front-end in rasterizer.py checks and converts).
