@@ -15,6 +15,7 @@ from pathlib import Path
 
 from bench import records
 from bench.hashing import fingerprint
+from bench.run_record import fingerprint_of
 from bench.jobs import Job
 from methods.names import CHECKPOINT_FILE
 
@@ -84,7 +85,7 @@ def find_checkpoint(out, job: Job, cls) -> Path | None:
         except records.RecordError:
             continue
         if (rec is None or rec.get("status") != records.STATUS_OK or rec.get("seed") != job.seed
-                or rec.get("inputs", {}).get("fingerprint") != fp):
+                or fingerprint_of(rec) != fp):
             continue
         finished = rec.get("finished", "")
         if cls.accepts_checkpoint(rec["config"], job.config) and finished >= best_time:

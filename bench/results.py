@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from bench.run_record import RunRecord, fingerprint_of
+
 # Identity and provenance columns, in order; then the metrics (every key of the record's
 # ``metrics``), ``class_bias.<class>`` / ``class_mae.<class>`` / ``class_cells.<class>``,
 # ``dominant.<metric>``, ``shift_dx`` ..., ``<phase>_s`` times, memory, ``info.<key>`` and one
@@ -33,7 +35,7 @@ def _scalar(v):
     return v if v is None or isinstance(v, (bool, int, float, str)) else json.dumps(v)
 
 
-def _row(rec: dict, folder: Path) -> dict:
+def _row(rec: RunRecord, folder: Path) -> dict:
     ev = rec.get("evaluation") or {}
     shift = ev.get("shift") or {}
     dev = rec.get("device") or {}
@@ -47,7 +49,7 @@ def _row(rec: dict, folder: Path) -> dict:
            "protocol": proto.get("id"), "protocol_version": proto.get("version"),
            "steps": rec.get("steps"), "device": dev.get("kind"), "device_name": dev.get("name"),
            "data_preset": (rec.get("data") or {}).get("synthetic_preset"),
-           "fingerprint": (rec.get("inputs") or {}).get("fingerprint"),
+           "fingerprint": fingerprint_of(rec) or None,
            "started": rec.get("started"), "finished": rec.get("finished"),
            "error": (f"{err.get('type')}: {err.get('message')}" if err else None),
            "folder": str(folder)}

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.records import STATUS_OK, load_records
+from bench.run_record import RunRecord, fingerprint_of
 
 # Row order of the tables: the paper's, then any other method alphabetically.
 METHOD_ORDER = ("eogs", "eogs-eq1", "eogs-replacement", "dispersion-reg",
@@ -40,7 +41,9 @@ GROUP_ORDER = ("JAX", "IARPA", "SYN", "Other")
 
 @dataclass
 class Run:
-    rec: dict
+    """A successful run as the reports read it: its record and its folder."""
+
+    rec: RunRecord
     folder: Path
 
     @property
@@ -69,7 +72,7 @@ class Run:
 
     @property
     def fingerprint(self) -> str:
-        return (self.rec.get("inputs") or {}).get("fingerprint", "")
+        return fingerprint_of(self.rec)
 
     def file(self, name: str) -> Path:
         return self.folder / name
