@@ -4,43 +4,36 @@ still a dependency); and the leaf modules that several layers share import nothi
 project (methods/scene.py, methods/names.py, methods/specs.py, methods/config_tree.py)."""
 from __future__ import annotations
 
-import ast
 from pathlib import Path
+
+from test_methods_dependencies import imported_modules
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bench", "methods", "metrics", "csrc", "benchmarks")
 LEAVES = ("methods.scene", "methods.names", "methods.specs", "methods.config_tree")
 
 
-def project_modules(root: Path = ROOT) -> dict[str, str]:
-    """Dotted module name -> source of every module of the project's packages."""
+def project_modules(root: Path = ROOT) -> dict[str, tuple[str, str]]:
+    """Dotted module name -> (path relative to the root, source) of every module of the
+    project's packages."""
     out = {}
     for top in PACKAGES:
         for path in sorted((root / top).rglob("*.py")):
-            parts = path.relative_to(root).with_suffix("").parts
+            rel = path.relative_to(root)
+            parts = rel.with_suffix("").parts
             name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-            out[name] = path.read_text()
+            out[name] = (rel.as_posix(), path.read_text())
     return out
 
 
-def import_graph(modules: dict[str, str]) -> dict[str, set[str]]:
-    """Module -> the project modules it imports (``from pkg import mod`` counts as ``pkg.mod``
-    when that is a module; a package's own ``__init__`` is not followed)."""
+def import_graph(modules: dict[str, tuple[str, str]]) -> dict[str, set[str]]:
+    """Module -> the project modules it imports (the names of
+    :func:`test_methods_dependencies.imported_modules` that are modules; ``from pkg import mod``
+    counts as ``pkg.mod``, not as the package's ``__init__``)."""
     graph = {}
-    for name, source in modules.items():
-        is_pkg = name in {m.rsplit(".", 1)[0] for m in modules if "." in m}
-        here = name.split(".") if is_pkg else name.split(".")[:-1]
-        deps = set()
-        for node in ast.walk(ast.parse(source, name)):
-            if isinstance(node, ast.Import):
-                deps.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                base = node.module or ""
-                if node.level:
-                    base = ".".join(here[:len(here) - node.level + 1] + ([base] if base else []))
-                for a in node.names:
-                    deps.add(f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base)
-        graph[name] = {d for d in deps if d in modules and d != name}
+    for name, (rel, source) in modules.items():
+        deps = {d for d in imported_modules(source, rel) if d in modules and d != name}
+        graph[name] = {d for d in deps if not any(o.startswith(d + ".") for o in deps)}
     return graph
 
 
@@ -85,11 +78,13 @@ def test_the_cycle_check_finds_a_planted_cycle():
     modules = project_modules()
     # the cycle this project had: methods.base -> validation -> registry -> base
     planted = dict(modules)
-    planted["methods.validation"] += "\nfrom methods.registry import get\n"
+    rel, source = planted["methods.validation"]
+    planted["methods.validation"] = (rel, source + "\nfrom methods.registry import get\n")
     assert ["methods.base", "methods.registry", "methods.validation"] in cycles(
         import_graph(planted))
     lazy = dict(modules)  # an import inside a function counts too
-    lazy["metrics.scores"] += "\ndef f():\n    from . import evaluate\n"
+    rel, source = lazy["metrics.scores"]
+    lazy["metrics.scores"] = (rel, source + "\ndef f():\n    from . import evaluate\n")
     assert any("metrics.scores" in c for c in cycles(import_graph(lazy)))
 
 
@@ -98,4 +93,4 @@ def test_shared_leaf_modules_import_nothing_of_the_project():
     graph = import_graph(modules)
     for leaf in LEAVES:
         assert graph[leaf] == set(), (leaf, graph[leaf])
-        assert not any(top in modules[leaf] for top in ("import bench", "from bench")), leaf
+        assert not any(top in modules[leaf][1] for top in ("import bench", "from bench")), leaf
