@@ -10,7 +10,7 @@ backbone. A library, not a method: it registers nothing.
   (RM, eqs. 2-3, 6-7), :mod:`.dominant_layer` (eqs. 4-5), :mod:`.secondary_layers`
   (eqs. 9, 10, 12);
 * the walk over the lists: :mod:`.walk_torch` (PyTorch) and, through :mod:`.backend`, the
-  native one (csrc/layers_cpu.cpp);
+  native one (csrc/layers_cpu.cpp), both returning a :class:`.pixel_walk.PixelWalk`;
 * :mod:`.diagnostics` -- the layer rasters on the DSM grid; :mod:`.backbone` -- the EOGS
   subclass with the hooks that list contributors and export those rasters.
 

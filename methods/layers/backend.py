@@ -10,6 +10,7 @@ from methods.native import backends, layer_ops
 
 from .config import HLCConfig
 from .contributors import entry_rows
+from .pixel_walk import PixelWalk
 
 BACKENDS = ("auto", "torch", "cpu")
 
@@ -35,8 +36,10 @@ def native_rows(x: Tensor) -> Tensor:
 def walk_native(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
                 cfg: HLCConfig, layers: bool = True, per_entry: bool = False):
     """The native walk (:func:`methods.native.layer_ops.walk_rows`) of :func:`native_rows`
-    inputs with ``cfg``'s readings; the same fields as
-    :func:`methods.layers.walk_torch.walk_torch`."""
-    return layer_ops.walk_rows(omega, h, alpha, count, tau_h, cfg.layer_grouping == "running_mean",
-                               cfg.footprint == "alpha", cfg.eps, cfg.sec_rel_scale, layers,
-                               per_entry)
+    inputs with ``cfg``'s readings: a :class:`~methods.layers.pixel_walk.PixelWalk` and the
+    per-entry rows, as :func:`methods.layers.walk_torch.walk_torch` returns them."""
+    pixel, entries = layer_ops.walk_rows(omega, h, alpha, count, tau_h,
+                                         cfg.layer_grouping == "running_mean",
+                                         cfg.footprint == "alpha", cfg.eps, cfg.sec_rel_scale,
+                                         layers, per_entry)
+    return PixelWalk(**pixel), entries

@@ -49,7 +49,7 @@ def height_dispersion(omega: Tensor, h: Tensor, valid: Tensor, eps: float,
         w = native_rows(omega)
         pixel, _ = walk_native(w, native_rows(h), w.detach(), count.reshape(-1), cfg.tau_h_min,
                                cfg, layers=False)
-        return pixel["sigma_h"].reshape(count.shape), pixel["opacity"].reshape(count.shape)
+        return pixel.sigma_h.reshape(count.shape), pixel.opacity.reshape(count.shape)
     mf = entry_mask(count, K).to(omega.dtype)
     sigma, O, _ = weighted_dispersion(omega * mf, h * mf, eps, -1)
     return sigma, O
@@ -83,16 +83,16 @@ def layer_statistics(alpha: Tensor, omega: Tensor, h: Tensor, valid: Tensor, gsd
     else:
         pixel, entries = walk_torch(alpha, omega, h, count, k_end, tau_h, cfg)
 
-    pix_valid = valid_pixels(pixel["opacity"], cfg, None if pixel_mask is None else pixel_mask.reshape(-1))
-    rho_sigma, rho_tail, quant = dispersion_responses(pixel["sigma_h"], pix_valid, cfg)
+    pix_valid = valid_pixels(pixel.opacity, cfg, None if pixel_mask is None else pixel_mask.reshape(-1))
+    rho_sigma, rho_tail, quant = dispersion_responses(pixel.sigma_h, pix_valid, cfg)
     with torch.no_grad():
-        q_rel, U_dom = dominant_reliability(pixel["C_dom"], pixel["G_dom"], pixel["q_foot_bar"], cfg)
-        R_hlc = risk_map(rho_sigma, U_dom, pixel["opacity"], rho_tail, cfg)
+        q_rel, U_dom = dominant_reliability(pixel.C_dom, pixel.G_dom, pixel.q_foot_bar, cfg)
+        R_hlc = risk_map(rho_sigma, U_dom, pixel.opacity, rho_tail, cfg)
 
     def px(x: Tensor) -> Tensor:
         return x.reshape(lead)
 
-    fields = {name: px(x) for name, x in pixel.items()}
+    fields = {name: px(x) for name, x in pixel.as_dict().items()}
     fields["n_layers"] = fields["n_layers"].to(torch.int64)
     fields["m"] = fields["m"].to(torch.int64)
     if per_entry:

@@ -10,6 +10,7 @@ from torch import Tensor
 
 from .config import HLCConfig, LAYER_GROUPINGS
 from .contributors import contributor_count, entry_mask, entry_rows
+from .pixel_walk import PixelWalk
 from .dominant_layer import close_layer, dominant_confidence, dominant_gap, track_dominant
 from .risk_map import mean_footprint, weighted_dispersion
 from .secondary_layers import (bad_secondary, far_indicator, far_layer_ratio,
@@ -136,7 +137,7 @@ def assign_layers(h: Tensor, omega: Tensor, valid: Tensor, tau_h: float,
 
 
 def walk_torch(alpha: Tensor, omega: Tensor, h: Tensor, count: Tensor, k_end: int, tau_h: float,
-               cfg: HLCConfig) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+               cfg: HLCConfig) -> tuple[PixelWalk, dict[str, Tensor]]:
     """The PyTorch twin of :func:`methods.native.layer_ops.walk_rows`: per-pixel fields [P] and
     per-entry rows [k_end, P] from [..., K] contributors (see :class:`LayerWalk`)."""
     eps, dt = cfg.eps, omega.dtype
@@ -152,12 +153,12 @@ def walk_torch(alpha: Tensor, omega: Tensor, h: Tensor, count: Tensor, k_end: in
         walk = LayerWalk(hz.detach(), wd, wh.detach(), wfoot, mf, tau_h, cfg.layer_grouping, eps,
                          cfg.sec_rel_scale)
         at_dom = walk.through.gather(0, walk.dom_entry.to(torch.int64).unsqueeze(0)).squeeze(0)
-        pixel = {"H_dom": walk.H_dom, "C_dom": dominant_confidence(walk.best, walk.sum_S, eps),
-                 "G_dom": dominant_gap(walk.best, walk.second, eps),
-                 "q_foot_bar": mean_footprint(wfoot, Od, eps), "n_layers": walk.through[-1],
-                 "m": (at_dom - 1).clamp_min(0), "dominant_entry": walk.dom_entry}
-    pixel.update(opacity=O, sigma_h=sigma_h, B_sec=bad_secondary(w, walk.coef_sec, O, eps),
-                 F_far=far_layer_ratio(w, walk.coef_far, O, eps))
+        detached = dict(H_dom=walk.H_dom, C_dom=dominant_confidence(walk.best, walk.sum_S, eps),
+                        G_dom=dominant_gap(walk.best, walk.second, eps),
+                        q_foot_bar=mean_footprint(wfoot, Od, eps), n_layers=walk.through[-1],
+                        m=(at_dom - 1).clamp_min(0), dominant_entry=walk.dom_entry)
+    pixel = PixelWalk(opacity=O, sigma_h=sigma_h, B_sec=bad_secondary(w, walk.coef_sec, O, eps),
+                      F_far=far_layer_ratio(w, walk.coef_far, O, eps), **detached)
     entries = {"layers_through": walk.through, "layer_end": walk.end, "W": walk.W, "h_bar": walk.h_bar,
                "q_foot": walk.q_foot, "S": walk.S, "M_far": walk.M_far, "q_rel_k": walk.q_rel_k}
     return pixel, entries
