@@ -17,7 +17,7 @@ from rasterio.crs import CRS
 
 from bench import rpc as rpcmod
 from bench.data_import.bounds import BOUNDS_FILE, Bounds, BoundsError, read_bounds
-from bench.footprint import grid_placement, placement_problem
+from bench.grid_placement import grid_placement, placement_problem
 from methods.scene import DSMGrid, Scene, View
 from metrics.layout import RPCS, AOIPaths, split_file
 from metrics.raster_io import rasterio_message
@@ -189,7 +189,7 @@ def _grid_from_views(views: list[View], frame, crs: CRS, gsd: float | None = Non
 def _truth_grid_usable(truth: Truth, crs: CRS, cams, lon0: float, lat0: float,
                        problems: Problems) -> bool:
     """The truth grid defines the scene frame: its CRS must be metric and the grid must lie
-    under the views (:mod:`bench.footprint`), else the run would reconstruct nothing there."""
+    under the views (:mod:`bench.grid_placement`), else the run would reconstruct nothing there."""
     where = truth.files.get("dsm", f"truth of {truth.aoi}")
     if not crs.is_projected:
         problems.add(f"{where}: CRS {crs.to_string()} is not a projected metric CRS (the "

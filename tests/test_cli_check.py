@@ -144,7 +144,7 @@ def test_shipped_synthetic_thresholds_cover_the_builtin_aois():
 
 def test_improvement_with_an_interval_that_excludes_zero_passes(runs, tmp_path, capsys):
     from metrics.paired import paired_bootstrap
-    from bench.report.paired import interval_text
+    from bench.report.paired_sections import interval_text
 
     code, out, err = check(capsys, runs, tmp_path, """
 [select]

@@ -1,4 +1,4 @@
-"""The report's paired sections (bench/report/paired.py) from fabricated records with known error
+"""The report's paired sections (bench/report/paired_sections.py) from fabricated records with known error
 maps: the claim check's verdicts, the paired table's cells against metrics.paired on the same
 arrays (common mask, seed pairing), the readout decomposition, the edge-error table against
 metrics.analyses, and the notes of missing runs."""
@@ -7,7 +7,7 @@ import pytest
 
 from bench.report import build_report
 from bench.report.maps import RasterCache
-from bench.report.paired import claim_check, edge_error_tables, paired_tables, readout_table
+from bench.report.paired_sections import claim_check, edge_error_tables, paired_tables, readout_table
 from bench.report.runs import load_selection
 from metrics.analyses import edge_error_share
 from metrics.paired import paired_bootstrap

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bench.report import convergence, paired, sections
+from bench.report import convergence, paired_sections, sections
 from bench.report.items import Figure, FigureGrids, figure_grids
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
@@ -33,7 +33,8 @@ class Section:
 
 SECTIONS: list[Section] = [
     Section("results", "Per-AOI results", sections.results_tables),
-    *(Section(key, title, fn, ("sel", "cache")) for key, title, fn in paired.PAIRED_SECTIONS),
+    *(Section(key, title, fn, ("sel", "cache"))
+      for key, title, fn in paired_sections.PAIRED_SECTIONS),
     Section("ablation", "Ablation", sections.ablation_table),
     Section("replacement", "Post-hoc replacement", sections.replacement_table, ("sel", "cache")),
     Section("dispersion", "Height-dispersion regularisation", sections.dispersion_table),

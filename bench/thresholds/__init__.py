@@ -294,7 +294,7 @@ def _value(sel, method: str, aoi: str, metric: str) -> tuple[float | None, int]:
 def _interval_verdict(c: Check, sel, cache, comparisons: dict) -> tuple[bool, str]:
     """Whether the paired interval of ``c.method - c.over`` on ``c.aoi`` excludes 0 on the
     improving side, and the words for it."""
-    from bench.report.paired import compare, interval_text
+    from bench.report.paired_sections import compare, interval_text
 
     key = (c.method, c.over, c.metric, c.block)
     if key not in comparisons:
