@@ -109,6 +109,11 @@ class OptimConfig:
     # the position rate decays exponentially to this factor of lr_xyz at the last step (3DGS's
     # position_lr_final, which EOGS switches off: 1 = constant)
     xyz_decay_to: float = 1.0
+    # budget: the position rate lr_xyz * R (normalised units per step) is capped so that it moves
+    # a Gaussian by at most this many metres per step (0 = no cap, EOGS's rule). lr_xyz * R is in
+    # the scene's normalised frame, so the same rate moves Gaussians 2.5x more metres on a 256 m
+    # tile than on a 72 m one (docs/real-scale.md); set by the short-run presets.
+    max_xyz_step_m: float = 0.0
 
 
 @dataclass

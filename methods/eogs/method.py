@@ -115,7 +115,10 @@ class EOGSMethod(Method):
                                    np.random.default_rng(self.seed), ic.max_count)
         self.spatial_lr_scale = spatial_lr_scale(params["means"])
         oc = config.optim
-        lrs = {"means": oc.lr_xyz * self.spatial_lr_scale, "f_dc": oc.lr_f_dc,
+        lr_means = oc.lr_xyz * self.spatial_lr_scale
+        if oc.max_xyz_step_m > 0:  # the budget's cap in metres per step (config.OptimConfig)
+            lr_means = min(lr_means, oc.max_xyz_step_m / scene.frame.scale)
+        lrs = {"means": lr_means, "f_dc": oc.lr_f_dc,
                "opacity_logit": oc.lr_opacity, "log_scales": oc.lr_scaling,
                "quats": oc.lr_rotation}
         self.model = GaussianModel(params, lrs, oc.eps, self.device)
