@@ -81,6 +81,7 @@ def test_short_run_presets_scale_every_rate_after_a_warm_up_from_eogs_rates():
         for name in ("lr_xyz", "lr_f_dc", "lr_opacity", "lr_scaling", "lr_rotation", "lr_camera"):
             assert getattr(o, name) == pytest.approx(8 * getattr(base, name)), name
         assert (o.lr_warmup_steps, o.lr_warmup_from, o.xyz_decay_to) == (steps // 4, 0.125, 0.125)
+        assert o.max_xyz_step_m == 0.3 and base.max_xyz_step_m == 0.0
         assert (o.eps, o.prune_logit) == (base.eps, base.prune_logit)
     for preset in ("spec", "paper"):  # EOGS's constant rates
         assert is_constant(EOGSMethod.default_config(preset).optim)
@@ -112,6 +113,29 @@ def test_training_sets_each_steps_rates(scene):
     assert lrs["means"] == pytest.approx(m.model.lrs["means"] * factor * xyz)
     assert all(g["lr"] == pytest.approx(cfg.optim.lr_camera * factor)
                for g in m.camera_optimizer.param_groups)
+
+
+def test_budget_caps_on_the_initial_count_and_the_position_step(scene):
+    """init.max_count caps the initial draw (same box, lower density); optim.max_xyz_step_m
+    caps the position rate in metres per step (lr * frame scale); 0 leaves EOGS's rule."""
+    cfg = small_config()
+    free = EOGSMethod()
+    free.setup(scene.for_training(), cfg, seed=0)
+    lr_free = free.model.lrs["means"]
+    assert lr_free == pytest.approx(cfg.optim.lr_xyz * free.spatial_lr_scale)
+    metres = lr_free * scene.frame.scale
+    capped = dataclasses.replace(
+        cfg, init=dataclasses.replace(cfg.init, max_count=free.n_initial // 2),
+        optim=dataclasses.replace(cfg.optim, max_xyz_step_m=metres / 4))
+    m = EOGSMethod()
+    m.setup(scene.for_training(), capped, seed=0)
+    assert m.n_initial == free.n_initial // 2
+    assert m.model.lrs["means"] * scene.frame.scale == pytest.approx(metres / 4)
+    loose = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim,
+                                                               max_xyz_step_m=metres * 2))
+    m2 = EOGSMethod()
+    m2.setup(scene.for_training(), loose, seed=0)
+    assert m2.model.lrs["means"] == lr_free  # a cap above the rate changes nothing
 
 
 def test_scale_schedule_scales_every_point():

@@ -23,6 +23,10 @@ CPU_ITERATIONS = 600
 TINY_ITERATIONS = 40
 SHORT_RUN_LR_SCALE = 8.0  # short-run presets: every learning rate x 8 (about 5000 / 600 steps)
 SHORT_RUN_WARMUP = 0.25  # ... reached after a linear warm-up over the first quarter of the steps
+# ... and the position rate capped at 0.3 m per step: the largest rate x 8 gives on the built-in
+# small AOIs (0.24-0.29 m), which it leaves unchanged; on 256 m tiles x 8 is 0.78-0.81 m per step,
+# and the model collapses into opaque sheets above the scene (docs/real-scale.md)
+SHORT_RUN_MAX_XYZ_STEP_M = 0.3
 
 
 @dataclass
@@ -190,7 +194,10 @@ def short_run_schedule(config: EOGSConfig, iterations: int) -> EOGSConfig:
     leaves its start: the relief stays compressed. Rates about 5000 / 600 times higher restore
     the travel; starting at EOGS's rates keeps the first steps, decided on a still
     undifferentiated fog, from pruning most Gaussians at once (which left holes for some
-    seeds); the decaying position rate lets the surfaces settle.
+    seeds); the decaying position rate lets the surfaces settle. The position rate lives in the
+    scene's normalised frame, so x 8 moves Gaussians further in metres on a larger scene: it is
+    capped at :data:`SHORT_RUN_MAX_XYZ_STEP_M` metres per step (docs/real-scale.md), which only
+    binds on scenes larger than the built-in ``small`` ones.
     """
     optim = config.optim
     k = SHORT_RUN_LR_SCALE
@@ -199,7 +206,7 @@ def short_run_schedule(config: EOGSConfig, iterations: int) -> EOGSConfig:
         lr_opacity=optim.lr_opacity * k, lr_scaling=optim.lr_scaling * k,
         lr_rotation=optim.lr_rotation * k, lr_camera=optim.lr_camera * k,
         lr_warmup_steps=max(1, int(round(SHORT_RUN_WARMUP * iterations))),
-        lr_warmup_from=1.0 / k, xyz_decay_to=1.0 / k)
+        lr_warmup_from=1.0 / k, xyz_decay_to=1.0 / k, max_xyz_step_m=SHORT_RUN_MAX_XYZ_STEP_M)
     return dataclasses.replace(config, schedule=scale_schedule(config.schedule, iterations),
                                optim=optim)
 
