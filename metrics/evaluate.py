@@ -31,7 +31,7 @@ from metrics.protocols import Protocol, get_protocol
 from metrics.raster_io import Raster, read_raster
 from metrics.registration import register
 from metrics.scores import DEFAULT_PAG, check_thresholds, error_metrics
-from metrics.truth import Truth
+from metrics.truth import Truth, TruthError, reference_cells
 
 LOW_COMPLETENESS = 0.5
 # A reference with more holes than this (s2p's stereo DSM of its Pleiades triplet has 17.7 %,
@@ -91,15 +91,10 @@ def _check_truth(truth: Truth, proto: Protocol) -> tuple[np.ndarray, np.ndarray]
     name = f"truth {truth.aoi!r}"
     if dsm.ndim != 2 or dsm.size == 0:
         raise EvaluationError(f"{name}: expected a non-empty 2-D DSM, got shape {dsm.shape}")
-    n_inf = int(np.count_nonzero(np.isinf(dsm)))
-    if n_inf:
-        raise EvaluationError(f"{name}: ground truth has {n_inf} infinite cells of {dsm.size}")
-    reference = np.isfinite(dsm)
-    n_ref = int(reference.sum())
-    if n_ref < proto.min_evaluated_cells:
-        raise EvaluationError(f"{name}: only {n_ref} truth cells have a height ({dsm.size} in "
-                              f"the grid; protocol {proto.id!r} evaluates at least "
-                              f"{proto.min_evaluated_cells})")
+    try:
+        reference = reference_cells(dsm, proto.min_evaluated_cells, name)
+    except TruthError as exc:
+        raise EvaluationError(str(exc)) from None
     for mname in ("water", "forest", "visibility"):
         m = getattr(truth, mname)
         if m is not None and np.shape(m) != dsm.shape:

@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from metrics import layout
-
 from metrics.protocols import MIN_EVALUATED_CELLS
 from metrics.raster_io import RasterError, read_raster
 
@@ -59,6 +58,23 @@ class Truth:
         return float(np.isfinite(self.dsm).mean())
 
 
+def reference_cells(dsm: np.ndarray, min_cells: int, where: str) -> np.ndarray:
+    """The cells of a truth DSM that have a height (True); NaN / nodata cells are the
+    reference's holes. Raises :class:`TruthError` naming ``where`` on infinite heights or fewer
+    than ``min_cells`` cells with a height (no evaluation could use them)."""
+    dsm = np.asarray(dsm)
+    n_inf = int(np.count_nonzero(np.isinf(dsm)))
+    if n_inf:
+        raise TruthError(f"{where}: ground truth has {n_inf} infinite cells of {dsm.size}")
+    reference = np.isfinite(dsm)
+    n_ref = int(reference.sum())
+    if n_ref < min_cells:
+        raise TruthError(f"{where}: only {n_ref} truth cells have a height ({dsm.size} in the "
+                         f"grid, NaN / nodata elsewhere); an evaluation needs at least "
+                         f"{min_cells}")
+    return reference
+
+
 def _read_grid4(txt: Path) -> tuple[float, float, int, float]:
     try:
         vals = np.loadtxt(txt, dtype=np.float64).ravel()
@@ -93,14 +109,7 @@ def read_truth(truth_dir, aoi: str, masks_dir=None) -> Truth:
         raise TruthError(str(exc)) from None
     files["dsm"] = str(p_dsm)
     dsm = r.data
-    n_inf = int(np.count_nonzero(np.isinf(dsm)))
-    if n_inf:
-        raise TruthError(f"{p_dsm}: ground truth has {n_inf} infinite cells of {dsm.size}")
-    n_ref = int(np.count_nonzero(np.isfinite(dsm)))
-    if n_ref < MIN_EVALUATED_CELLS:  # NaN / nodata cells are the reference's holes
-        raise TruthError(f"{p_dsm}: only {n_ref} cells have a height ({dsm.size} in the grid, "
-                         f"NaN / nodata elsewhere); an evaluation needs at least "
-                         f"{MIN_EVALUATED_CELLS}")
+    reference_cells(dsm, MIN_EVALUATED_CELLS, str(p_dsm))
     if r.crs is None:
         raise TruthError(f"{p_dsm}: ground-truth DSM has no CRS")
     h, w = dsm.shape
@@ -207,5 +216,5 @@ def file_digest(path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-__all__ = ["Truth", "TruthError", "read_truth", "truth_from_arrays", "file_digest",
-           "WATER_CLASS", "FOREST_CLASS"]
+__all__ = ["Truth", "TruthError", "read_truth", "reference_cells", "truth_from_arrays",
+           "file_digest", "WATER_CLASS", "FOREST_CLASS"]

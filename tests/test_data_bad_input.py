@@ -107,11 +107,11 @@ def test_truth_with_holes_is_read_and_its_share_reported(tiny_copy, capsys):
     few = np.full(dsm.shape, np.nan, np.float32)
     few.flat[:99] = dsm.flat[:99]
     write_raster(p, few, tr, crs)
-    with pytest.raises(DatasetError, match=r"only 99 cells have a height \(4096 in the grid") as exc:
+    with pytest.raises(DatasetError, match=r"only 99 truth cells have a height \(4096 in the grid") as exc:
         read_aoi(tiny_copy, AOI)
     assert p.name in _one_line(exc)
     assert main(["data", "verify", "--data-root", str(tiny_copy), "--aois", AOI]) == 1
-    assert "only 99 cells have a height (4096 in the grid" in capsys.readouterr().out
+    assert "only 99 truth cells have a height (4096 in the grid" in capsys.readouterr().out
 
 
 def test_image_size_mismatch(tiny_copy):

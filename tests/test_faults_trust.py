@@ -345,7 +345,7 @@ def test_a_one_cell_truth_scores_nothing(tmp_path):
     with pytest.raises(EvaluationError, match="only 1 truth cells have a height"):
         evaluate(Raster(np.array([[12.0]]), t, "EPSG:32617"), truth)
     write_raster(tmp_path / "ONE_DSM.tif", np.array([[12.0]], np.float32), t, "EPSG:32617")
-    with pytest.raises(TruthError, match="only 1 cells have a height") as exc:
+    with pytest.raises(TruthError, match="only 1 truth cells have a height") as exc:
         read_truth(tmp_path, "ONE")
     assert "ONE_DSM.tif" in _one_line(str(exc.value))
 

@@ -51,7 +51,7 @@ class InitConfig:
 
     density: float = 0.13  # Gaussians per cubic metre
     # budget: at most this many initial Gaussians (0 = no cap, EOGS's rule); over a larger box
-    # the density drops to max_count / volume. Set by the short-run presets (SHORT_RUN_MAX_COUNT).
+    # the density drops to max_count / volume. An option: no preset sets it (docs/real-scale.md).
     max_count: int = 0
     box_margin: float = 1.1  # keep points inside margin x the scene box
     box_about_centre: bool = True  # docs/design.md: grow the box about its centre (EOGS: about 0)
@@ -115,8 +115,8 @@ class OptimConfig:
     xyz_decay_to: float = 1.0
     # budget: the position rate lr_xyz * R (normalised units per step) is capped so that it moves
     # a Gaussian by at most this many metres per step (0 = no cap, EOGS's rule). lr_xyz * R is in
-    # the scene's normalised frame, so the same rate moves Gaussians 2.5x more metres on a 256 m
-    # tile than on a 72 m one (docs/real-scale.md); set by the short-run presets.
+    # the scene's normalised frame, so the same rate moves Gaussians 2.4-3x more metres on a
+    # 256 m tile than on a 72 m one (docs/real-scale.md); set by the short-run presets.
     max_xyz_step_m: float = 0.0
 
 
