@@ -53,6 +53,14 @@ HD inline float float_floor(float x) {
 #endif
 }
 
+HD inline bool is_finite(float x) {
+#if defined(__CUDA_ARCH__)
+  return isfinite(x);
+#else
+  return std::isfinite(x);
+#endif
+}
+
 // Branch-free min / max (the CPU loops must if-convert to vector selects).
 HD inline float fmin_(float x, float y) { return x < y ? x : y; }
 HD inline float fmax_(float x, float y) { return x > y ? x : y; }
@@ -239,6 +247,73 @@ HD inline void cov2d_vjp(const float* M, const float* q, const float* s, float g
   gq[1] = (gx - x * dot) / n;
   gq[2] = (gy - y * dot) / n;
   gq[3] = (gz - z * dot) / n;
+}
+
+// ---- one Gaussian's projection through the affine camera (u, v, a) = A x + b, both backends ----
+// Pixel coordinates x = (u + 1) W / 2, y = (v + 1) H / 2; the 2-D covariance L L^T + 0.3 I with
+// L = M R S, M = the top two rows of J A, J = diag(W/2, H/2, 1); radius ceil(3 sqrt(lambda_max))
+// px, 0 when the covariance is not positive definite or the radius square misses the image.
+
+// M = the top two rows of J A (2 x 3, row-major).
+HD inline void camera_rows(const float* A, int W, int H, float* M) {
+  for (int j = 0; j < 3; ++j) {
+    M[j] = A[j] * (0.5f * W);
+    M[3 + j] = A[3 + j] * (0.5f * H);
+  }
+}
+
+// The dilated 2-D covariance of scales s and raw quaternion q.
+HD inline void projected_cov(const float* M, const float* q, const float* s, float* sxx,
+                             float* sxy, float* syy) {
+  float R[9], qn[4], L[6];
+  quat_to_rotmat(q, R, qn);
+  project_factor(M, R, s, L);
+  cov2d_from_factor(L, sxx, sxy, syy);
+  *sxx += COV2D_DILATION;
+  *syy += COV2D_DILATION;
+}
+
+// Forward of one Gaussian: mean mu[3], log-scales ls[3], quaternion q[4] -> 2-D mean m2[2],
+// conic[3], altitude, radius.
+HD inline void project_one(const float* A, const float* bv, const float* M, int W, int H,
+                           const float* mu, const float* ls, const float* q, float* m2,
+                           float* conic, float* alt, int32_t* radius) {
+  float uva[3];
+  for (int r = 0; r < 3; ++r)
+    uva[r] = A[3 * r] * mu[0] + A[3 * r + 1] * mu[1] + A[3 * r + 2] * mu[2] + bv[r];
+  const float x = (uva[0] + 1.0f) * (0.5f * W), y = (uva[1] + 1.0f) * (0.5f * H);
+  const float s[3] = {expf(ls[0]), expf(ls[1]), expf(ls[2])};
+  float sxx, sxy, syy;
+  projected_cov(M, q, s, &sxx, &sxy, &syy);
+  const bool ok = conic_from_cov(sxx, sxy, syy, &conic[0], &conic[1], &conic[2]);
+  const float det = sxx * syy - sxy * sxy;
+  const float mid = 0.5f * (sxx + syy);
+  const float lam = mid + sqrtf(fmax_(mid * mid - det, 0.0f));
+  const float r = ceilf(3.0f * sqrtf(fmax_(lam, 0.0f)));
+  const bool inside = x + r > 0.0f && x - r < W && y + r > 0.0f && y - r < H;
+  m2[0] = x;
+  m2[1] = y;
+  *alt = uva[2];
+  *radius = (ok && inside && is_finite(r)) ? static_cast<int32_t>(fmin_(r, 1073741824.0f)) : 0;
+}
+
+// Backward of project_one (the camera gets no gradient): dL/d(mu, ls, q) from dL/d(m2, conic,
+// alt); a Gaussian whose covariance is not positive definite passes no conic gradient.
+HD inline void project_one_vjp(const float* A, const float* M, int W, int H, const float* ls,
+                               const float* q, const float* g_m2, const float* g_conic,
+                               float g_alt, float* g_mu, float* g_ls, float* g_q) {
+  const float gx = g_m2[0] * (0.5f * W), gy = g_m2[1] * (0.5f * H);
+  for (int j = 0; j < 3; ++j) g_mu[j] = A[j] * gx + A[3 + j] * gy + A[6 + j] * g_alt;
+  const float s[3] = {expf(ls[0]), expf(ls[1]), expf(ls[2])};
+  float sxx, sxy, syy, ca, cb, cc, gs[3] = {0.f, 0.f, 0.f};
+  for (int k = 0; k < 4; ++k) g_q[k] = 0.f;
+  projected_cov(M, q, s, &sxx, &sxy, &syy);
+  if (conic_from_cov(sxx, sxy, syy, &ca, &cb, &cc)) {
+    float gsxx, gsxy, gsyy;
+    conic_vjp(ca, cb, cc, g_conic[0], g_conic[1], g_conic[2], &gsxx, &gsxy, &gsyy);
+    cov2d_vjp(M, q, s, gsxx, gsxy, gsyy, gs, g_q);
+  }
+  for (int k = 0; k < 3; ++k) g_ls[k] = gs[k] * s[k];
 }
 
 // Conservative half-extents (pixels) of the region where a pair can contribute: power <=

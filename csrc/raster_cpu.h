@@ -4,6 +4,7 @@
 //   raster_cpu_backward.cpp  3DGS backward per tile, back to front
 //   raster_cpu_weights.cpp   contributor weights (alpha, T, omega, h of listed contributors)
 //   raster_cpu_ops.cpp       the ATen glue: input checks, output tensors, op registration
+//   raster_cpu_project.cpp   projection of the 3-D Gaussians through the affine camera
 // Only the glue includes ATen (one heavy header parse per build instead of one per file); the
 // kernels see raw pointers and sizes, like the CUDA backend behind raster_cuda.h.
 #pragma once
@@ -53,6 +54,19 @@ inline Span clip(const Rec& R, int X0, int Y0, int nx, int ny) {
   return {std::max(R.x0 - X0, 0), std::min(R.x1 - X0, nx - 1), std::max(R.y0 - Y0, 0),
           std::min(R.y1 - Y0, ny - 1)};
 }
+
+// ---- projection (raster_cpu_project.cpp): camera A [3, 3], b [3] (no gradient to them).
+struct ProjectInputs {
+  const float *means, *log_scales, *quats, *A, *b;  // [N, 3], [N, 3], [N, 4] (w, x, y, z)
+  int64_t N;
+  int W, H;
+};
+void project_forward(const ProjectInputs& in, float* means2d, float* conics, float* altitude,
+                     int32_t* radii, int nth);
+// Gradients overwrite g_means [N, 3], g_log_scales [N, 3], g_quats [N, 4].
+void project_backward(const ProjectInputs& in, const float* g_means2d, const float* g_conics,
+                      const float* g_altitude, float* g_means, float* g_log_scales,
+                      float* g_quats, int nth);
 
 // ---- binning (raster_cpu_binning.cpp), in the glue's order: gaussian_records, (input check),
 // sort_front_to_back, (rank-order outputs) gather_ranked, (tile lists) scatter_tile_lists.

@@ -6,6 +6,8 @@
 // raster_cpu.h.
 //
 // Ops (namespace hlc_raster, loaded with torch.ops.load_library by methods/native/build.py):
+//   project(means, log_scales, quats, A, b, width, height) / project_backward(<same>,
+//           grad_means2d, grad_conics, grad_altitude): the affine projection and its VJP
 //   forward(means2d, conics, opacities, features, altitude, background, width, height, K,
 //           contributor_ids)
 //   backward(<saved forward state>, grad_features, grad_opacity, background, ntaken,
@@ -286,6 +288,66 @@ std::vector<at::Tensor> contrib_weights_backward(const at::Tensor& ids_t, const 
   return {gm_, gc_, go_, gh_};
 }
 
+ProjectInputs project_inputs(const at::Tensor& means, const at::Tensor& log_scales,
+                             const at::Tensor& quats, const at::Tensor& A, const at::Tensor& b,
+                             int64_t width, int64_t height) {
+  const char* what[] = {"means", "log_scales", "quats", "A", "b"};
+  const at::Tensor* ts[] = {&means, &log_scales, &quats, &A, &b};
+  const int64_t cols[] = {3, 3, 4, 3, -1};
+  const int64_t N = means.size(0);
+  for (int i = 0; i < 5; ++i) {
+    const at::Tensor& t = *ts[i];
+    TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == at::kFloat && t.is_contiguous(),
+                "project_gaussians(cpu): ", what[i], " must be contiguous float32 on the CPU");
+    if (cols[i] > 0)
+      TORCH_CHECK(t.dim() == 2 && t.size(1) == cols[i] && t.size(0) == (i == 3 ? 3 : N),
+                  "project_gaussians(cpu): ", what[i], " has the wrong shape");
+  }
+  TORCH_CHECK(b.dim() == 1 && b.size(0) == 3, "project_gaussians(cpu): b must have shape [3]");
+  TORCH_CHECK(width > 0 && height > 0, "project_gaussians(cpu): bad width/height");
+  return {means.data_ptr<float>(), log_scales.data_ptr<float>(), quats.data_ptr<float>(),
+          A.data_ptr<float>(),     b.data_ptr<float>(),          N,
+          static_cast<int>(width), static_cast<int>(height)};
+}
+
+// Returns [means2d [N,2], conics [N,3], altitude [N], radii [N] int32].
+std::vector<at::Tensor> project(const at::Tensor& means, const at::Tensor& log_scales,
+                                const at::Tensor& quats, const at::Tensor& A, const at::Tensor& b,
+                                int64_t width, int64_t height) {
+  const ProjectInputs in = project_inputs(means, log_scales, quats, A, b, width, height);
+  auto means2d = at::empty({in.N, 2}, at::kFloat), conics = at::empty({in.N, 3}, at::kFloat);
+  auto altitude = at::empty({in.N}, at::kFloat), radii = at::empty({in.N}, at::kInt);
+  project_forward(in, means2d.data_ptr<float>(), conics.data_ptr<float>(),
+                  altitude.data_ptr<float>(), radii.data_ptr<int32_t>(), threads());
+  return {means2d, conics, altitude, radii};
+}
+
+// Returns [grad_means [N,3], grad_log_scales [N,3], grad_quats [N,4]].
+std::vector<at::Tensor> project_backward_op(const at::Tensor& means, const at::Tensor& log_scales,
+                                            const at::Tensor& quats, const at::Tensor& A,
+                                            const at::Tensor& b, int64_t width, int64_t height,
+                                            const at::Tensor& g_means2d,
+                                            const at::Tensor& g_conics,
+                                            const at::Tensor& g_altitude) {
+  const ProjectInputs in = project_inputs(means, log_scales, quats, A, b, width, height);
+  const at::Tensor* gs[] = {&g_means2d, &g_conics, &g_altitude};
+  const int64_t cols[] = {2, 3, 0};
+  for (int i = 0; i < 3; ++i) {
+    const at::Tensor& g = *gs[i];
+    TORCH_CHECK(g.device().is_cpu() && g.scalar_type() == at::kFloat && g.is_contiguous() &&
+                    g.size(0) == in.N && (cols[i] ? g.dim() == 2 && g.size(1) == cols[i]
+                                                  : g.dim() == 1),
+                "project_gaussians(cpu): gradient ", i, " must be contiguous float32 of the "
+                "output's shape");
+  }
+  auto g_means = at::empty({in.N, 3}, at::kFloat), g_ls = at::empty({in.N, 3}, at::kFloat);
+  auto g_quats = at::empty({in.N, 4}, at::kFloat);
+  project_backward(in, g_means2d.data_ptr<float>(), g_conics.data_ptr<float>(),
+                   g_altitude.data_ptr<float>(), g_means.data_ptr<float>(),
+                   g_ls.data_ptr<float>(), g_quats.data_ptr<float>(), threads());
+  return {g_means, g_ls, g_quats};
+}
+
 at::Tensor phase_ms() {
   auto t = at::empty({3}, at::kDouble);
   std::copy(g_phase_ms, g_phase_ms + 3, t.data_ptr<double>());
@@ -306,6 +368,15 @@ TORCH_LIBRARY(hlc_raster, m) {
       "Tensor ntaken, Tensor grad_omega, Tensor grad_h, int n) -> Tensor[]",
       &backward);
   m.def("phase_ms() -> Tensor", &phase_ms);
+  m.def(
+      "project(Tensor means, Tensor log_scales, Tensor quats, Tensor A, Tensor b, int width, "
+      "int height) -> Tensor[]",
+      &project);
+  m.def(
+      "project_backward(Tensor means, Tensor log_scales, Tensor quats, Tensor A, Tensor b, "
+      "int width, int height, Tensor grad_means2d, Tensor grad_conics, Tensor grad_altitude) "
+      "-> Tensor[]",
+      &project_backward_op);
   m.def(
       "contrib_weights_forward(Tensor contributors, Tensor means2d, Tensor conics, "
       "Tensor opacities, Tensor altitude) -> Tensor[]",

@@ -26,75 +26,27 @@ static_assert(sizeof(Rec) == 40, "Rec must pack into 10 int32 (same layout as th
 inline int blocks_for(int64_t n, int threads) { return static_cast<int>((n + threads - 1) / threads); }
 
 // ------------------------------------------------------------------------------- projection
-__device__ inline void camera_rows(const float* A, int W, int H, float* M) {
-  for (int j = 0; j < 3; ++j) {
-    M[j] = A[j] * (0.5f * W);
-    M[3 + j] = A[3 + j] * (0.5f * H);
-  }
-}
-
+// One thread per Gaussian; the math is gauss_math.h's project_one / project_one_vjp, which the
+// CPU backend runs too.
 __global__ void k_project(ProjectArgs a) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= a.n) return;
-  const float* A = a.A;
-  const float mu[3] = {a.means[3 * i], a.means[3 * i + 1], a.means[3 * i + 2]};
-  float uva[3];
-  for (int r = 0; r < 3; ++r) uva[r] = A[3 * r] * mu[0] + A[3 * r + 1] * mu[1] + A[3 * r + 2] * mu[2] + a.b[r];
-  const float x = (uva[0] + 1.0f) * (0.5f * a.width), y = (uva[1] + 1.0f) * (0.5f * a.height);
-  float M[6], R[9], qn[4], L[6], s[3];
-  camera_rows(A, a.width, a.height, M);
-  const float q[4] = {a.quats[4 * i], a.quats[4 * i + 1], a.quats[4 * i + 2], a.quats[4 * i + 3]};
-  for (int k = 0; k < 3; ++k) s[k] = expf(a.log_scales[3 * i + k]);
-  gm::quat_to_rotmat(q, R, qn);
-  gm::project_factor(M, R, s, L);
-  float sxx, sxy, syy;
-  gm::cov2d_from_factor(L, &sxx, &sxy, &syy);
-  sxx += gm::COV2D_DILATION;
-  syy += gm::COV2D_DILATION;
-  float ca, cb, cc;
-  const bool ok = gm::conic_from_cov(sxx, sxy, syy, &ca, &cb, &cc);
-  const float det = sxx * syy - sxy * sxy;
-  const float mid = 0.5f * (sxx + syy);
-  const float lam = mid + sqrtf(fmaxf(mid * mid - det, 0.0f));
-  const float r = ceilf(3.0f * sqrtf(fmaxf(lam, 0.0f)));
-  const bool inside = x + r > 0.0f && x - r < a.width && y + r > 0.0f && y - r < a.height;
-  a.means2d[2 * i] = x;
-  a.means2d[2 * i + 1] = y;
-  a.conics[3 * i] = ca;
-  a.conics[3 * i + 1] = cb;
-  a.conics[3 * i + 2] = cc;
-  a.altitude[i] = uva[2];
-  a.radii[i] = (ok && inside && isfinite(r)) ? static_cast<int32_t>(fminf(r, 1073741824.0f)) : 0;
+  float M[6];
+  gm::camera_rows(a.A, a.width, a.height, M);
+  gm::project_one(a.A, a.b, M, a.width, a.height, a.means + 3 * i, a.log_scales + 3 * i,
+                  a.quats + 4 * i, a.means2d + 2 * i, a.conics + 3 * i, a.altitude + i,
+                  a.radii + i);
 }
 
 __global__ void k_project_backward(ProjectGradArgs g) {
   const ProjectArgs& a = g.fwd;
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= a.n) return;
-  const float* A = a.A;
-  const float gx = g.g_means2d[2 * i] * (0.5f * a.width);
-  const float gy = g.g_means2d[2 * i + 1] * (0.5f * a.height);
-  const float ga = g.g_altitude[i];
-  for (int j = 0; j < 3; ++j) g.g_means[3 * i + j] = A[j] * gx + A[3 + j] * gy + A[6 + j] * ga;
-  float M[6], R[9], qn[4], L[6], s[3];
-  camera_rows(A, a.width, a.height, M);
-  const float q[4] = {a.quats[4 * i], a.quats[4 * i + 1], a.quats[4 * i + 2], a.quats[4 * i + 3]};
-  for (int k = 0; k < 3; ++k) s[k] = expf(a.log_scales[3 * i + k]);
-  gm::quat_to_rotmat(q, R, qn);
-  gm::project_factor(M, R, s, L);
-  float sxx, sxy, syy;
-  gm::cov2d_from_factor(L, &sxx, &sxy, &syy);
-  sxx += gm::COV2D_DILATION;
-  syy += gm::COV2D_DILATION;
-  float ca, cb, cc, gs[3] = {0.f, 0.f, 0.f}, gq[4] = {0.f, 0.f, 0.f, 0.f};
-  if (gm::conic_from_cov(sxx, sxy, syy, &ca, &cb, &cc)) {
-    float gsxx, gsxy, gsyy;
-    gm::conic_vjp(ca, cb, cc, g.g_conics[3 * i], g.g_conics[3 * i + 1], g.g_conics[3 * i + 2],
-                  &gsxx, &gsxy, &gsyy);
-    gm::cov2d_vjp(M, q, s, gsxx, gsxy, gsyy, gs, gq);
-  }
-  for (int k = 0; k < 3; ++k) g.g_log_scales[3 * i + k] = gs[k] * s[k];
-  for (int k = 0; k < 4; ++k) g.g_quats[4 * i + k] = gq[k];
+  float M[6];
+  gm::camera_rows(a.A, a.width, a.height, M);
+  gm::project_one_vjp(a.A, M, a.width, a.height, a.log_scales + 3 * i, a.quats + 4 * i,
+                      g.g_means2d + 2 * i, g.g_conics + 3 * i, g.g_altitude[i],
+                      g.g_means + 3 * i, g.g_log_scales + 3 * i, g.g_quats + 4 * i);
 }
 
 // ---------------------------------------------------------------------------------- binning

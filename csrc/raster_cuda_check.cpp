@@ -1,6 +1,6 @@
 // Host driver linked against raster_cuda.o by tests/test_raster_cuda_build.py: proves the CUDA
 // sources compile and link without torch, evaluates the shared math of gauss_math.h on the host
-// (fast_exp; projection and its VJP, which the test compares with the torch projection) and,
+// (fast_exp; project_one and project_one_vjp, which the test compares with the torch projection) and,
 // where a GPU exists, runs a tiny scene through the torch-free API. Prints one JSON object.
 #include <cuda_runtime_api.h>
 
@@ -13,16 +13,6 @@
 #include "raster_cuda.h"
 
 namespace {
-
-// 2-D covariance (with the COV2D_DILATION low-pass) of scales s, quaternion q through M (2 x 3).
-void cov2d(const float* M, const float* q, const float* s, float* out) {
-  float R[9], qn[4], L[6];
-  gm::quat_to_rotmat(q, R, qn);
-  gm::project_factor(M, R, s, L);
-  gm::cov2d_from_factor(L, &out[0], &out[1], &out[2]);
-  out[0] += gm::COV2D_DILATION;
-  out[2] += gm::COV2D_DILATION;
-}
 
 double exp_error() {
   double worst = 0.0;
@@ -95,21 +85,17 @@ int main(int argc, char** argv) {
     float v[24];
     for (int i = 0; i < 24; ++i) v[i] = static_cast<float>(std::atof(argv[1 + i]));
     const float *A = v, *b = v + 9, *mu = v + 12, *ls = v + 15, *q = v + 18;
-    const float W = v[22], H = v[23];
-    const float M[6] = {A[0] * W / 2, A[1] * W / 2, A[2] * W / 2,
-                        A[3] * H / 2, A[4] * H / 2, A[5] * H / 2};
-    const float s[3] = {std::exp(ls[0]), std::exp(ls[1]), std::exp(ls[2])};
-    float c[3], ca, cb, cc, gsxx, gsxy, gsyy, gs[3], gq[4];
-    cov2d(M, q, s, c);
-    gm::conic_from_cov(c[0], c[1], c[2], &ca, &cb, &cc);
-    gm::conic_vjp(ca, cb, cc, 0.7f, -1.3f, 0.4f, &gsxx, &gsxy, &gsyy);
-    gm::cov2d_vjp(M, q, s, gsxx, gsxy, gsyy, gs, gq);
-    const float u = A[0] * mu[0] + A[1] * mu[1] + A[2] * mu[2] + b[0];
-    const float vv = A[3] * mu[0] + A[4] * mu[1] + A[5] * mu[2] + b[1];
-    std::printf(", \"means2d\": [%.9g, %.9g], \"conic\": [%.9g, %.9g, %.9g]", (u + 1) * W / 2,
-                (vv + 1) * H / 2, ca, cb, cc);
+    const int W = static_cast<int>(v[22]), H = static_cast<int>(v[23]);
+    float M[6], m2[2], conic[3], alt, gmu[3], gls[3], gq[4];
+    int32_t radius;
+    gm::camera_rows(A, W, H, M);
+    gm::project_one(A, b, M, W, H, mu, ls, q, m2, conic, &alt, &radius);
+    const float g_m2[2] = {0.f, 0.f}, g_conic[3] = {0.7f, -1.3f, 0.4f};
+    gm::project_one_vjp(A, M, W, H, ls, q, g_m2, g_conic, 0.f, gmu, gls, gq);
+    std::printf(", \"means2d\": [%.9g, %.9g], \"conic\": [%.9g, %.9g, %.9g]", m2[0], m2[1],
+                conic[0], conic[1], conic[2]);
     std::printf(", \"grad_quat\": [%.9g, %.9g, %.9g, %.9g], \"grad_log_scales\": [%.9g, %.9g, %.9g]",
-                gq[0], gq[1], gq[2], gq[3], gs[0] * s[0], gs[1] * s[1], gs[2] * s[2]);
+                gq[0], gq[1], gq[2], gq[3], gls[0], gls[1], gls[2]);
   }
   int count = 0;
   const cudaError_t e = cudaGetDeviceCount(&count);

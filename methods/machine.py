@@ -1,4 +1,5 @@
-"""This machine, as builds, caches and run records need it: the CPU model and the cache folder.
+"""This machine, as builds, caches and run records need it: the CPU model, the cache folder and the
+OpenMP wait policy.
 
 A leaf without torch (``bench`` and the native build both use it).
 
@@ -15,6 +16,24 @@ from pathlib import Path
 
 APP = "hlc-bench"
 CACHE_ENV = "HLCBENCH_CACHE"
+# Spins of an idle OpenMP thread before it sleeps (libgomp's default is 300,000, milliseconds of
+# spinning). A thread that spins at a barrier while its sibling is descheduled burns the core the
+# sibling needs: beside one busy process a 2-thread step ran 2.7x slower with the default and
+# 1.7x with 1,000 (benchmarks/bench_step.py), while alone the step is as fast.
+OPENMP_SPINCOUNT = "1000"
+
+
+def quiet_openmp_waits() -> bool:
+    """Set ``GOMP_SPINCOUNT`` to :data:`OPENMP_SPINCOUNT` unless the user set it or
+    ``OMP_WAIT_POLICY``. libgomp reads it once, when it loads (with torch), so this runs before
+    torch is imported (from ``bench`` and ``methods``' package files); returns whether it set it."""
+    import sys
+
+    if "torch" in sys.modules or "GOMP_SPINCOUNT" in os.environ \
+            or "OMP_WAIT_POLICY" in os.environ:
+        return False
+    os.environ["GOMP_SPINCOUNT"] = OPENMP_SPINCOUNT
+    return True
 
 
 def cache_dir() -> Path:

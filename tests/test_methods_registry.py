@@ -111,6 +111,8 @@ def test_cli_help_and_method_listing_import_no_torch_and_no_method():
     assert "--methods" in out["helps"][1] and "--thresholds" in out["helps"][2]
     mods = out["modules"]
     assert [m for m in mods if m.split(".")[0] == "torch"] == []
-    # the contract and its leaf types, no method package
+    # the contract and its leaf types (and the machine leaf, for the OpenMP wait policy), no
+    # method package
     assert [m for m in mods if m.startswith("methods.")] == [
-        "methods.base", "methods.builtin", "methods.registry", "methods.scene", "methods.specs"]
+        "methods.base", "methods.builtin", "methods.machine", "methods.registry", "methods.scene",
+        "methods.specs"]

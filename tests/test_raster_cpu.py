@@ -216,7 +216,8 @@ def test_missing_compiler_is_a_clear_build_error(monkeypatch):
 
 def test_the_covariance_dilation_is_one_named_constant():
     """0.3 px^2 on the projected covariance's diagonal: COV2D_DILATION in csrc/gauss_math.h, used
-    by the CUDA kernels and their check (no literal there), equal to the torch front-end's."""
+    by its one projection (projected_cov, which both backends' kernels and the CUDA check call;
+    no literal there), equal to the torch front-end's."""
     import re
     from pathlib import Path
 
@@ -226,6 +227,66 @@ def test_the_covariance_dilation_is_one_named_constant():
     header = re.search(r"constexpr float COV2D_DILATION = ([0-9.]+)f;",
                        (csrc / "gauss_math.h").read_text())
     assert header is not None and float(header.group(1)) == COV2D_DILATION
-    for name in ("raster_cuda.cu", "raster_cuda_check.cpp"):
+    assert "+= COV2D_DILATION" in (csrc / "gauss_math.h").read_text()
+    for name in ("raster_cuda.cu", "raster_cuda_check.cpp", "raster_cpu_project.cpp"):
         source = (csrc / name).read_text()
-        assert "gm::COV2D_DILATION" in source and not re.search(r"\b0\.3f\b", source), name
+        assert "gm::project_one" in source and not re.search(r"\b0\.3f?\b", source), name
+
+
+def _projection_case(seed: int, N: int = 3000):
+    """Random Gaussians in a tilted affine view, with the edge cases folded in: tiny scales
+    (the 0.3 px^2 dilation alone), flat ones, unnormalised and near-zero quaternions, and some
+    outside the image (radius 0)."""
+    g = torch.Generator().manual_seed(seed)
+    means = (torch.rand(N, 3, generator=g) - 0.5) * torch.tensor([2.6, 2.6, 40.0])
+    log_scales = torch.log(0.002 + 0.05 * torch.rand(N, 3, generator=g))
+    log_scales[::7, 2] = -12.0  # flat discs
+    log_scales[::11] = -15.0  # far below a pixel
+    quats = torch.randn(N, 4, generator=g) * 3.0
+    quats[::13] *= 1e-6
+    A = torch.tensor([[0.9, 0.1, 0.015], [-0.08, 1.1, -0.02], [0.02, -0.01, 1.0]])
+    b = torch.tensor([0.02, -0.03, 55.0])
+    return means, log_scales, quats, A, b
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cpu_projection_matches_torch_values_and_gradients(seed):
+    """The native projection (gauss_math.h's project_one / project_one_vjp) against the torch
+    code: same radii, float32-close 2-D means, conics and altitude, and gradients of a random
+    linear loss to means, log-scales and quaternions."""
+    means, log_scales, quats, A, b = _projection_case(seed)
+    W, H = 96, 80
+    g = torch.Generator().manual_seed(100 + seed)
+    w = [torch.randn(len(means), k, generator=g) for k in (2, 3, 1)]
+    outs, grads = {}, {}
+    for backend in ("torch", "cpu"):
+        ins = [t.clone().requires_grad_(True) for t in (means, log_scales, quats)]
+        p = rasterizer.project_gaussians(*ins, A, b, W, H, backend=backend)
+        ((p.means2d * w[0]).sum() + (p.conics * w[1]).sum() + (p.altitude * w[2][:, 0]).sum()
+         ).backward()
+        outs[backend], grads[backend] = p, [t.grad for t in ins]
+    ref, got = outs["torch"], outs["cpu"]
+    assert torch.equal(got.radii, ref.radii)
+    assert 0 < int((ref.radii == 0).sum()) < len(means)  # both culled and kept cases
+    for key in ("means2d", "conics", "altitude"):
+        a, r = getattr(got, key).detach(), getattr(ref, key).detach()
+        assert torch.allclose(a, r, rtol=2e-5, atol=1e-5 * float(r.abs().max())), key
+    for name, a, r in zip(("means", "log_scales", "quats"), grads["cpu"], grads["torch"]):
+        assert float(r.abs().max()) > 0
+        assert torch.allclose(a, r, rtol=1e-3, atol=1e-4 * float(r.abs().max())), name
+
+
+def test_projection_backend_choice():
+    """"auto" takes the native projection for float32 (it differs from the torch code in the last
+    bits), the torch code for float64 and for a camera with gradient; "cpu" refuses float64."""
+    means, log_scales, quats, A, b = _projection_case(3, N=500)
+    auto = rasterizer.project_gaussians(means, log_scales, quats, A, b, 64, 64)
+    native = rasterizer.project_gaussians(means, log_scales, quats, A, b, 64, 64, backend="cpu")
+    ref = rasterizer.project_gaussians(means, log_scales, quats, A, b, 64, 64, backend="torch")
+    assert torch.equal(auto.conics, native.conics) and not torch.equal(native.conics, ref.conics)
+    A_grad = A.clone().requires_grad_(True)
+    with_grad = rasterizer.project_gaussians(means, log_scales, quats, A_grad, b, 64, 64)
+    assert torch.equal(with_grad.conics.detach(), ref.conics)
+    with pytest.raises(ValueError, match="backend 'cpu' needs float32"):
+        rasterizer.project_gaussians(means.double(), log_scales.double(), quats.double(),
+                                     A.double(), b.double(), 64, 64, backend="cpu")

@@ -161,7 +161,7 @@ class EOGSConfig:
     export: ExportConfig = field(default_factory=ExportConfig)
     opacity_eps: float = 1e-6  # epsilon of every division by accumulated opacity (altitude.py)
     device: str = "auto"  # "auto" = cuda when available, else cpu
-    backend: str = "auto"  # rasterizer backend
+    backend: str = "auto"  # rasterizer and projection backend
 
 
 def scale_schedule(schedule: ScheduleConfig, iterations: int,

@@ -170,7 +170,7 @@ class EOGSMethod(Method):
         Returns (RasterResult, Projection, opacities)."""
         m = self.model
         proj = project_gaussians(m.means, m.log_scales, m.quats, cam.A, cam.b, cam.width,
-                                 cam.height)
+                                 cam.height, backend=self.config.backend)
         rel = (proj.altitude - self.pivot)[:, None]
         feats = [rel ** (k + 1) for k in range(moments)]
         bgs = [torch.zeros(moments, device=self.device)]

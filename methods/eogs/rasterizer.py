@@ -141,9 +141,10 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     when its 2-D covariance is not positive definite or its radius square misses the image.
     Everything but the radii is differentiable.
 
-    ``backend``: "auto" uses the CUDA projection kernel for float32 CUDA inputs given as
-    log_scales/quats when the CUDA extension is available and the camera needs no gradient,
-    else this PyTorch code (``"torch"`` forces it; ``"cuda"`` insists on the kernel).
+    ``backend``: "auto" runs the native projection of the tensors' device (C++/OpenMP on the
+    CPU, the CUDA kernel on a GPU; gauss_math.h's project_one for both) for float32 inputs given
+    as log_scales/quats when its extension builds and the camera needs no gradient, else this
+    PyTorch code; "torch" forces the PyTorch code, "cpu" / "cuda" insist on the native one.
     """
     fn = "project_gaussians"
     width, height = _check_size(width, height, fn)
@@ -151,22 +152,20 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     N = means.shape[0]
     _check_shape(A, "A", (3, 3), fn)
     _check_shape(b, "b", (3,), fn)
-    if backend not in ("auto", "torch", "cuda"):
-        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'cuda', got {backend!r}")
     A = A.to(means)
     b = b.to(means)
-    kernel_ok = (means.is_cuda and means.dtype == torch.float32 and covariances is None
-                 and not (A.requires_grad or b.requires_grad))
-    if backend == "cuda" and not kernel_ok:
-        raise ValueError(f"{fn}: backend 'cuda' needs float32 CUDA means with log_scales/quats "
-                         "and a camera without gradient")
-    if kernel_ok and backend != "torch" and (backend == "cuda" or
-                                             build.cuda_available()):
+    if covariances is None:
         if log_scales is None or quats is None:
             raise ValueError(f"{fn}: give log_scales and quats, or covariances")
         _check_shape(log_scales, "log_scales", (N, 3), fn)
         _check_shape(quats, "quats", (N, 4), fn)
-        m2, conics, alt, radii = raster_ops.project_cuda(
+    native_ok = (means.dtype == torch.float32 and means.device.type in ("cpu", "cuda")
+                 and covariances is None and not (A.requires_grad or b.requires_grad))
+    native = "cuda" if means.is_cuda else "cpu"
+    if backends.resolve(backend, BACKENDS, native, native_ok, fn,
+                        "float32 means with log_scales/quats and a camera without gradient",
+                        f"{means.dtype} on {means.device}") != "torch":
+        m2, conics, alt, radii = raster_ops.project_native(
             means, log_scales.to(means), quats.to(means), A, b, width, height)
         return Projection(m2, conics, alt, radii)
     uva = means @ A.T + b
@@ -175,10 +174,6 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     M = A[:2] * torch.tensor([width / 2.0, height / 2.0], dtype=means.dtype,
                              device=means.device)[:, None]  # top two rows of J A
     if covariances is None:
-        if log_scales is None or quats is None:
-            raise ValueError(f"{fn}: give log_scales and quats, or covariances")
-        _check_shape(log_scales, "log_scales", (N, 3), fn)
-        _check_shape(quats, "quats", (N, 4), fn)
         L = (M @ _quat_to_rotmat(quats.to(means))) * torch.exp(log_scales.to(means))[:, None, :]
         sxx = (L[:, 0] * L[:, 0]).sum(-1)
         sxy = (L[:, 0] * L[:, 1]).sum(-1)
@@ -317,7 +312,8 @@ def render(means: Tensor, log_scales: Tensor, quats: Tensor, opacities: Tensor, 
            num_contributors: int = 0, backend: str = "auto",
            covariances: Tensor | None = None) -> tuple[RasterResult, Projection]:
     """``project_gaussians`` then ``rasterize`` with the projected altitude as sort key."""
-    proj = project_gaussians(means, log_scales, quats, A, b, width, height, covariances)
+    proj = project_gaussians(means, log_scales, quats, A, b, width, height, covariances,
+                             backend)
     res = rasterize(proj.means2d, proj.conics, opacities, features, proj.altitude, width, height,
                     background, num_contributors, backend)
     return res, proj

@@ -54,8 +54,8 @@ class _Extension:
 # -fno-math-errno lets it vectorise sqrt (the lane loops of layers_cpu.cpp); no code reads errno.
 _CPU = _Extension("hlc_raster_cpu", ("raster_cpu_ops.cpp", "raster_cpu_binning.cpp",
                                      "raster_cpu_forward.cpp", "raster_cpu_backward.cpp",
-                                     "raster_cpu_weights.cpp", "layers_cpu.cpp", "raster_cpu.h",
-                                     "gauss_math.h"), 6,
+                                     "raster_cpu_weights.cpp", "raster_cpu_project.cpp",
+                                     "layers_cpu.cpp", "raster_cpu.h", "gauss_math.h"), 7,
                   ["-O3", "-march=native", "-fno-trapping-math", "-fno-math-errno", "-fopenmp"],
                   ["-fopenmp"])
 _CUDA = _Extension("hlc_raster_cuda", ("raster_cuda_glue.cpp", "raster_cuda.cu", "raster_cuda.h",

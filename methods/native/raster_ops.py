@@ -1,5 +1,5 @@
 """The native rasterizer ops (``torch.ops.hlc_raster*``) as autograd functions: CPU and CUDA
-rasterisation, the CUDA projection and the CPU contributor weights. Called only by the
+rasterisation, the projection (CPU or CUDA) and the CPU contributor weights. Called only by the
 rasterizer front-end (:mod:`methods.eogs.rasterizer`, which checks and converts the inputs);
 the extension itself is built by :mod:`methods.native.build`.
 """
@@ -97,13 +97,16 @@ class _RasterizeCUDA(torch.autograd.Function):
         return (*grads, g_bg, None, None, None, None)
 
 
-class _ProjectCUDA(torch.autograd.Function):
+class _Project(torch.autograd.Function):
+    """The native projection (``project`` / ``project_backward`` of the op namespace ``ops``,
+    CPU or CUDA); gradients to means, log_scales and quats, not to the camera."""
+
     @staticmethod
-    def forward(ctx, means, log_scales, quats, A, b, width, height):
-        means2d, conics, altitude, radii = torch.ops.hlc_raster_cuda.project(
-            means, log_scales, quats, A, b, width, height)
+    def forward(ctx, ops, means, log_scales, quats, A, b, width, height):
+        means2d, conics, altitude, radii = ops.project(means, log_scales, quats, A, b, width,
+                                                       height)
         ctx.save_for_backward(means, log_scales, quats, A, b)
-        ctx.size = (width, height)
+        ctx.ops, ctx.size = ops, (width, height)
         ctx.mark_non_differentiable(radii)
         return means2d, conics, altitude, radii
 
@@ -111,10 +114,14 @@ class _ProjectCUDA(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_means2d, g_conics, g_altitude, _):
         means, log_scales, quats, A, b = ctx.saved_tensors
-        g = torch.ops.hlc_raster_cuda.project_backward(
-            means, log_scales, quats, A, b, *ctx.size, g_means2d.float().contiguous(),
-            g_conics.float().contiguous(), g_altitude.float().contiguous())
-        return g[0], g[1], g[2], None, None, None, None
+
+        def grad(g, like):
+            return torch.zeros_like(like) if g is None else g.float().contiguous()
+
+        g = ctx.ops.project_backward(
+            means, log_scales, quats, A, b, *ctx.size, grad(g_means2d, means[:, :2]),
+            grad(g_conics, means), grad(g_altitude, means[:, 0]))
+        return None, g[0], g[1], g[2], None, None, None, None
 
 
 class _ContributorWeightsCPU(torch.autograd.Function):
@@ -199,10 +206,16 @@ def rasterize_cuda(means2d: Tensor, conics: Tensor, opacities: Tensor, features:
                              width, height, background, num_contributors)
 
 
-def project_cuda(means: Tensor, log_scales: Tensor, quats: Tensor, A: Tensor, b: Tensor,
-                 width: int, height: int):
-    """CUDA projection kernel: (means2d, conics, altitude, radii); gradients to means,
-    log_scales and quats (not to the camera)."""
-    load_cuda()
-    return _ProjectCUDA.apply(means.contiguous(), log_scales.contiguous(), quats.contiguous(),
-                              A.contiguous(), b.contiguous(), int(width), int(height))
+def project_native(means: Tensor, log_scales: Tensor, quats: Tensor, A: Tensor, b: Tensor,
+                   width: int, height: int):
+    """The native projection on the inputs' device (float32 CPU or CUDA tensors): (means2d,
+    conics, altitude, radii); gradients to means, log_scales and quats (not to the camera)."""
+    if means.is_cuda:
+        load_cuda()
+        ops = torch.ops.hlc_raster_cuda
+    else:
+        load_cpu()
+        ops = torch.ops.hlc_raster
+    return clean_errors(_Project.apply, ops, means.contiguous(), log_scales.contiguous(),
+                        quats.contiguous(), A.contiguous(), b.contiguous(), int(width),
+                        int(height), prefix="project_gaussians")
