@@ -34,6 +34,9 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
   alignas(64) float xc[TILE];
   for (int lx = 0; lx < TILE; ++lx) xc[lx] = static_cast<float>(X0 + lx) + 0.5f;
   int kmax = 0;
+  // per row, 1 + the last list position any of its pixels took: a row is skipped for the pairs
+  // behind it (all its lanes would be masked out: bit-identical)
+  int32_t row_last[TILE] = {};
   for (int p = 0; p < TP; ++p) {
     T[p] = 1.0f;
     S[p] = gO[p] = 0.0f;
@@ -56,6 +59,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
       last[p] = last_in[q];
       if (K > 0) slot[p] = ntaken[q] - 1;
       kmax = std::max(kmax, last[p]);
+      row_last[ly] = std::max(row_last[ly], last[p]);
     }
   // this tile's [K, TP] block of the tile-major listed gradients
   const float* gwt = LISTED ? gw + static_cast<int64_t>(t) * K * TP : nullptr;
@@ -91,6 +95,7 @@ void backward_tile(int t, int tw, int W, int H, int C, const Rec* recs, const fl
     std::fill(accf, accf + C * TILE, 0.0f);
     int any = 0;
     for (int ly = s.ya; ly <= s.yb; ++ly) {
+      if (k >= row_last[ly]) continue;
       const float dy = (static_cast<float>(Y0 + ly) + 0.5f) - R.my;
       float* Tr = T + ly * TILE;
       float* Sr = S + ly * TILE;

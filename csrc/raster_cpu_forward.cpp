@@ -31,9 +31,13 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
   }
   std::fill(acc, acc + C * TP, 0.0f);
   for (int lx = 0; lx < TILE; ++lx) xc[lx] = static_cast<float>(X0 + lx) + 0.5f;
-  const int npx = nx * ny;
-  // per-lane counters: no horizontal reduction inside the row loop
-  alignas(64) int32_t lane_done[TILE] = {}, lane_taken[TILE] = {};
+  // Pixels still compositing per row: a row whose pixels have all terminated is skipped (its
+  // lanes would all be masked out: bit-identical), the tile stops when no row is left.
+  int32_t row_live[TILE];
+  for (int ly = 0; ly < TILE; ++ly) row_live[ly] = ly < ny ? nx : 0;
+  int live_rows = ny;
+  // per-lane counter: no horizontal reduction inside the row loop
+  alignas(64) int32_t lane_taken[TILE] = {};
   const int k0 = off[t], k1 = off[t + 1];
   for (int k = k0; k < k1; ++k) {
     const int r = ids[k];
@@ -46,6 +50,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
     const float* f = fs + static_cast<int64_t>(r) * C;
     const int32_t kk = k - k0 + 1;
     for (int ly = s.ya; ly <= s.yb; ++ly) {
+      if (row_live[ly] == 0) continue;
       const float dy = (static_cast<float>(Y0 + ly) + 0.5f) - R.my;
       float* Tr = T + ly * TILE;
       int32_t* dn = done + ly * TILE;
@@ -54,8 +59,8 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
       // CONTRIB: each lane's list slot and whether this pair enters the list (K counts per pixel)
       alignas(64) int32_t slot[TILE], lst[TILE];
       int32_t* cr = CONTRIB ? cnt + ly * TILE : nullptr;
-      int listing = 0;
-#pragma omp simd reduction(| : listing)
+      int listing = 0, stops = 0;
+#pragma omp simd reduction(| : listing) reduction(+ : stops)
       for (int lx = 0; lx < TILE; ++lx) {
         const float dx = xc[lx] - R.mx;
         const float pw = gm::power(R.a, R.b, R.c, dx, dy);
@@ -71,7 +76,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         Tr[lx] = take ? tT : T0;
         ls[lx] = take ? kk : ls[lx];
         dn[lx] = dn[lx] | stop;
-        lane_done[lx] += stop;
+        stops += stop;
         lane_taken[lx] += take;
         if (CONTRIB) {
           const int32_t c = cr[lx];
@@ -82,6 +87,10 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
           listing |= enter;
           cr[lx] = c + take;
         }
+      }
+      if (stops) {
+        row_live[ly] -= stops;
+        live_rows -= row_live[ly] == 0 ? 1 : 0;
       }
       for (int ch = 0; ch < C; ++ch) {
         const float fc = f[ch];
@@ -108,9 +117,7 @@ int64_t forward_tile(int t, int tw, int W, int H, int C, int K, const Rec* recs,
         }
       }
     }
-    int ndone = 0;
-    for (int lx = 0; lx < TILE; ++lx) ndone += lane_done[lx];
-    if (ndone == npx) break;  // every pixel of the tile has terminated
+    if (live_rows == 0) break;  // every pixel of the tile has terminated
   }
   int64_t taken = 0;
   for (int lx = 0; lx < TILE; ++lx) taken += lane_taken[lx];
