@@ -16,6 +16,7 @@ BUILTIN = {
     "eogs-replacement": "methods.replacement.method:EOGSReplacementMethod",
     "eogs-eq1": "methods.eogs.eq1_readout:EOGSEq1Method",
     "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
+    "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
 }
 
 # Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config

@@ -28,7 +28,7 @@ G_DOM = "G_dom"  # dominant-layer gap to the runner-up (eq. 5)
 R_HLC = "R_HLC"  # risk map (eq. 7)
 LAYER_DIAGNOSTICS = (H_DOM, C_DOM, G_DOM, R_HLC)
 R_HLC_PRE = "R_HLC_pre"  # hlcgs: R_HLC of the model at T_start, before HLC's first update
-REPLACED = "replaced"  # eogs-replacement: share of a cell's nadir pixels that took H_dom
+REPLACED = "replaced"  # eogs- / hlcgs-replacement: share of a cell's nadir pixels that took H_dom
 
 # Units of the diagnostics (GeoTIFF band units; "1": dimensionless).
 UNITS = {OPACITY: "1", SIGMA_H: "metre", H_DOM: "metre", C_DOM: "1", G_DOM: "1", R_HLC: "1",

@@ -1,5 +1,6 @@
-"""HLC-GS, its ablations, dispersion-reg and eogs-replacement on the EOGS backbone: registry,
-presets, the training hooks and the DSM-level diagnostics on planted Gaussians."""
+"""HLC-GS, its ablations, dispersion-reg, eogs-replacement and hlcgs-replacement on the EOGS
+backbone: registry, presets, the training hooks and the DSM-level diagnostics on planted
+Gaussians; hlcgs-replacement reusing a finished hlcgs run through `bench run`."""
 from __future__ import annotations
 
 import dataclasses
@@ -21,7 +22,7 @@ from methods.layers.config import HLCConfig
 from methods.layers.diagnostics import contributor_statistics, layer_rasters
 from methods.layers.schedule import eta
 from methods.registry import get
-from methods.replacement.readout import dominant_readout
+from methods.layers.replacement import dominant_readout
 
 E0, N0, SCALE = 431000.0, 3358000.0, 40.0
 FRAME = SceneFrame(center=np.array([E0, N0, 0.0]), scale=SCALE)
@@ -267,6 +268,73 @@ def test_replacement_loads_a_finished_eogs_state_dict():
     assert out.diagnostics["replaced"][CELL] == 1.0
     assert out.elevation[CELL] == pytest.approx(out.diagnostics["H_dom"][CELL], abs=1e-4)
     assert abs(out.elevation[CELL] - eogs_dsm[CELL]) > 2.0
+
+
+def test_hlcgs_replacement_trains_as_hlcgs_and_reads_out_like_eogs_replacement():
+    from bench.hashing import to_plain
+
+    cls = get("hlcgs-replacement")
+    assert cls.checkpoint_source == "hlcgs" and cls.name == "hlcgs-replacement"
+    for preset in ("cpu", "paper", "tiny"):
+        assert cls.default_config(preset) == get("hlcgs").default_config(preset)
+    cfg = cls.default_config("cpu")
+    src = to_plain(get("hlcgs").default_config("cpu"))
+    assert cls.accepts_checkpoint(src, cfg)
+    assert not cls.accepts_checkpoint(dict(src, schedule=dict(src["schedule"], iterations=7)), cfg)
+    K = HLCConfig().contributors
+    hr, er = _method("hlcgs-replacement", _config(t_start=3)), _method("eogs-replacement", _config(t_start=3))
+    assert (hr.contributors_needed(2), hr.contributors_needed(3)) == (0, K)  # HLC's schedule
+    assert er.contributors_needed(3) == 0
+    # the same planted model: the same replacement DSM as eogs-replacement's, H_dom (14 m) where
+    # confident, while hlcgs itself reads the blend (10 m)
+    out, ref = hr.export_dsm(GRID), er.export_dsm(GRID)
+    plain = _method("hlcgs", _config()).export_dsm(GRID)
+    assert out.diagnostics["replaced"][CELL] == 1.0 and "_replaced_elevation" not in out.diagnostics
+    assert out.elevation[CELL] == pytest.approx(14.0, abs=1e-3)
+    assert plain.elevation[CELL] == pytest.approx(10.0, abs=0.1)
+    np.testing.assert_allclose(out.elevation, ref.elevation, atol=1e-5)
+    np.testing.assert_array_equal(out.diagnostics["replaced"], ref.diagnostics["replaced"])
+    # nothing confident enough (G_dom = 0.5 < tau_g = 0.6): hlcgs's own DSM
+    strict = _method("hlcgs-replacement", _config(tau_g=0.6)).export_dsm(GRID)
+    assert np.nanmax(strict.diagnostics["replaced"]) == 0.0
+    np.testing.assert_allclose(strict.elevation, plain.elevation, atol=1e-5)
+
+
+def test_hlcgs_replacement_keeps_the_pre_hlc_risk_of_the_hlcgs_state():
+    m = _method("hlcgs", _config(t_start=2))
+    m.train_step(1)
+    m.train_step(2)  # captures R_HLC_pre
+    pre = m.export_dsm(GRID).diagnostics["R_HLC_pre"]
+    rep = _method("hlcgs-replacement", _config(t_start=2))
+    rep.load_state_dict(m.state_dict())
+    out = rep.export_dsm(GRID)
+    np.testing.assert_array_equal(out.diagnostics["R_HLC_pre"], pre)
+    assert "replaced" in out.diagnostics and "replaced" not in m.export_dsm(GRID).diagnostics
+
+
+def test_hlcgs_replacement_reuses_the_hlcgs_run_and_only_re_exports(tiny_root, tmp_path, capsys):
+    from bench import records
+    from bench.cli import main
+    from metrics.raster_io import read_raster
+
+    code = main(["run", "--methods", "hlcgs-replacement,hlcgs", "--aois", "SYN_SUBURB",
+                 "--data-root", str(tiny_root), "--preset", "tiny", "--set", "iterations=4",
+                 "--set", "tau_c=0.25", "--set", "tau_g=0.0",  # some cells replaced after 4 steps
+                 "--out", str(tmp_path)])
+    assert code == 0, capsys.readouterr().err
+    got = {r.record["method"]: r for r in records.load_records(tmp_path)}
+    src, rep = got["hlcgs"], got["hlcgs-replacement"]
+    assert src.record["steps"] == 4 and rep.record["steps"] == 0  # the source ran first
+    assert rep.record["reused_checkpoint"]["run"] == str(src.folder.resolve())
+    a, b = (read_raster(r.folder / "dsm.tif").data for r in (src, rep))
+    replaced = read_raster(rep.folder / "diag_replaced.tif").data
+    h_dom = read_raster(rep.folder / "diag_H_dom.tif").data
+    np.testing.assert_array_equal(h_dom, read_raster(src.folder / "diag_H_dom.tif").data)
+    untouched = replaced == 0
+    assert untouched.any() and (replaced == 1).any()
+    np.testing.assert_allclose(b[untouched], a[untouched], atol=1e-4)  # hlcgs's own readout
+    full = replaced == 1
+    np.testing.assert_allclose(b[full], h_dom[full], atol=1e-3)  # H_dom where every pixel took it
 
 
 def test_far_layer_loss_gradient_suppresses_the_back_layer():

@@ -46,7 +46,7 @@ class _EP:
 def test_builtin_methods_registered():
     names = registry.available()
     for n in ("eogs", "hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls",
-              "dispersion-reg", "eogs-replacement", "eogs-eq1", "hlcgs-eq1"):
+              "dispersion-reg", "eogs-replacement", "eogs-eq1", "hlcgs-eq1", "hlcgs-replacement"):
         assert n in names
         assert registry.get(n).name == n
     with pytest.raises(KeyError, match="unknown method 'nope'; available: .*eogs"):

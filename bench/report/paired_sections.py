@@ -19,10 +19,12 @@ from bench.report.tables import Col, Table, fmt
 
 # (candidate, baseline): every pair the report's tables compare -- HLC-GS over EOGS; removing
 # RM, DRC, SLS; the dispersion baseline and the post-hoc replacement over EOGS; the eq. 1
-# readout on EOGS and on HLC-GS; HLC-GS over EOGS with the eq. 1 readout for both
+# readout on EOGS and on HLC-GS; HLC-GS over EOGS with the eq. 1 readout for both; the
+# post-hoc replacement on HLC-GS (a control) over HLC-GS
 PAIRS = (("hlcgs", "eogs"), ("hlcgs-no-rm", "hlcgs"), ("hlcgs-no-drc", "hlcgs"),
          ("hlcgs-no-sls", "hlcgs"), ("dispersion-reg", "eogs"), ("eogs-replacement", "eogs"),
-         ("eogs-eq1", "eogs"), ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"))
+         ("eogs-eq1", "eogs"), ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"),
+         ("hlcgs-replacement", "hlcgs"))
 # rows of the readout decomposition: (label, candidate, baseline)
 READOUT_ROWS = (("Readout on EOGS (eq. 1 - blend)", "eogs-eq1", "eogs"),
                 ("Readout on HLC-GS (eq. 1 - blend)", "hlcgs-eq1", "hlcgs"),

@@ -24,7 +24,8 @@ from bench.run_record import RunRecord, fingerprint_of
 
 # Row order of the tables: the paper's, then any other method alphabetically.
 METHOD_ORDER = ("eogs", "eogs-eq1", "eogs-replacement", "dispersion-reg",
-                "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs", "hlcgs-eq1")
+                "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs", "hlcgs-eq1",
+                "hlcgs-replacement")
 
 
 def aoi_group(aoi: str) -> str:

@@ -30,6 +30,7 @@ from methods.eogs.hooks import MainRender, NadirRender
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics
 from methods.layers.layer_stats import LayerStats
+from methods.layers.replacement import DominantReplacement
 from methods.layers.schedule import eta, hlc_active
 from methods.names import R_HLC, R_HLC_PRE
 
@@ -147,4 +148,14 @@ class HLCGSEq1(Eq1Readout, HLCGSMethod):
     keeps. Reuses a finished ``hlcgs`` run's checkpoint (else trains as ``hlcgs``)."""
 
     name = "hlcgs-eq1"
+    checkpoint_source = "hlcgs"
+
+
+class HLCGSReplacement(DominantReplacement, HLCGSMethod):
+    """A control: HLC-GS trained as ``hlcgs``, its DSM exported with the post-hoc dominant-height
+    replacement of ``eogs-replacement`` (H_dom where C_dom >= tau_c and G_dom >= tau_g), no extra
+    training. Reuses a finished ``hlcgs`` run's checkpoint (else trains as ``hlcgs``); it tells
+    whether the readout still moves the DSM once training has applied HLC."""
+
+    name = "hlcgs-replacement"
     checkpoint_source = "hlcgs"

@@ -12,7 +12,9 @@ backbone. A library, not a method: it registers nothing.
 * the walk over the lists: :mod:`.walk_torch` (PyTorch) and, through :mod:`.backend`, the
   native one (csrc/layers_cpu.cpp), both returning a :class:`.pixel_walk.PixelWalk`;
 * :mod:`.diagnostics` -- the layer rasters on the DSM grid; :mod:`.backbone` -- the EOGS
-  subclass with the hooks that list contributors and export those rasters.
+  subclass with the hooks that list contributors and export those rasters;
+* :mod:`.replacement` -- the post-hoc dominant-height readout and the mixin that exports a
+  layer method's DSM with it (``eogs-replacement``, ``hlcgs-replacement``).
 
 The HLC-GS losses built on these statistics are :mod:`methods.hlcgs`'s.
 """
