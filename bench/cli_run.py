@@ -28,11 +28,18 @@ def register(sub) -> None:
                         + "; ".join(f"{k}: {v.description}" for k, v in SUITES.items())
                         + "); --seeds, --preset and --aois given here win")
     p.add_argument("--aois", default=_Default("all"),
-                   help="comma-separated AOI names, or all (default: every AOI of the data root)")
+                   help="comma-separated AOI names, or all (default: every AOI of the data root); "
+                        "of the built-in synthetic AOIs also STYLE@N (the style drawn with data "
+                        "seed N), dev or test (3 development / test scenes per style)")
     p.add_argument("--data-root", type=Path, default=None,
                    help="dataset root in the EOGS layout (default: the built-in synthetic AOIs)")
     p.add_argument("--data-preset", default=None,
                    help="size of the built-in synthetic AOIs: tiny | small | full (default small)")
+    p.add_argument("--data-seeds", default=None, metavar="SEEDS",
+                   help="built-in synthetic AOIs: draw each selected style with these data "
+                        "seeds, as STYLE@N (e.g. 1-3 or 1,2,5; dev | test: the first 3 of the "
+                        "development / test seeds, bench/scene_sets.py; seed 0 is the plain "
+                        "style)")
     p.add_argument("--seeds", default=_Default("0"),
                    help="comma-separated training seeds (default 0)")
     p.add_argument("--preset", default=_Default("cpu"),
@@ -107,21 +114,24 @@ def plan(args):
     if args.workers is not None and args.workers < 1 or args.threads < 0:
         raise UsageError("--workers must be >= 1 and --threads >= 0")
     check_output_folder(args.out, "--out", create=not args.dry_run)
-    if root is None:
-        from bench.synthetic import ensure_cached
+    if root is None:  # each scene in the cache folder of its data seed, generated on first use
+        from bench.synthetic import ensure_scene
 
-        root = ensure_cached(data_preset, 0, aois)
-    _check_grid_gsd(args.grid_gsd, root, aois)
+        locations = {aoi: ensure_scene(aoi, data_preset) for aoi in aois}
+    else:
+        locations = {aoi: (root, aoi) for aoi in aois}
+    _check_grid_gsd(args.grid_gsd, locations)
     try:
         return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
                            device, grid_gsd=args.grid_gsd, threads=args.threads,
-                           curve_every=args.curve_every)
+                           curve_every=args.curve_every, locations=locations)
     except JobError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _check_grid_gsd(gsd, root, aois) -> None:
-    """--grid-gsd is for AOIs without truth: an AOI with truth is scored on the truth grid."""
+def _check_grid_gsd(gsd, locations: dict) -> None:
+    """--grid-gsd is for AOIs without truth: an AOI with truth is scored on the truth grid.
+    ``locations``: AOI -> (data root, AOI folder)."""
     from bench.errors import UsageError
 
     if gsd is None:
@@ -130,7 +140,8 @@ def _check_grid_gsd(gsd, root, aois) -> None:
         raise UsageError(f"--grid-gsd {gsd:g}: must be > 0 metres")
     from metrics.layout import AOIPaths
 
-    with_truth = [a for a in aois if AOIPaths(root, a).has_truth()]
+    with_truth = [a for a, (root, folder) in locations.items()
+                  if AOIPaths(root, folder).has_truth()]
     if with_truth:
         raise UsageError(f"--grid-gsd: AOI(s) with truth ({', '.join(with_truth)}) are "
                          "exported on the truth grid; select AOIs without truth")
@@ -145,7 +156,7 @@ def check_data(jobs) -> None:
     from bench.dataset import DatasetError, read_aoi
     from bench.errors import UsageError
 
-    for root, aoi, gsd in dict.fromkeys((j.data_root, j.aoi, j.grid_gsd) for j in jobs):
+    for root, aoi, gsd in dict.fromkeys((j.data_root, j.folder, j.grid_gsd) for j in jobs):
         try:
             with warnings.catch_warnings():  # the jobs' own reads warn
                 warnings.simplefilter("ignore")

@@ -6,6 +6,7 @@ Each problem is a one-line message naming the file; :func:`read_aoi` raises the 
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from dataclasses import dataclass, field
@@ -314,16 +315,19 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
 
 
 def read_aoi(data_root, aoi: str, masks_dir=None, with_truth: bool = True,
-             grid_gsd: float | None = None) -> Scene:
-    """Read one AOI as a :class:`Scene`; raises :class:`DatasetError` on the first problem.
-    ``grid_gsd`` (metres) sets the DSM grid's cell size of an AOI without truth (an AOI with
-    truth is always on the truth grid)."""
+             grid_gsd: float | None = None, name: str | None = None) -> Scene:
+    """Read the AOI in folder ``aoi`` as a :class:`Scene`; raises :class:`DatasetError` on the
+    first problem. ``grid_gsd`` (metres) sets the DSM grid's cell size of an AOI without truth
+    (an AOI with truth is always on the truth grid). ``name``: the Scene's name when it is not
+    the folder's (a synthetic scene ``STYLE@N`` lives in folder ``STYLE``, :mod:`bench.scenes`)."""
     problems = Problems()
     scene = _load(data_root, aoi, masks_dir, with_truth, problems, grid_gsd)
     if problems.items:
         more = f" (+{len(problems.items) - 1} more problems; run 'bench data verify')" \
             if len(problems.items) > 1 else ""
         raise DatasetError(problems.items[0] + more)
+    if name is not None and name != scene.name:
+        scene = dataclasses.replace(scene, name=name)
     return scene
 
 

@@ -115,12 +115,14 @@ def _train(method, job: Job, progress: Progress, history: list, curve=None) -> t
 
 
 @functools.lru_cache(maxsize=2)
-def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: float | None = None):
-    """The AOI's Scene, cached by input fingerprint (jobs run AOI by AOI, so consecutive jobs on
-    one AOI read it once); methods receive ``scene.for_training()`` and must not modify it."""
+def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: float | None = None,
+               folder: str | None = None):
+    """The AOI's Scene, read from ``folder`` (default: the AOI's name) under ``data_root`` and
+    cached by input fingerprint (jobs run AOI by AOI, so consecutive jobs on one AOI read it
+    once); methods receive ``scene.for_training()`` and must not modify it."""
     from bench.dataset import read_aoi
 
-    return read_aoi(data_root, aoi, grid_gsd=grid_gsd)
+    return read_aoi(data_root, folder or aoi, grid_gsd=grid_gsd, name=aoi)
 
 
 def execute(job: Job, folder: Path, out, stream=None) -> dict:
@@ -135,7 +137,8 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
         reset_peak_cuda(job.device)
     timer = PhaseTimer(cuda_sync=None)
     with timer("load"):
-        scene = load_scene(job.data_root, job.aoi, fingerprint(job.inputs), job.grid_gsd)
+        scene = load_scene(job.data_root, job.aoi, fingerprint(job.inputs), job.grid_gsd,
+                           job.folder)
     g = scene.grid
     rec["dsm_grid"] = {"crs": g.crs, "transform": list(g.transform), "shape": list(g.shape),
                        "gsd": g.gsd, "extent": scene.info.get("grid_extent")}

@@ -51,6 +51,14 @@ class Job:
     grid_gsd: float | None = None  # DSM cell size of an AOI without truth (None: the reader's)
     threads: int = 0  # torch threads of the job (0: torch's default); not part of any hash
     curve_every: int = 0  # evaluate the DSM every N training steps for the record (0: never)
+    # the AOI's folder under data_root when it is not named like the AOI: a synthetic scene
+    # STYLE@N lives in folder STYLE of its data seed's root (bench/scenes.py)
+    data_aoi: str | None = None
+
+    @property
+    def folder(self) -> str:
+        """The AOI folder under ``data_root`` that holds the job's input files."""
+        return self.data_aoi or self.aoi
 
     @property
     def key(self) -> tuple[str, str, int, str]:
@@ -130,10 +138,15 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 sets: list[str], data_root, data_preset: str | None = None,
                 device: str = "cpu", protocol: str = "eogs",
                 grid_gsd: float | None = None, threads: int = 0,
-                curve_every: int = 0) -> list[Job]:
+                curve_every: int = 0, locations: dict | None = None) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
     by seed; duplicates removed.
+
+    An AOI's files are ``<data_root>/<kind>/<AOI>/``, or where ``locations`` puts it: AOI ->
+    (data root, AOI folder), so that one run can mix the built-in synthetic scenes of several
+    data seeds (:func:`bench.synthetic.ensure_scene`). The input files are hashed relative to
+    that root, so a scene hashes as the same files under a ``--data-root`` would.
 
     ``curve_every`` > 0 asks for an accuracy curve in the record; it enters the run hash (a run
     with a curve is another run folder than one without), but not the config hash: the curve is
@@ -142,7 +155,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
         raise JobError(f"--curve-every {curve_every}: must be >= 0")
     configs = method_configs(methods, preset, sets, device)
     jobs, seen = [], set()
-    inputs = {aoi: input_digests(data_root, aoi) for aoi in aois}
+    where = {aoi: (locations or {}).get(aoi, (data_root, aoi)) for aoi in aois}
+    inputs = {aoi: input_digests(*where[aoi]) for aoi in aois}
     for aoi in aois:
         fp = fingerprint(inputs[aoi])
         for m, cfg, diff in configs:
@@ -159,9 +173,10 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
             for seed in seeds:
                 job = Job(method=m, aoi=aoi, seed=int(seed), preset=preset, config=cfg,
                           config_dict=cdict, config_hash=chash, run_hash=rhash, diff=diff,
-                          data_root=str(data_root), data_preset=data_preset,
+                          data_root=str(where[aoi][0]), data_preset=data_preset,
                           inputs=inputs[aoi], device=device, protocol=protocol,
-                          grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every))
+                          grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every),
+                          data_aoi=None if where[aoi][1] == aoi else where[aoi][1])
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)

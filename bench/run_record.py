@@ -250,12 +250,22 @@ def _metrics_missing(rec: dict) -> list[str]:
         return []
     from metrics.layout import AOIPaths
 
-    truth = AOIPaths("", rec["aoi"]).truth_dsm.as_posix()  # as the inputs key it
+    truth = AOIPaths("", aoi_folder(rec)).truth_dsm.as_posix()  # as the inputs key it
     files = (rec.get("inputs") or {}).get("files") if isinstance(rec.get("inputs"), dict) \
         else None
     if isinstance(files, dict) and truth in files:
         return [f"metrics: null, but the run's inputs include the truth DSM {truth}"]
     return []
+
+
+def aoi_folder(rec: dict) -> str:
+    """The AOI folder under the record's data root (``data.root``) that its input files are in:
+    the AOI's name, or the style of a built-in synthetic scene ``STYLE@N``
+    (:func:`bench.scenes.scene_folder`)."""
+    from bench.scenes import scene_folder
+
+    data = rec.get("data") if isinstance(rec.get("data"), dict) else {}
+    return scene_folder(rec["aoi"], data.get("synthetic_preset") is not None)
 
 
 def fingerprint_of(rec: dict) -> str:

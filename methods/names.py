@@ -54,9 +54,11 @@ def diagnostic_error_file(name: str) -> str:
 
 # AOI and method names become folder and file names (<out>/<AOI>/<method>/, <AOI>_dsm.png): so no
 # '/', no '..', no hidden name. `data import --aoi`, the data root's AOI folders, run records,
-# thresholds files and the report writers all apply this one rule.
-NAME_RULE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
-NAME_CHARS = "use letters, digits, '_', '-' and '.' (a letter or digit first)"
+# thresholds files and the report writers all apply this one rule. One '@' followed by digits may
+# end a name: a built-in synthetic scene drawn with another data seed, STYLE@N (bench/scenes.py).
+NAME_RULE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*(@[0-9]+)?")
+NAME_CHARS = ("use letters, digits, '_', '-' and '.' (a letter or digit first), and at most an "
+              "'@' with digits at the end")
 
 
 def name_problem(name) -> str | None:

@@ -43,6 +43,13 @@ def _verified(runs: list[Run], rel: str) -> tuple[Path | None, str | None]:
     return None, why
 
 
+def _folder(aoi: str, runs: list[Run]) -> str:
+    """The AOI folder of ``aoi``'s input files (:func:`bench.run_record.aoi_folder`)."""
+    from bench.run_record import aoi_folder
+
+    return aoi_folder(runs[0].rec) if runs else aoi
+
+
 def _read_view(path: Path, max_side: int) -> np.ndarray:
     import warnings
 
@@ -72,7 +79,7 @@ def verified_truth(aoi: str, runs: list[Run]) -> tuple[Raster | None, str]:
     from metrics.raster_io import RasterError, read_raster
     from metrics.layout import AOIPaths
 
-    rel = AOIPaths("", aoi).truth_dsm.as_posix()
+    rel = AOIPaths("", _folder(aoi, runs)).truth_dsm.as_posix()
     path, why = _verified(runs, rel)
     if path is not None:
         try:
@@ -86,14 +93,17 @@ def aoi_inputs(aoi: str, runs: list[Run], max_side: int = 512) -> AOIInputs:
     """Truth DSM and the first input view (by file name) of ``aoi`` for the runs shown."""
     import rasterio
 
+    from metrics.layout import AOIPaths
+
     out = AOIInputs()
     truth, text = verified_truth(aoi, runs)
     if truth is not None:
         out.truth, out.truth_file = truth, text
     else:
         out.notes.append(f"no truth panel: {text}")
+    images = AOIPaths("", _folder(aoi, runs)).images.as_posix()
     files = sorted({f for r in runs for f in ((r.rec.get("inputs") or {}).get("files") or {})
-                    if f.startswith(f"images/{aoi}/") and f.lower().endswith((".tif", ".tiff"))})
+                    if f.startswith(f"{images}/") and f.lower().endswith((".tif", ".tiff"))})
     why = f"the records list no image of {aoi} among their inputs"
     for rel in files[:1]:
         path, why = _verified(runs, rel)

@@ -179,8 +179,33 @@ def ensure_cached(preset: str = "small", seed: int = 0, names=BUILTIN_AOIS) -> P
     return root
 
 
-def synthetic_scene(name: str, preset: str = "small", seed: int = 0):
-    """A built-in synthetic AOI as a :class:`methods.scene.Scene` (with truth)."""
-    from bench.dataset import read_aoi
+def ensure_scene(name: str, preset: str = "small") -> tuple[Path, str]:
+    """(data root, AOI folder) of the built-in synthetic scene ``name``: a style, data seed 0,
+    or ``STYLE@N``, the style drawn with data seed N (:mod:`bench.scenes`), generated into the
+    cache on first use by :func:`ensure_cached` exactly as ``STYLE`` with seed N; a one-line
+    ValueError for another name or an unknown preset."""
+    from bench.scenes import split_scene
 
-    return read_aoi(ensure_cached(preset, seed, [name]), name)
+    style, data_seed = split_scene(name)
+    if preset not in DATA_PRESETS:
+        raise ValueError(f"unknown synthetic preset {preset!r}; choose from "
+                         f"{', '.join(DATA_PRESETS)}")
+    return ensure_cached(preset, data_seed, [style]), style
+
+
+def synthetic_scene(name: str, preset: str = "small", seed: int | None = None):
+    """A built-in synthetic scene as a :class:`methods.scene.Scene` (with truth), named by its
+    canonical scene name: ``name`` is a style or ``STYLE@N`` (data seed N); ``seed``, when
+    given, is the data seed of a plain style name (or must agree with the name's)."""
+    from bench.dataset import read_aoi
+    from bench.scenes import SEED_MARK, scene_name, split_scene
+
+    style, data_seed = split_scene(name)
+    if seed is not None:
+        if SEED_MARK in name and seed != data_seed:
+            raise ValueError(f"synthetic_scene({name!r}, seed={seed}): the name's data seed is "
+                             f"{data_seed}")
+        data_seed = seed
+    canonical = scene_name(style, data_seed)
+    root, folder = ensure_scene(canonical, preset)
+    return read_aoi(root, folder, name=canonical)
