@@ -55,12 +55,12 @@ def synthetic_scenes(aois_arg: str, data_seeds_arg: str | None = None) -> list[s
     names = list(builtin_styles()) if text == "all" else \
         [n.strip() for n in text.split(",") if n.strip()]
     try:
-        names = [canonical_scene(n) for n in names]
         seeds = None if data_seeds_arg is None else parse_data_seeds(data_seeds_arg)
+        seeded = [n for n in names if SEED_MARK in n]
+        names = [canonical_scene(n) for n in names]
     except ValueError as exc:
         raise UsageError(str(exc) if str(exc).startswith("--") else f"--aois: {exc}") from None
     if seeds is not None:
-        seeded = [n for n in names if SEED_MARK in n]
         if seeded:
             raise UsageError(f"--data-seeds: --aois {seeded[0]} names its data seed already; "
                              "give the style alone or drop --data-seeds")

@@ -139,6 +139,8 @@ def test_run_selects_scenes_by_name_set_and_data_seeds(cache, tiny_root, tmp_pat
             (["--aois", "dev", "--data-seeds", "1"], "--aois dev picks the data seeds itself"),
             (["--aois", "SYN_SUBURB@2", "--data-seeds", "1"],
              "--aois SYN_SUBURB@2 names its data seed already"),
+            (["--aois", "SYN_SUBURB@0", "--data-seeds", "1"],
+             "--aois SYN_SUBURB@0 names its data seed already"),
             (["--data-seeds", "x"], "--data-seeds 'x': 'x' is not a seed or a range"),
             (["--data-root", tiny_root, "--data-seeds", "1"],
              "--data-seeds applies to the built-in synthetic AOIs, not to --data-root")):
