@@ -1,12 +1,15 @@
-"""Paired bootstrap over seeds and spatial blocks (metrics/paired.py) on error maps whose answer
-is known: a uniform gain, identical and exchangeable methods, a gain in one block only, seed
-disagreement, and the interval's coverage on spatially correlated noise."""
+"""Paired bootstrap over scenes, seeds and spatial blocks (metrics/paired.py) on error maps whose
+answer is known: a uniform gain, identical and exchangeable methods, a gain in one block only,
+seed disagreement, the interval's coverage on spatially correlated noise; the scene level
+(identical scenes, a scene effect against the exact draws, copies of one noisy scene, styles),
+its reproducibility and the detectable change."""
 import numpy as np
 import pytest
 from scipy import ndimage
 
 from metrics import EvaluationError
-from metrics.paired import block_sums, paired_bootstrap
+from metrics.paired import (Difference, Replicates, block_sums, detectable_change,
+                            paired_bootstrap)
 from metrics.scores import error_metrics
 
 SHAPE = (64, 64)
@@ -159,3 +162,119 @@ def test_bad_input_is_a_one_line_error():
         paired_bootstrap({"A": [(b, b)]}, metrics=("mad",))
     with pytest.raises(EvaluationError, match="level"):
         paired_bootstrap({"A": [(b, b)]}, level=95)
+
+
+# --- the hierarchy: scenes, then seeds within a scene, then blocks ---------------------------
+
+def _uniform_scene(k, by, n_seeds=2):
+    """Seed pairs whose every cell gains ``by``: ΔMAE is -by on any draw of seeds and blocks."""
+    return [(_base(100 * k + s), _shrink(_base(100 * k + s), by)) for s in range(n_seeds)]
+
+
+def _exact_scene_draws(values):
+    """Every equally likely draw of len(values) scenes with replacement: the means."""
+    import itertools
+    n = len(values)
+    return np.array([np.mean([values[i] for i in idx])
+                     for idx in itertools.product(range(n), repeat=n)])
+
+
+def test_scenes_with_identical_differences_give_a_zero_width_scene_level():
+    pairs = {f"SYN_A@{k}": _uniform_scene(k, 0.1) for k in range(1, 5)}
+    res = paired_bootstrap(pairs, metrics=("mae",), n_boot=300)
+    for d in (res.pooled["mae"], res.per_style["SYN_A"]["mae"]):
+        assert d.estimate == pytest.approx(-0.1, abs=1e-12)
+        assert d.lo == pytest.approx(-0.1, abs=1e-9) and d.hi == pytest.approx(-0.1, abs=1e-9)
+        assert d.sd == pytest.approx(0.0, abs=1e-9)
+        assert d.replicates == Replicates(scenes=4, seeds_min=2, seeds_max=2, blocks=4 * 16)
+        assert len(d.runs) == 8 and d.sign_count == 8
+    assert list(res.styles) == ["SYN_A"] and res.styles["SYN_A"] == sorted(pairs)
+
+
+def test_a_scene_effect_widens_the_interval_in_proportion_and_matches_the_exact_draws():
+    gains = np.array([0.02, 0.05, 0.1, 0.2])  # per scene (< 0.25: |e| >= 0.5 keeps its sign)
+
+    def run(scale):
+        pairs = {f"SYN_A@{k}": _uniform_scene(k, scale * g) for k, g in enumerate(gains)}
+        return paired_bootstrap(pairs, metrics=("mae",), n_boot=4000).pooled["mae"]
+
+    one, two = run(1.0), run(2.0)
+    # the draws depend on the names and the RNG seed only: twice the effects, twice the interval
+    assert two.lo == pytest.approx(2 * one.lo, abs=1e-9)
+    assert two.hi == pytest.approx(2 * one.hi, abs=1e-9)
+    assert two.sd == pytest.approx(2 * one.sd, rel=1e-9)
+    assert one.estimate == pytest.approx(-gains.mean(), abs=1e-12)
+    # against all 4^4 equally likely scene draws: sd = population sd / sqrt(4)
+    exact = _exact_scene_draws(-gains)
+    assert one.sd == pytest.approx(np.std(-gains) / 2, rel=0.05)
+    assert one.sd == pytest.approx(exact.std(), rel=0.05)
+    assert np.quantile(exact, 0.01) <= one.lo <= np.quantile(exact, 0.05)
+    assert np.quantile(exact, 0.95) <= one.hi <= np.quantile(exact, 0.99)
+    assert one.excludes_zero and one.hi < -gains.min()
+
+
+def test_copies_of_a_noisy_scene_get_independent_inner_draws():
+    """No scene effect: n copies of one scene's seed and block noise average like n independent
+    scenes, so the pooled sd is the scene's sd / sqrt(n)."""
+    scene = [(_base(10 + s), _base(20 + s)) for s in range(3)]
+    n = 4
+    res = paired_bootstrap({f"SYN_A@{k}": scene for k in range(n)}, metrics=("mae",),
+                           n_boot=4000)
+    sds = [res.per_aoi[f"SYN_A@{k}"]["mae"].sd for k in range(n)]
+    assert max(sds) / min(sds) < 1.1  # the same scene: about the same sd on any stream
+    assert res.pooled["mae"].sd == pytest.approx(np.mean(sds) / np.sqrt(n), rel=0.1)
+
+
+def test_a_style_of_one_scene_is_that_scene_and_plain_names_join_their_style():
+    pairs = {"SYN_A": _uniform_scene(0, 0.1, 3), "SYN_A@2": _uniform_scene(2, 0.3, 2),
+             "JAX_004": [(_base(7), _base(8))]}
+    res = paired_bootstrap(pairs, n_boot=300)
+    assert res.styles == {"JAX_004": ["JAX_004"], "SYN_A": ["SYN_A", "SYN_A@2"]}
+    assert res.per_style["JAX_004"] == res.per_aoi["JAX_004"]  # every metric, exactly
+    syn = res.per_style["SYN_A"]["mae"]
+    assert syn.estimate == pytest.approx(-0.2, abs=1e-12)  # mean over scenes, not over runs
+    assert syn.replicates == Replicates(2, 2, 3, 32)
+    assert syn.replicates.text() == "2 scenes, 2-3 seeds, 32 blocks"
+    assert res.per_aoi["JAX_004"]["mae"].replicates.text() == "1 scene, 1 seed, 16 blocks"
+    # the two scene draws {A, A}, {A, A@2}, {A@2, A@2}: the interval spans both scenes' gains
+    assert syn.lo == pytest.approx(-0.3, abs=1e-9) and syn.hi == pytest.approx(-0.1, abs=1e-9)
+    pooled = res.pooled["mae"]
+    assert pooled.replicates == Replicates(3, 1, 3, 48) and len(pooled.runs) == 6
+    assert pooled.estimate == pytest.approx(np.mean([res.per_aoi[a]["mae"].estimate
+                                                     for a in pairs]), abs=1e-12)
+
+
+def test_the_hierarchy_is_reproducible_and_a_style_does_not_depend_on_the_others():
+    syn = {f"SYN_A@{k}": [(_base(k), _shrink(_base(k), 0.05 * k)), (_base(9 + k), _base(19 + k))]
+           for k in range(3)}
+    both = paired_bootstrap({**syn, "JAX_004": [(_base(5), _base(6))]}, n_boot=400)
+    again = paired_bootstrap({"JAX_004": [(_base(5), _base(6))], **syn}, n_boot=400)
+    alone = paired_bootstrap(syn, n_boot=400)
+    assert again.pooled == both.pooled and again.per_style == both.per_style
+    assert alone.per_style["SYN_A"] == both.per_style["SYN_A"]
+    other = paired_bootstrap(syn, n_boot=400, rng_seed=3)
+    assert other.per_style["SYN_A"]["mae"].lo != alone.per_style["SYN_A"]["mae"].lo
+    with pytest.raises(EvaluationError, match="same scene"):
+        paired_bootstrap({"SYN_A": syn["SYN_A@1"], "SYN_A@0": syn["SYN_A@1"]})
+
+
+def test_detectable_change_is_the_normal_theory_formula():
+    d = Difference("mae", -0.1, -0.2, 0.0, (), 0.95, 1.25, sd=0.05)
+    assert detectable_change(d) == pytest.approx((1.959964 + 0.841621) * 0.05, abs=1e-6)
+    d90 = Difference("mae", -0.1, -0.2, 0.0, (), 0.90, 1.25, sd=0.05)
+    assert detectable_change(d90, power=0.9) == pytest.approx((1.644854 + 1.281552) * 0.05,
+                                                               abs=1e-6)
+    with pytest.raises(EvaluationError, match="power"):
+        detectable_change(d, power=80)
+
+
+def test_detectable_change_on_a_known_variance():
+    """Four scenes of known gains and nothing else varying: the replicates' sd is the exact
+    bootstrap standard error of a mean of four, population sd / 2."""
+    gains = np.array([0.0, 0.1, 0.2, 0.3])
+    pairs = {f"SYN_A@{k}": _uniform_scene(k, g) for k, g in enumerate(gains)}
+    d = paired_bootstrap(pairs, metrics=("mae",), n_boot=4000).pooled["mae"]
+    se = np.std(gains) / 2
+    assert detectable_change(d) == pytest.approx(2.801585 * se, rel=0.05)
+    base = np.mean([np.mean(np.abs(b)) for p in pairs.values() for b, _ in p])
+    assert d.baseline == pytest.approx(base, rel=1e-12)
