@@ -120,10 +120,13 @@ class Replicates:
             return _plural(self.seeds_min, "seed")
         return f"{self.seeds_min}-{self.seeds_max} seeds"
 
+    def scenes_seeds_text(self) -> str:
+        """e.g. ``"1 scene, 3 seeds"``."""
+        return f"{_plural(self.scenes, 'scene')}, {self.seeds_text()}"
+
     def text(self) -> str:
         """e.g. ``"4 scenes, 3 seeds, 324 blocks"``."""
-        return (f"{_plural(self.scenes, 'scene')}, {self.seeds_text()}, "
-                f"{_plural(self.blocks, 'block')}")
+        return f"{self.scenes_seeds_text()}, {_plural(self.blocks, 'block')}"
 
 
 @dataclass(frozen=True)

@@ -1,13 +1,16 @@
 """The report's paired-statistics sections: paired comparisons of every method pair the report
-compares, the claim check (does HLC-GS beat EOGS?), the readout decomposition and the error
-near truth height edges. Built from run records and their error maps only, like every section
+compares, the claim check (does HLC-GS beat EOGS?) with its block-size sensitivity, the readout
+decomposition and the error near truth height edges. Built from run records and their error maps only, like every section
 (:mod:`bench.report.sections`); each builder takes ``(sel, cache)`` and returns a list of
 :class:`~bench.report.tables.Table` (numbers: the estimate and the interval's ends as columns)
 and note strings. :data:`PAIRED_SECTIONS` is what the report adds (``bench.report.document``).
 
 Differences are ``candidate - baseline`` from :func:`metrics.paired.paired_bootstrap`: per AOI
-and seed on the strict common mask, the mean over seeds, pooled as the mean over AOIs, with a
-95 % interval from a paired bootstrap over seeds and blocks of cells.
+(scene) and seed on the strict common mask, the mean over seeds; per style (``STYLE@N`` AOIs,
+:mod:`metrics.scenes`) the mean over its scenes, pooled the mean over all scenes; each with a
+95 % interval from a hierarchical paired bootstrap over scenes, seeds and blocks of cells, and
+the replicates it had. A verdict needs :data:`MIN_SCENES` scenes and :data:`MIN_SEEDS` seeds in
+every scene; with fewer the claim check says so instead of naming a winner.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import numpy as np
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
 from bench.report.tables import Col, Table, fmt
+from metrics.paired import DEFAULT_POWER, detectable_change
 
 # (candidate, baseline): every pair the report's tables compare -- HLC-GS over EOGS; removing
 # RM, DRC, SLS; the dispersion baseline and the post-hoc replacement over EOGS; the eq. 1
@@ -32,6 +36,9 @@ READOUT_ROWS = (("Readout on EOGS (eq. 1 - blend)", "eogs-eq1", "eogs"),
 METRICS = (("mae", "ΔMAE (m)", 2), ("rmse", "ΔRMSE (m)", 2),
            ("pag_2.5", "ΔPAG_2.5 (pts)", 1), ("pag_7.5", "ΔPAG_7.5 (pts)", 1))
 EDGE_K, EDGE_STEP_M = 2, 2.0
+# a verdict ("HLC-GS beats EOGS") needs this many scenes and this many seeds in every scene
+MIN_SCENES, MIN_SEEDS = 3, 2
+BLOCK_SIZES = (16, 32, 48)  # cells per block side in the block-size sensitivity table
 
 
 def paired_errors(sel: Selection, cache: RasterCache, candidate: str, baseline: str,
@@ -88,18 +95,43 @@ def _interval_values(d) -> list:
     return [d.estimate, d.lo, d.hi, f"{d.sign_count}/{len(d.runs)}"]
 
 
+def _replicate_cols() -> list[Col]:
+    return [Col("Scenes", digits=0), Col("Seeds", digits=None), Col("Blocks", digits=0)]
+
+
+def _replicate_values(d) -> list:
+    r = d.replicates
+    seeds = str(r.seeds_min) if r.seeds_min == r.seeds_max else f"{r.seeds_min}-{r.seeds_max}"
+    return [r.scenes, seeds, r.blocks]
+
+
+def comparison_rows(res) -> list[tuple[str, dict]]:
+    """(label, metric -> Difference) of a comparison's rows: each scene, each style of more
+    than one scene (``style STYLE``), and Pooled when there is more than one scene."""
+    rows = [(a, res.per_aoi[a]) for a in res.per_aoi]
+    rows += [(f"style {s}", res.per_style[s]) for s, names in res.styles.items()
+             if len(names) > 1]
+    if len(res.per_aoi) > 1:
+        rows.append(("Pooled", res.pooled))
+    return rows
+
+
 def _settings_note(res) -> str:
-    return (f"Δ = candidate - baseline per AOI and seed on the strict common mask, mean over "
-            f"seeds; Pooled = mean over AOIs. 2.5 % / 97.5 %: the {100 * res.level:g} % paired "
-            f"bootstrap interval over seeds and {res.block} x {res.block}-cell blocks "
-            f"({res.n_boot} resamples, RNG seed {res.rng_seed}); it excludes 0 where both ends "
-            "have one sign. sign k/n: runs whose own Δ has the sign of the mean.")
+    return (f"Δ = candidate - baseline per scene (AOI) and seed on the strict common mask, mean "
+            "over seeds; style STYLE = mean over its scenes (STYLE, STYLE@N); Pooled = mean over "
+            f"all scenes. 2.5 % / 97.5 %: the {100 * res.level:g} % hierarchical paired "
+            "bootstrap interval: scenes with replacement, then each drawn scene's seeds, then "
+            f"its {res.block} x {res.block}-cell blocks ({res.n_boot} resamples, RNG seed "
+            f"{res.rng_seed}; blocks drawn once per scene for all its seeds); it excludes 0 "
+            "where both ends have one sign. sign k/n: runs whose own Δ has the sign of the "
+            "mean. Scenes, Seeds (per scene, min-max), Blocks (summed over the scenes): what "
+            "the interval was resampled from.")
 
 
 def paired_tables(sel: Selection, cache: RasterCache) -> list:
     """One row per compared pair and AOI, and a Pooled row per pair."""
     cols = ([Col("Candidate", digits=None), Col("Baseline", digits=None), Col("AOI", digits=None),
-             Col("Runs", digits=0)]
+             Col("Runs", digits=0)] + _replicate_cols()
             + [c for key, label, digits in METRICS for c in _interval_cols(label, digits)])
     rows, blocks, missing, left_out, last = [], [], [], [], None
     for cand, base in PAIRS:
@@ -109,11 +141,9 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
             continue
         last = res
         blocks.append(len(rows))
-        per = [(a, res.per_aoi[a], res.seeds[a]) for a in res.per_aoi]
-        if len(per) > 1:
-            per.append(("Pooled", res.pooled, sum(res.seeds.values())))
-        for aoi, diffs, n in per:
-            rows.append([cand, base, aoi, n]
+        for aoi, diffs in comparison_rows(res):
+            d = diffs[METRICS[0][0]]
+            rows.append([cand, base, aoi, len(d.runs)] + _replicate_values(d)
                         + [v for key, _, _ in METRICS for v in _interval_values(diffs[key])])
     if last is None:
         return ["Paired comparisons: omitted — no compared pair (e.g. hlcgs and eogs) shares an "
@@ -127,7 +157,19 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
     return [t]
 
 
+def enough_replicates(d) -> bool:
+    """At least :data:`MIN_SCENES` scenes and :data:`MIN_SEEDS` seeds in every scene."""
+    r = d.replicates
+    return r is not None and r.scenes >= MIN_SCENES and r.seeds_min >= MIN_SEEDS
+
+
 def verdict(d) -> str:
+    """The claim check's words for ``hlcgs - eogs``: a winner only when the interval excludes 0
+    and the comparison had enough replicates; the interval is shown either way."""
+    if not enough_replicates(d):
+        r = d.replicates
+        return ("not enough replicates ("
+                + ("counts unknown" if r is None else r.scenes_seeds_text()) + ")")
     if d.improves:
         return "HLC-GS beats EOGS"
     if d.worsens:
@@ -135,24 +177,67 @@ def verdict(d) -> str:
     return "no difference shown (interval contains 0)"
 
 
+def power_text(d, power: float = DEFAULT_POWER) -> str:
+    """The power line under the claim table: the smallest relative MAE change the design
+    detects (:func:`metrics.paired.detectable_change`), with the numbers of its formula."""
+    from statistics import NormalDist
+
+    z = NormalDist()
+    alpha = 1.0 - d.level
+    za, zp = z.inv_cdf(1.0 - alpha / 2.0), z.inv_cdf(power)
+    rel = detectable_change(d, power) / d.baseline if d.baseline else float("nan")
+    return (f"Power: the smallest relative MAE change this design detects with "
+            f"{100 * power:g} % power (two-sided {100 * alpha:g} %) is {100 * rel:.1f} % of "
+            f"EOGS's MAE: (z_{1 - alpha / 2:g} + z_{power:g}) x sd / EOGS MAE = ({za:.3f} + "
+            f"{zp:.3f}) x {d.sd:.3g} m / {d.baseline:.3g} m, sd = the standard deviation of the "
+            f"ΔMAE bootstrap replicates ({d.replicates.text()}).")
+
+
 def claim_check(sel: Selection, cache: RasterCache) -> list:
-    """One line per AOI and pooled: does HLC-GS beat EOGS in MAE with the interval excluding 0?"""
+    """One line per scene, style of several scenes and pooled: does HLC-GS beat EOGS in MAE
+    with the interval excluding 0 and enough replicates? The power line is of the last row."""
     left_out = []
     res = compare(sel, cache, "hlcgs", "eogs", left_out)
     if res is None:
         return ["Claim check: omitted — needs hlcgs and eogs runs on the same AOI and seed"]
-    per = [(a, res.per_aoi[a]["mae"]) for a in res.per_aoi]
-    if len(per) > 1:
-        per.append(("Pooled", res.pooled["mae"]))
-    cols = ([Col("AOI", digits=None), Col("Verdict", digits=None)]
+    per = [(label, diffs["mae"]) for label, diffs in comparison_rows(res)]
+    cols = ([Col("AOI", digits=None), Col("Verdict", digits=None)] + _replicate_cols()
             + _interval_cols("ΔMAE (m)") + [Col("EOGS MAE (m)"), Col("Relative (%)", digits=1)])
-    rows = [[aoi, verdict(d)] + _interval_values(d) + [d.baseline, 100 * d.relative]
-            for aoi, d in per]
+    rows = [[aoi, verdict(d)] + _replicate_values(d) + _interval_values(d)
+            + [d.baseline, 100 * d.relative] for aoi, d in per]
     t = Table.build("Claim check: does HLC-GS beat EOGS (MAE, strict common mask)?",
                     "claim_check", cols, rows)
     t.notes.append(_settings_note(res) + " Relative = ΔMAE / EOGS MAE on the same cells; the "
-                   "paper's claim is HLC-GS at least 10 % below EOGS.")
+                   "paper's claim is HLC-GS at least 10 % below EOGS. A verdict needs "
+                   f"{MIN_SCENES} scenes and {MIN_SEEDS} seeds in every scene; with fewer the "
+                   "row says \"not enough replicates\".")
+    t.notes.append(power_text(per[-1][1]))
     _left_out_note(t, left_out)
+    return [t]
+
+
+def block_size_table(sel: Selection, cache: RasterCache) -> list:
+    """The pooled ΔMAE of HLC-GS over EOGS with blocks of each of :data:`BLOCK_SIZES` cells:
+    how much the interval depends on the block size."""
+    rows, last = [], None
+    for b in BLOCK_SIZES:
+        res = compare(sel, cache, "hlcgs", "eogs", metrics=("mae",), block=b)
+        if res is None:
+            return ["Block-size sensitivity: omitted — needs hlcgs and eogs runs on the same AOI "
+                    "and seed"]
+        d, last = res.pooled["mae"], res
+        rows.append([b, d.replicates.scenes, d.replicates.blocks, d.estimate, d.lo, d.hi, d.sd,
+                     verdict(d)])
+    cols = [Col("Block (cells)", digits=0), Col("Scenes", digits=0), Col("Blocks", digits=0),
+            Col("Δ", "ΔMAE (m)"), Col("2.5 %", "ΔMAE (m)"), Col("97.5 %", "ΔMAE (m)"),
+            Col("sd", "ΔMAE (m)", 3), Col("Verdict", digits=None)]
+    t = Table.build("Block-size sensitivity: pooled ΔMAE (HLC-GS - EOGS) by block size",
+                    "block_sensitivity", cols, rows)
+    t.notes.append(f"The claim check's pooled interval ({100 * last.level:g} %, {last.n_boot} "
+                   f"resamples, RNG seed {last.rng_seed}) with square blocks of each side (at "
+                   "0.5 m cells 16 / 32 / 48 cells are 8 / 16 / 24 m); Blocks: summed over the "
+                   "scenes. Errors correlate along building edges tens of metres long, so an "
+                   "interval that widens with the block size was too narrow at the small one.")
     return [t]
 
 
@@ -166,7 +251,8 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
         return ["Readout decomposition: omitted — the readout variants share no AOI and seed "
                 "with error maps with eogs / hlcgs"]
     groups = aois + (["Pooled"] if len(aois) > 1 else [])
-    cols = [Col("Change", digits=None)] + [c for g in groups for c in _interval_cols(g)]
+    cols = ([Col("Change", digits=None)] + [c for g in groups for c in _interval_cols(g)]
+            + [Col("Replicates (pooled)", digits=None)])
     rows, last = [], None
     for lbl, res in results:
         row = [lbl]
@@ -176,6 +262,7 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
             else:
                 d = res.pooled["mae"] if g == "Pooled" else res.per_aoi.get(g, {}).get("mae")
             row += [None, None, None, ""] if d is None else _interval_values(d)
+        row.append("" if res is None else res.pooled["mae"].replicates.text())
         last = res or last
         rows.append(row)
     t = Table.build("Readout decomposition: ΔMAE (m) of each change", "readout_decomposition",
@@ -239,6 +326,7 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
 
 # (key, title, builder) of the sections this module adds to bench.report.document.SECTIONS
 PAIRED_SECTIONS = (("claim", "Claim check", claim_check),
+                   ("block_sensitivity", "Block-size sensitivity", block_size_table),
                    ("paired", "Paired comparisons", paired_tables),
                    ("readout", "Readout decomposition", readout_table),
                    ("edge_error", "Error near height discontinuities", edge_error_tables))
