@@ -188,10 +188,18 @@ def detectable_change(d: Difference, power: float = DEFAULT_POWER) -> float:
     estimate. Divide by ``d.baseline`` for the relative change. It is the usual normal-theory
     minimum detectable effect; the observed replicates stand in for the design's variance, so
     it describes this many scenes, seeds and blocks, not a planned experiment."""
+    z_level, z_power = power_quantiles(d.level, power)
+    return (z_level + z_power) * d.sd
+
+
+def power_quantiles(level: float, power: float = DEFAULT_POWER) -> tuple[float, float]:
+    """``(z_{1 - (1 - level) / 2}, z_power)`` of :func:`detectable_change`'s formula."""
     if not 0.0 < power < 1.0:
         raise EvaluationError(f"detectable change: power must be in (0, 1), got {power}")
+    if not 0.0 < level < 1.0:
+        raise EvaluationError(f"detectable change: level must be in (0, 1), got {level}")
     z = NormalDist()
-    return (z.inv_cdf(1.0 - (1.0 - d.level) / 2.0) + z.inv_cdf(power)) * d.sd
+    return z.inv_cdf(1.0 - (1.0 - level) / 2.0), z.inv_cdf(power)
 
 
 @dataclass
@@ -397,5 +405,5 @@ def paired_bootstrap(pairs: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]
 
 
 __all__ = ["Difference", "PairedComparison", "Replicates", "paired_bootstrap", "block_sums",
-           "detectable_change", "METRICS", "DEFAULT_BLOCK", "DEFAULT_BOOT", "DEFAULT_RNG_SEED",
+           "detectable_change", "power_quantiles", "METRICS", "DEFAULT_BLOCK", "DEFAULT_BOOT", "DEFAULT_RNG_SEED",
            "DEFAULT_POWER", "higher_is_better"]

@@ -1,9 +1,9 @@
 """The report's paired-statistics sections: paired comparisons of every method pair the report
 compares, the claim check (does HLC-GS beat EOGS?) with its block-size sensitivity, the readout
-decomposition and the error near truth height edges. Built from run records and their error maps only, like every section
-(:mod:`bench.report.sections`); each builder takes ``(sel, cache)`` and returns a list of
-:class:`~bench.report.tables.Table` (numbers: the estimate and the interval's ends as columns)
-and note strings. :data:`PAIRED_SECTIONS` is what the report adds (``bench.report.document``).
+decomposition and the error near truth height edges. Built from run records and their error
+maps only, like every section (:mod:`bench.report.sections`); each builder takes ``(sel,
+cache)`` and returns a list of :class:`~bench.report.tables.Table` (numbers: the estimate and
+the interval's ends as columns) and note strings. :data:`PAIRED_SECTIONS` is what the report adds (``bench.report.document``).
 
 Differences are ``candidate - baseline`` from :func:`metrics.paired.paired_bootstrap`: per AOI
 (scene) and seed on the strict common mask, the mean over seeds; per style (``STYLE@N`` AOIs,
@@ -19,7 +19,7 @@ import numpy as np
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
 from bench.report.tables import Col, Table, fmt
-from metrics.paired import DEFAULT_POWER, detectable_change
+from metrics.paired import DEFAULT_POWER, detectable_change, power_quantiles
 
 # (candidate, baseline): every pair the report's tables compare -- HLC-GS over EOGS; removing
 # RM, DRC, SLS; the dispersion baseline and the post-hoc replacement over EOGS; the eq. 1
@@ -180,11 +180,8 @@ def verdict(d) -> str:
 def power_text(d, power: float = DEFAULT_POWER) -> str:
     """The power line under the claim table: the smallest relative MAE change the design
     detects (:func:`metrics.paired.detectable_change`), with the numbers of its formula."""
-    from statistics import NormalDist
-
-    z = NormalDist()
     alpha = 1.0 - d.level
-    za, zp = z.inv_cdf(1.0 - alpha / 2.0), z.inv_cdf(power)
+    za, zp = power_quantiles(d.level, power)
     rel = detectable_change(d, power) / d.baseline if d.baseline else float("nan")
     return (f"Power: the smallest relative MAE change this design detects with "
             f"{100 * power:g} % power (two-sided {100 * alpha:g} %) is {100 * rel:.1f} % of "
