@@ -10,7 +10,7 @@ thresholds call it. Which data seeds are for development and which for claims is
 """
 from __future__ import annotations
 
-SEED_MARK = "@"
+from metrics.scenes import SEPARATOR as SEED_MARK  # one mark for the scene names everywhere
 
 
 def builtin_styles() -> tuple[str, ...]:
@@ -27,8 +27,10 @@ def scene_name(style: str, data_seed: int) -> str:
 
 
 def split_scene(name: str) -> tuple[str, int]:
-    """(style, data seed) of a built-in synthetic scene name ``STYLE`` or ``STYLE@N``; a
-    one-line ValueError naming what is wrong with any other text."""
+    """(style, data seed) of a built-in synthetic scene name ``STYLE`` or ``STYLE@N``, as a user
+    types it (``@03`` is accepted and read as 3; :func:`metrics.scenes.scene_style` reads the
+    canonical names of records); a one-line ValueError naming what is wrong with any other
+    text."""
     styles = builtin_styles()
     style, mark, seed_text = str(name).partition(SEED_MARK)
     if style not in styles:
