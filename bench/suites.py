@@ -26,4 +26,12 @@ SUITES = {
         description="the HLC-GS paper's protocol: EOGS, HLC-GS, the three ablations, the "
                     "height-dispersion baseline, the post-hoc replacement and the eq. 1 readout "
                     "variants, seeds 0-2, every AOI, preset cpu"),
+    "claim": Suite(
+        methods=("eogs", "hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls",
+                 "dispersion-reg", "eogs-replacement", "hlcgs-replacement"),
+        seeds="0,1", preset="cpu", aois="test",
+        description="the claim on test scenes (bench/scene_sets.py: 3 data seeds of each built-in "
+                    "style that no choice was tuned on), 2 training seeds each: EOGS, HLC-GS, the "
+                    "three ablations, the height-dispersion baseline and the post-hoc replacement "
+                    "of EOGS and of HLC-GS, preset cpu; 144 trained jobs and 48 re-exports"),
 }

@@ -23,7 +23,6 @@ Environment: HLCBENCH_BENCH_STEPS (timed steps per round, default 4), HLCBENCH_B
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 import subprocess
@@ -81,7 +80,11 @@ def _scene(which: str):
 def _time_steps(method, n: int, projection: str) -> float:
     """Seconds per step of ``n`` steps of ``method`` with the projection backend given."""
     original = eogs_method.project_gaussians
-    eogs_method.project_gaussians = functools.partial(project_gaussians, backend=projection)
+
+    def forced(*args, **kwargs):  # the method passes its config's backend: override it
+        return project_gaussians(*args, **{**kwargs, "backend": projection})
+
+    eogs_method.project_gaussians = forced
     try:
         t0 = time.perf_counter()
         for s in range(method.step + 1, method.step + 1 + n):

@@ -69,3 +69,28 @@ def test_plain_run_keeps_its_defaults(tiny_root, tmp_path, capsys):
     code, rows, _ = dry(capsys, "--data-root", tiny_root, "--out", tmp_path)
     assert code == 0 and {r[1] for r in rows} == {"eogs", "hlcgs"} and {r[3] for r in rows} == {"0"}
     assert len(rows) == 2 * 4  # eogs and hlcgs on the four AOIs
+
+
+CLAIM = ("eogs", "hlcgs", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "dispersion-reg",
+         "eogs-replacement", "hlcgs-replacement")
+
+
+def test_claim_suite_runs_on_test_scenes_only(tmp_path, monkeypatch, capsys):
+    """`--suite claim`: the test scenes (3 data seeds per built-in style from bench.scene_sets'
+    TEST set, none of them a development scene), 2 training seeds, the claim's methods with each
+    replacement after its source."""
+    from bench.scene_sets import TEST, scene_set
+
+    monkeypatch.setenv("HLCBENCH_CACHE", str(tmp_path / "cache"))
+    assert SUITES["claim"].methods == CLAIM
+    code, rows, err = dry(capsys, "--suite", "claim", "--data-preset", "tiny", "--out",
+                          tmp_path / "runs")
+    assert code == 0, err
+    scenes = sorted({r[2] for r in rows})
+    assert len(scenes) == 12 and all(scene_set(s) == "test" for s in scenes)
+    assert {int(s.split("@")[1]) for s in scenes} == set(TEST[:3])
+    assert len(rows) == len(CLAIM) * 2 * 12
+    for scene in scenes:
+        order = [r[1] for r in rows if r[2] == scene]
+        for reuser, source in (("eogs-replacement", "eogs"), ("hlcgs-replacement", "hlcgs")):
+            assert len(order) - 1 - order[::-1].index(source) < order.index(reuser)
