@@ -323,3 +323,32 @@ def test_cli_report_writes_files_and_rejects_bad_input(runs_dir, tmp_path, capsy
         assert main(["report", *argv]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: ") and msg in err and err.count("\n") == 1
+
+
+def test_hlc_gradient_section_averages_the_seeds(tmp_path):
+    from bench.report.hlc_gradients import hlc_gradient_table
+
+    def info(seed):
+        norms = {"eogs": 1.0 + seed, "hlc_dom": 0.1 * (seed + 1), "hlc_sec": 0.4, "hlc_far": 0.2,
+                 "total": 1.5, "L_dom": 3.0, "L_sec": 2.0 + seed, "L_far": 1.0}
+        steps = [{"step": s, "eta": 0.01, "omega_share": 0.9, "grad_norm": norms,
+                  "drc_active_share": 0.25 * (seed + 1) if s != 3 else None} for s in (3, 6, 10)]
+        return {"method_info": {"hlc_gradients": {"parameters": ["means"], "steps": steps}}}
+
+    for seed in (0, 1):
+        fabricate(tmp_path, "hlcgs", "SYN_A", seed, err_of("hlcgs", "SYN_A", seed),
+                  diff={"hlc.t_start": 3}, extra=info(seed))
+    fabricate(tmp_path, "eogs", "SYN_A", 0, err_of("eogs", "SYN_A", 0))  # no hlc_gradients
+    (t,) = hlc_gradient_table(load_selection(tmp_path))
+    df = t.values()
+    assert list(df["Step"]) == ["3 (T_start)", "6 (middle)", "10 (last)"]
+    assert list(df["Seeds"]) == [2, 2, 2] and set(df["Method"]) == {"hlcgs"}
+    row = df.iloc[1]
+    assert row["DRC active (% of Ω)"] == pytest.approx(37.5)  # mean of 25 % and 50 %
+    assert row["DRC active (% of Ω) std"] == pytest.approx(np.std([25.0, 50.0], ddof=1))
+    assert np.isnan(df.iloc[0]["DRC active (% of Ω)"])  # Omega was empty at that step
+    assert row["gradient norm ‖∇ EOGS‖"] == pytest.approx(1.5)
+    assert row["ratio dom / sec"] == pytest.approx(0.15 / 0.4)  # ratio of the seed means
+    assert row["ratio dom / EOGS"] == pytest.approx(0.15 / 1.5)
+    assert row["unweighted norm L_sec"] == pytest.approx(2.5)
+    assert "| hlcgs | SYN_A | 6 (middle) | 2 | 37.5 ± 17.7 |" in t.to_markdown()

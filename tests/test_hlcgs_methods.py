@@ -350,3 +350,125 @@ def test_far_layer_loss_gradient_suppresses_the_back_layer():
     g_sec, = torch.autograd.grad(losses.sec, logit)
     assert g_far[0] < 0 < g_far[1]  # Gaussian 0 at 14 m in front, Gaussian 1 at 10 m behind
     assert g_sec[0] < 0 < g_sec[1]
+
+
+# ---------------------------------------------------------------------------- gradient diagnostics
+def _short_run(name, record=True, iterations=4, **hlc):
+    """``iterations`` steps on the planted layers, HLC from step 2, shadows and consistency from
+    step 3 (so EOGS's part of the loss has several terms): the losses of every step and the
+    method."""
+    cfg = _config(t_start=2, warmup=2, **hlc)
+    cfg = dataclasses.replace(cfg, schedule=dataclasses.replace(
+        cfg.schedule, iterations=iterations, shadow_start=2, consistency_start=2))
+    m = _method(name, cfg)
+    m.gradient_diagnostics = record
+    return m, [m.train_step(t) for t in range(1, iterations + 1)]
+
+
+def test_hlc_gradients_are_recorded_at_t_start_middle_and_last_step():
+    from methods.hlcgs.gradient_diagnostics import diagnostic_steps
+
+    hc = HLCConfig(t_start=12, warmup=4)
+    assert diagnostic_steps(hc, 40) == (12, 26, 40)
+    assert diagnostic_steps(hc, 12) == (12,) and diagnostic_steps(hc, 11) == ()
+    assert diagnostic_steps(hc, 13) == (12, 13)
+    m, outs = _short_run("hlcgs", iterations=5)
+    got = m.info()["hlc_gradients"]
+    assert got["parameters"] == ["means", "f_dc", "opacity_logit", "log_scales", "quats"]
+    entries = got["steps"]
+    assert [e["step"] for e in entries] == [2, 3, 5]
+    hc = m.config.hlc
+    for e in entries:
+        g = e["grad_norm"]
+        assert set(g) == {"L_dom", "L_sec", "L_far", "hlc_dom", "hlc_sec", "hlc_far", "eogs", "total"}
+        assert all(math.isfinite(v) and v >= 0 for v in g.values()), g
+        assert e["eta"] == eta(e["step"], hc)
+        # the weighted norms are |eta lambda| times the unweighted ones
+        for term, loss, lam in (("hlc_dom", "L_dom", hc.lambda_dom), ("hlc_sec", "L_sec", hc.lambda_sec),
+                                ("hlc_far", "L_far", hc.lambda_far)):
+            assert g[term] == pytest.approx(e["eta"] * lam * g[loss], rel=1e-12)
+        # the planted back layer is far (SLS acts) and DRC acts on part of Omega
+        assert g["L_sec"] > 0 and g["L_far"] > 0 and g["L_dom"] > 0 and g["eogs"] > 0
+        assert 0 < e["drc_active_share"] < 1 and 0 < e["omega_share"] <= 1
+        # the total's gradient is the sum of the parts': its norm lies within the triangle bounds
+        parts = g["eogs"] + g["hlc_dom"] + g["hlc_sec"] + g["hlc_far"]
+        assert g["total"] <= parts * (1 + 1e-9)
+        assert g["total"] >= g["eogs"] - g["hlc_dom"] - g["hlc_sec"] - g["hlc_far"] - 1e-9
+    assert "gradient_diagnostics" in m.info()["timings_s"]
+
+
+def test_hlc_gradients_check_the_total_against_one_autograd_call():
+    """The recorded total is the norm of the step's own gradient (what total.backward() gives)."""
+    from methods.hlcgs.gradient_diagnostics import eogs_part, gradient_norms
+    from methods.layers.diagnostics import contributor_statistics as cs
+
+    m = _method("hlcgs", _config(t_start=1))
+    res, proj, opac = m._render(m.cameras[0], m.model.colours(), 1, torch.zeros(3), 64)
+    hc = m.config.hlc
+    losses = hlc_losses(cs(res, proj, opac, 0.5, hc), hc)
+    photometric = (res.features[..., :3] - 0.2).abs().mean()
+    terms = {"photometric": photometric, "hlc_dom": 0.1 * losses.dom, "hlc_sec": 0.2 * losses.sec,
+             "hlc_far": 0.3 * losses.far}
+    weights = dict.fromkeys(terms, 1.0)
+    cfg = dataclasses.replace(hc, lambda_dom=0.1, lambda_sec=0.2, lambda_far=0.3)
+    norms = gradient_norms(losses, eogs_part(terms, weights), list(m.model.params.values()), cfg, 1.0)
+    total = sum(terms.values())
+    grads = torch.autograd.grad(total, list(m.model.params.values()), allow_unused=True,
+                                retain_graph=True)
+    ref = math.sqrt(sum(float((g.double() ** 2).sum()) for g in grads if g is not None))
+    assert norms["total"] == pytest.approx(ref, rel=1e-5)
+    g_eogs = torch.autograd.grad(photometric, list(m.model.params.values()), allow_unused=True)
+    assert norms["eogs"] == pytest.approx(
+        math.sqrt(sum(float((g.double() ** 2).sum()) for g in g_eogs if g is not None)), rel=1e-6)
+
+
+def test_no_drc_has_a_zero_weighted_dom_gradient_but_not_sec():
+    m, _ = _short_run("hlcgs-no-drc", iterations=3, lambda_dom=0.0)
+    entries = m.info()["hlc_gradients"]["steps"]
+    assert [e["step"] for e in entries] == [2, 3]
+    for e in entries:
+        g = e["grad_norm"]
+        assert g["hlc_dom"] == 0.0 and g["hlc_sec"] > 0 and g["hlc_far"] > 0
+        assert g["L_dom"] > 0  # still measured, unweighted: what DRC would push with
+
+
+def test_recording_hlc_gradients_leaves_training_unchanged():
+    a, out_a = _short_run("hlcgs", record=True)
+    b, out_b = _short_run("hlcgs", record=False)
+    assert "hlc_gradients" in a.info() and "hlc_gradients" not in b.info()
+    assert out_a == out_b  # every loss term of every step, bit for bit
+    for k in a.model.params:
+        assert torch.equal(a.model.params[k], b.model.params[k]), k
+    for p, q in zip(a.radiometry.parameters(), b.radiometry.parameters()):
+        assert torch.equal(p, q)
+
+
+def test_hlc_gradients_reach_the_record_and_the_report(tiny_root, tmp_path, capsys):
+    from bench import records
+    from bench.cli import main
+    from bench.report.hlc_gradients import hlc_gradient_table
+    from bench.report.runs import load_selection
+
+    code = main(["run", "--methods", "hlcgs,hlcgs-no-drc", "--aois", "SYN_SUBURB",
+                 "--data-root", str(tiny_root), "--preset", "tiny", "--out", str(tmp_path)])
+    assert code == 0, capsys.readouterr().err
+    got = {r.record["method"]: r.record for r in records.load_records(tmp_path, strict=True)}
+    for name in ("hlcgs", "hlcgs-no-drc"):  # tiny: 40 steps, T_start 12
+        entries = got[name]["method_info"]["hlc_gradients"]["steps"]
+        assert [e["step"] for e in entries] == [12, 26, 40], name
+    no_drc = got["hlcgs-no-drc"]["method_info"]["hlc_gradients"]["steps"]
+    assert all(e["grad_norm"]["hlc_dom"] == 0.0 < e["grad_norm"]["hlc_sec"] for e in no_drc)
+    (table,) = hlc_gradient_table(load_selection(tmp_path))
+    df = table.values()
+    assert list(df["Step"]) == ["12 (T_start)", "26 (middle)", "40 (last)"] * 2
+    assert list(df["Method"]) == ["hlcgs-no-drc"] * 3 + ["hlcgs"] * 3
+    rec = {e["step"]: e for e in got["hlcgs"]["method_info"]["hlc_gradients"]["steps"]}
+    row = df[df["Method"] == "hlcgs"].iloc[0]  # one seed: the means are the values
+    g = rec[12]["grad_norm"]
+    assert row["gradient norm ‖∇ η λ_sec L_sec‖"] == pytest.approx(g["hlc_sec"])
+    assert row["ratio dom / sec"] == pytest.approx(g["hlc_dom"] / g["hlc_sec"])
+    assert row["DRC active (% of Ω)"] == pytest.approx(100 * rec[12]["drc_active_share"])
+    assert (df[df["Method"] == "hlcgs-no-drc"]["ratio dom / sec"] == 0).all()
+    assert "HLC gradient diagnostics" in table.to_markdown()
+    assert hlc_gradient_table(load_selection(tmp_path / "none"))[0].startswith(
+        "HLC gradient diagnostics: omitted")

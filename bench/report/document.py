@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bench.report import convergence, paired_sections, sections
+from bench.report import convergence, hlc_gradients, paired_sections, sections
 from bench.report.items import Figure, FigureGrids, figure_grids
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
@@ -36,6 +36,7 @@ SECTIONS: list[Section] = [
     *(Section(key, title, fn, ("sel", "cache"))
       for key, title, fn in paired_sections.PAIRED_SECTIONS),
     Section("ablation", "Ablation", sections.ablation_table),
+    Section("hlc_gradients", "HLC gradient diagnostics", hlc_gradients.hlc_gradient_table),
     Section("replacement", "Post-hoc replacement", sections.replacement_table, ("sel", "cache")),
     Section("dispersion", "Height-dispersion regularisation", sections.dispersion_table),
     Section("runtime", "Runtime", sections.runtime_table),

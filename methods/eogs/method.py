@@ -12,6 +12,8 @@ Hooks for subclasses (HLC-GS and other backbones' users):
 
 * :meth:`contributors_needed` (0 here) -- how many contributors per pixel the main render keeps;
 * :meth:`extra_losses` -- more loss terms from the main render's pieces, added to the total;
+* :meth:`inspect_loss` -- sees the step's weighted terms before the backward (read-only: e.g.
+  gradient norms by ``torch.autograd.grad(..., retain_graph=True)``);
 * :meth:`export_contributors_needed` and :meth:`export_diagnostics` -- the same for the nadir view
   of the DSM export; ``nadir.view.splat_to_grid(values)`` puts any nadir-view raster onto the
   DSM grid exactly as the elevation.
@@ -151,6 +153,12 @@ class EOGSMethod(Method):
         (:class:`methods.eogs.hooks.MainRender`)."""
         return {}
 
+    def inspect_loss(self, step: int, terms: dict[str, torch.Tensor],
+                     weights: dict[str, float]) -> None:
+        """Called once per step after the total (sum of ``weights[k] * terms[k]``) is built and
+        before its backward; the graph is intact. Must not change the terms, the parameters or
+        their ``.grad`` (nothing here)."""
+
     def export_contributors_needed(self) -> int:
         """Contributors per pixel the nadir render of :meth:`export_dsm` must list."""
         return 0
@@ -278,6 +286,7 @@ class EOGSMethod(Method):
             weights.update({key: 1.0 for key in extra})
             total = sum(weights[k] * terms[k] for k in terms)
 
+        self.inspect_loss(step, terms, weights)
         with self._timed("backward"):
             total.backward()
 

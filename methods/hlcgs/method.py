@@ -11,7 +11,10 @@ diagnostic ``R_HLC_pre`` and saved in the checkpoint.
 
 ``info()`` adds running means over the HLC steps (``hlc_stats``): the share of valid pixels
 (Omega), the mean R_HLC over Omega, the unweighted L_dom / L_sec / L_far, and the share of the
-rendered opacity that the listed contributors hold (1 when K covers every contributor).
+rendered opacity that the listed contributors hold (1 when K covers every contributor); and
+``hlc_gradients``: at T_start, the middle of the HLC span and the last step, the share of Omega
+where DRC can act and the gradient norms of each HLC term and of EOGS's loss
+(:mod:`.gradient_diagnostics`).
 
 Note the activation convention: Algorithm 1 applies HLC for t >= T_start, while EOGS's stages
 start at ``step > start``; HLC follows the paper.
@@ -27,6 +30,7 @@ import torch
 from methods.scene import DSMGrid
 from methods.eogs.eq1_readout import Eq1Readout
 from methods.eogs.hooks import MainRender, NadirRender
+from methods.eogs.model import PARAM_NAMES
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics
 from methods.layers.layer_stats import LayerStats
@@ -34,6 +38,7 @@ from methods.layers.replacement import DominantReplacement
 from methods.layers.schedule import eta, hlc_active
 from methods.names import R_HLC, R_HLC_PRE
 
+from .gradient_diagnostics import diagnostic_steps, drc_active_share, eogs_part, gradient_norms
 from .objective import HLCLosses, hlc_losses, weighted_terms
 
 
@@ -43,6 +48,8 @@ class HLCGSMethod(LayerBackbone):
     name = "hlcgs"
     trains_with_layers = True
     hlc_overrides: ClassVar[dict[str, Any]] = {}  # the ablation variants' HLCConfig changes
+    # Record ``hlc_gradients`` (3 steps of a run); False only to check that they change nothing.
+    gradient_diagnostics: bool = True
 
     @classmethod
     def default_config(cls, preset: str = "cpu"):
@@ -57,6 +64,8 @@ class HLCGSMethod(LayerBackbone):
         self._pre_risk_grid: DSMGrid | None = None
         self._stat_sums: dict[str, torch.Tensor] = {}
         self._stat_steps = 0
+        self._gradients: list[dict] = []
+        self._pending: tuple[int, float | None, float, HLCLosses] | None = None
 
     def extra_losses(self, step: int, main: MainRender) -> dict[str, torch.Tensor]:
         if not hlc_active(step, self.config.hlc):
@@ -66,7 +75,26 @@ class HLCGSMethod(LayerBackbone):
                                        main.gsd, hc, image_order=False)
         losses = hlc_losses(stats, hc)
         self._accumulate(stats, losses, main.opacity)
+        if self.gradient_diagnostics and step in diagnostic_steps(hc, self.num_steps):
+            omega_share = float(stats.valid.sum()) / stats.valid.numel()
+            self._pending = (step, drc_active_share(stats), omega_share, losses)
         return weighted_terms(losses.dom, losses.sec, losses.far, hc, eta(step, hc))
+
+    def inspect_loss(self, step: int, terms: dict[str, torch.Tensor],
+                     weights: dict[str, float]) -> None:
+        """At the diagnostic steps, the ``hlc_gradients`` entry of this step (from its graph,
+        which stays retained for the step's own backward)."""
+        if self._pending is None or self._pending[0] != step:
+            return
+        _, share, omega_share, losses = self._pending
+        self._pending = None
+        with self._timed("gradient_diagnostics"):
+            params = [self.model.params[k] for k in PARAM_NAMES]
+            norms = gradient_norms(losses, eogs_part(terms, weights), params, self.config.hlc,
+                                   eta(step, self.config.hlc))
+        self._gradients.append({"step": step, "eta": eta(step, self.config.hlc),
+                                "omega_share": omega_share, "drc_active_share": share,
+                                "grad_norm": norms})
 
     @torch.no_grad()
     def _accumulate(self, stats: LayerStats, losses: HLCLosses, rendered_opacity: torch.Tensor) -> None:
@@ -85,6 +113,9 @@ class HLCGSMethod(LayerBackbone):
         if self._stat_steps:
             out["hlc_stats"] = {k: float(v) / self._stat_steps for k, v in self._stat_sums.items()}
             out["hlc_stats"]["steps"] = self._stat_steps
+        if self._gradients:
+            out["hlc_gradients"] = {"parameters": list(PARAM_NAMES),
+                                    "steps": [dict(e) for e in self._gradients]}
         return out
 
     def train_step(self, step: int) -> dict[str, float]:

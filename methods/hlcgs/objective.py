@@ -14,6 +14,9 @@ from .dominant_correction import dominant_correction_loss
 from .risk_weighting import loss_weight
 from .secondary_suppression import far_layer_loss, secondary_loss
 
+# The loss terms HLC-GS adds to EOGS's (the keys of :func:`weighted_terms`).
+TERM_NAMES = ("hlc_dom", "hlc_sec", "hlc_far")
+
 
 @dataclass
 class HLCLosses:
@@ -31,8 +34,14 @@ def weighted_terms(dom: Tensor, sec: Tensor, far: Tensor, cfg: HLCConfig,
                    eta: float = 1.0) -> dict[str, Tensor]:
     """The terms of eta(t) L_HLC (eqs. 14, 15) by name: ``hlc_dom`` = eta lambda_dom L_dom,
     ``hlc_sec`` = eta lambda_sec L_sec, ``hlc_far`` = eta lambda_far L_far."""
-    return {"hlc_dom": (eta * cfg.lambda_dom) * dom, "hlc_sec": (eta * cfg.lambda_sec) * sec,
-            "hlc_far": (eta * cfg.lambda_far) * far}
+    weights = term_weights(cfg, eta)
+    return {name: weights[name] * x for name, x in zip(TERM_NAMES, (dom, sec, far))}
+
+
+def term_weights(cfg: HLCConfig, eta: float = 1.0) -> dict[str, float]:
+    """The factors of L_dom, L_sec, L_far in eta(t) L_HLC (eqs. 14, 15), by term name."""
+    return {"hlc_dom": eta * cfg.lambda_dom, "hlc_sec": eta * cfg.lambda_sec,
+            "hlc_far": eta * cfg.lambda_far}
 
 
 def hlc_losses(stats: LayerStats, cfg: HLCConfig) -> HLCLosses:
