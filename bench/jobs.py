@@ -30,6 +30,7 @@ from bench.errors import JobError
 from bench.hashing import (canonical_json, config_hash, fingerprint, input_digests, sha256_text,
                            to_plain)
 from bench.overrides import close_keys, method_overrides, parse_sets
+from methods.config_tree import hash_neutral_defaults
 
 
 @dataclass(frozen=True, eq=False)
@@ -161,7 +162,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
         fp = fingerprint(inputs[aoi])
         for m, cfg, diff in configs:
             cdict = to_plain(cfg)
-            chash = config_hash(cdict)
+            chash = config_hash(cdict, hash_neutral_defaults(cfg))
             identity = {"method": m, "config": chash, "inputs": fp, "protocol": protocol}
             # a grid_gsd or a curve enters the hash only when set, so the hashes of other runs
             # stay

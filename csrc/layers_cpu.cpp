@@ -4,7 +4,8 @@
 // Same readings, values and gradients as the PyTorch reference (methods/layers/walk_torch.py;
 // docs/paper-readings.md states them): the centred eq. 2; layers grouped front to back against the
 // running omega-weighted mean (or the previous contributor); a contributor exactly tau_h away
-// joins; argmax ties go to the front-most layer; B_sec and F_far carry their gradient through
+// joins; Q_foot,k the omega-weighted mean of the layer's footprints (or, q_foot_mean false, their
+// sum); argmax ties go to the front-most layer; B_sec and F_far carry their gradient through
 // omega and O(u) with the layer coefficients detached.
 //
 // Inputs are entry-major [K, P] (contributor k of pixel p at k * P + p: the layout that
@@ -68,7 +69,8 @@ struct Layout {
 template <typename T>
 struct Params {
   T tau_h, eps, sec_rel_scale;
-  bool running_mean, footprint_alpha, layers, full;
+  // q_foot_mean: Q_foot,k is the omega-weighted mean of the layer's footprints, else their sum
+  bool running_mean, footprint_alpha, q_foot_mean, layers, full;
 };
 
 // One block of lanes (pixels p0 .. p0 + nl - 1): inputs are read in place (either Layout), with
@@ -135,6 +137,7 @@ void forward_block(Block<T>& B, const Params<T>& q) {
   const T eps = q.eps, tau_h = q.tau_h, sec_rel_scale = q.sec_rel_scale;
   const T mean_weight = q.running_mean ? T(1) : T(0);
   const bool alpha = q.footprint_alpha;
+  const bool foot_mean = q.q_foot_mean;
   const int64_t kb = B.kb, st = B.stride;
   const T *w_ = B.w, *h_ = B.h, *a_ = B.a, *nn = B.nn;
   T O[kLanes] = {}, s1[kLanes] = {}, sf[kLanes] = {}, mu[kLanes], s2[kLanes] = {};
@@ -184,7 +187,7 @@ void forward_block(Block<T>& B, const Params<T>& q) {
       const bool open = listed & (std::abs(hk - ref[l]) > tau_h);
       const bool close = after_first & (kf <= nn[l]) & (open | !listed);
       const T inv = T(1) / (cw[l] + eps);
-      const T hb = cwh[l] * inv, qf = cwf[l] * inv;
+      const T hb = cwh[l] * inv, qf = foot_mean ? cwf[l] * inv : cwf[l];
       const T S = (close ? cw[l] : T(0)) * std::sqrt(qf + eps);
       const bool better = S > best[l];  // strictly larger: ties stay with the front-most layer
       H_dom[l] = better ? hb : H_dom[l];
@@ -404,15 +407,16 @@ at::Tensor check_count(const at::Tensor& count, int64_t K, int64_t P) {
   return count;
 }
 
-Params<double> params(double tau_h, bool running_mean, bool footprint_alpha, double eps,
-                      double sec_rel_scale, bool layers, bool full) {
-  return Params<double>{tau_h, eps, sec_rel_scale, running_mean, footprint_alpha, layers, full};
+Params<double> params(double tau_h, bool running_mean, bool footprint_alpha, bool q_foot_mean,
+                      double eps, double sec_rel_scale, bool layers, bool full) {
+  return Params<double>{tau_h, eps, sec_rel_scale, running_mean, footprint_alpha, q_foot_mean,
+                        layers, full};
 }
 
 template <typename T>
 Params<T> cast(const Params<double>& q) {
   return Params<T>{static_cast<T>(q.tau_h), static_cast<T>(q.eps), static_cast<T>(q.sec_rel_scale),
-                   q.running_mean, q.footprint_alpha, q.layers, q.full};
+                   q.running_mean, q.footprint_alpha, q.q_foot_mean, q.layers, q.full};
 }
 
 // The layout of omega: entry-major rows [K, P] or tile-major blocks [P / kLanes, K, kLanes].
@@ -441,12 +445,13 @@ at::ScalarType check_inputs(const at::Tensor& omega, const at::Tensor& h, const 
 std::vector<at::Tensor> layer_forward(const at::Tensor& omega, const at::Tensor& h,
                                       const at::Tensor& alpha, const at::Tensor& count,
                                       double tau_h, bool running_mean, bool footprint_alpha,
-                                      double eps, double sec_rel_scale, bool layers, bool full,
-                                      bool coefficients) {
+                                      bool q_foot_mean, double eps, double sec_rel_scale,
+                                      bool layers, bool full, bool coefficients) {
   const auto st = check_inputs(omega, h, alpha, count);
   const Layout L = layout_of(omega);
   const int64_t K = L.K, P = L.P;
-  const auto q = params(tau_h, running_mean, footprint_alpha, eps, sec_rel_scale, layers, full);
+  const auto q =
+      params(tau_h, running_mean, footprint_alpha, q_foot_mean, eps, sec_rel_scale, layers, full);
   const auto opt = omega.options();
   at::Tensor px = at::empty({NUM_PIXEL, P}, opt);
   at::Tensor ent = full ? at::zeros({NUM_ENTRY, K, P}, opt) : at::empty({0}, opt);
@@ -495,8 +500,8 @@ std::vector<at::Tensor> layer_backward(const at::Tensor& grad, const at::Tensor&
 TORCH_LIBRARY(hlc_layers, m) {
   m.def(
       "forward(Tensor omega, Tensor h, Tensor alpha, Tensor count, float tau_h, bool running_mean, "
-      "bool footprint_alpha, float eps, float sec_rel_scale, bool layers, bool full, "
-      "bool coefficients) -> Tensor[]",
+      "bool footprint_alpha, bool q_foot_mean, float eps, float sec_rel_scale, bool layers, "
+      "bool full, bool coefficients) -> Tensor[]",
       &layer_forward);
   m.def(
       "backward(Tensor grad, Tensor omega, Tensor h, Tensor count, Tensor pixel, "

@@ -15,6 +15,12 @@ from typing import Any
 # config diffs and of checkpoint-reuse comparisons.
 RUNTIME_FIELDS = ("device",)
 
+# Field metadata key: a field added after run records were written, whose default reproduces
+# what those records computed. While it holds its default it is left out of the config hash
+# (:func:`hash_neutral_defaults`), so the earlier records keep their hashes; any other value
+# enters the hash as usual.
+HASH_NEUTRAL = "hash_neutral"
+
 
 def _is_node(value) -> bool:
     return dataclasses.is_dataclass(value) and not isinstance(value, type)
@@ -42,6 +48,20 @@ def nodes(config, prefix: str = ""):
         value = getattr(config, f.name)
         if _is_node(value):
             yield from nodes(value, f"{prefix}{f.name}.")
+
+
+def hash_neutral_defaults(config, prefix: str = "") -> dict[str, Any]:
+    """Dotted path -> default of every :data:`HASH_NEUTRAL` field of a nested dataclass config."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if _is_node(value):
+            out.update(hash_neutral_defaults(value, f"{prefix}{f.name}."))
+        elif f.metadata.get(HASH_NEUTRAL):
+            if f.default is dataclasses.MISSING:
+                raise TypeError(f"{prefix}{f.name}: a {HASH_NEUTRAL} field needs a plain default")
+            out[f"{prefix}{f.name}"] = to_plain(f.default)
+    return out
 
 
 def flat_dict(tree: dict, prefix: str = "") -> dict[str, Any]:
@@ -82,10 +102,15 @@ def to_plain(obj):
 def configs_agree(source_config: dict, config, ignore=()) -> bool:
     """Every field of the source config (plain dicts) that ``config`` also has (by full dotted
     path, or as the unique tail of one of its paths), except :data:`RUNTIME_FIELDS` and the
-    dotted paths in ``ignore``, holds the same value; at least one field is shared."""
+    dotted paths in ``ignore``, holds the same value; at least one field is shared. A
+    :data:`HASH_NEUTRAL` field the source lacks (it predates the field) counts as its default."""
     mine = {p: to_plain(v) for p, v in leaves(config)}
+    source = flat_dict(source_config)
+    for p, default in hash_neutral_defaults(config).items():
+        if not key_matches(source, p) and p not in ignore:
+            source[p] = default
     shared = 0
-    for p, v in flat_dict(source_config).items():
+    for p, v in source.items():
         if p in RUNTIME_FIELDS:
             continue
         found = key_matches(mine, p)

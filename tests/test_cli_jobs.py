@@ -106,6 +106,33 @@ def test_config_hash_ignores_device_but_not_values():
     assert config_diff(FakeConfig(), FakeConfig()) == {}
 
 
+def test_a_field_added_later_keeps_the_earlier_hashes_at_its_default(tiny_root):
+    """hlc.q_foot came after records existed: at its default ("mean") the config hashes as it did
+    without the field (what an earlier record's config is); "sum" is another config."""
+    from methods.config_tree import hash_neutral_defaults
+    from methods.registry import get
+
+    jobs = expand_jobs(["hlcgs"], ["SYN_SUBURB"], [0], "tiny", ["q_foot=mean,sum"], tiny_root)
+    by = {j.config_dict["hlc"]["q_foot"]: j for j in jobs}
+    assert set(by) == {"mean", "sum"} and by["sum"].diff == {"hlc.q_foot": "sum"}
+    earlier = dict(by["mean"].config_dict)
+    earlier["hlc"] = {k: v for k, v in earlier["hlc"].items() if k != "q_foot"}
+    assert by["mean"].config_hash == config_hash(earlier)
+    assert by["sum"].config_hash != by["mean"].config_hash
+    cfg = get("hlcgs").default_config("tiny")
+    assert hash_neutral_defaults(cfg) == {"hlc.q_foot": "mean"}
+    # only the default is left out, and only where it is: nothing else changes the hash
+    plain = to_plain(cfg)
+    assert config_hash(plain, {"hlc.q_foot": "sum"}) == config_hash(plain)
+    assert config_hash(plain, {"hlc.nope": 1, "nope.x": 2}) == config_hash(plain)
+    assert config_hash(plain, hash_neutral_defaults(cfg)) == config_hash(earlier)
+    # an earlier hlcgs run computed "mean": its checkpoint serves "mean" only
+    rep = get("hlcgs-replacement")
+    assert rep.accepts_checkpoint(earlier, cfg)
+    assert not rep.accepts_checkpoint(earlier, dataclasses.replace(
+        cfg, hlc=dataclasses.replace(cfg.hlc, q_foot="sum")))
+
+
 def test_expand_jobs_keys_and_input_fingerprint(tiny_root, tmp_path):
     jobs = expand_jobs(["test-plane", "test-noisy"], ["SYN_SUBURB", "SYN_HILLSIDE"], [0, 1],
                        "tiny", ["tau_c=0.3,0.45"], tiny_root)

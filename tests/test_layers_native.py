@@ -54,6 +54,7 @@ CONFIGS = {
     "default": HLCConfig(),
     "previous-nofoot": HLCConfig(layer_grouping="previous", footprint="none"),
     "tight": HLCConfig(tau_h_min=0.3, tau_c=0.2, tau_g=0.05, tau_u=0.9),
+    "q_foot-sum": HLCConfig(q_foot="sum"),
 }
 
 

@@ -130,6 +130,39 @@ def test_two_separated_layers_match_hand_computation(backend):
                                                 + 0.35 * losses.far.item(), abs=1e-12)
 
 
+@pytest.mark.parametrize("reading", ["mean", "sum"])
+def test_q_foot_readings_of_a_two_layer_pixel(backend, reading):
+    """Q_foot,k (eqs. 4, 10) as the omega-weighted mean of alpha over layer k or as the plain
+    sum of omega alpha, on pixel 1 of two_pixel_view (layers 30 / 29.6 m and 25 / 24.8 m)."""
+    alpha, omega, h, count = two_pixel_view()
+    cfg = HLCConfig(q_foot=reading)
+    s = layer_statistics(alpha, omega, h, count, GSD, cfg, backend=backend)
+    # layer 1: omega 0.6, 0.2 (W 0.8), alpha 0.6, 0.5: sum omega alpha = 0.36 + 0.10 = 0.46
+    # layer 2: omega 0.16, 0.02 (W 0.18), alpha 0.8, 0.5: sum omega alpha = 0.128 + 0.01 = 0.138
+    qf1, qf2 = {"mean": (0.46 / 0.8, 0.138 / 0.18), "sum": (0.46, 0.138)}[reading]
+    assert (qf1, qf2) == pytest.approx({"mean": (0.575, 0.766667), "sum": (0.46, 0.138)}[reading],
+                                       abs=1e-6)
+    np.testing.assert_allclose(s.by_layer("q_foot")[1].numpy(), [qf1, qf2], atol=1e-6)
+    S1, S2 = 0.8 * math.sqrt(qf1), 0.18 * math.sqrt(qf2)  # S_k = W_k sqrt(Q_foot,k + eps)
+    np.testing.assert_allclose(s.by_layer("S")[1].numpy(), [S1, S2], atol=1e-6)
+    assert s.C_dom[1].item() == pytest.approx(S1 / (S1 + S2), abs=1e-6)
+    assert s.G_dom[1].item() == pytest.approx((S1 - S2) / S1, abs=1e-6)
+    # eq. 6's Q_bar_foot is written out in the paper: the same under both readings
+    assert s.q_foot_bar[1].item() == pytest.approx((0.46 + 0.138) / 0.98, abs=1e-6)
+    # eq. 10 on the far layer 2: Q_rel,2 = sqrt(0.5 Q_foot,2), B_sec = W_2 (1 - Q_rel,2) / O
+    np.testing.assert_allclose(s.by_layer("q_rel_k")[1].numpy()[1], math.sqrt(0.5 * qf2), atol=1e-6)
+    assert s.B_sec[1].item() == pytest.approx(0.18 * (1 - math.sqrt(0.5 * qf2)) / 0.98, abs=1e-6)
+    # the clean single-layer pixel 0 (alpha 0.9 each, omega 0.9, 0.09, 0.009)
+    W0 = 0.9 + 0.09 + 0.009
+    q0 = {"mean": 0.9, "sum": 0.9 * W0}[reading]
+    assert s.by_layer("q_foot")[0, 0].item() == pytest.approx(q0, abs=1e-6)
+
+
+def test_q_foot_reading_is_validated():
+    with pytest.raises(ValueError, match=r"^HLCConfig.q_foot='median': expected one of \('mean', 'sum'\)$"):
+        HLCConfig(q_foot="median")
+
+
 def test_padding_is_ignored_and_count_equals_mask(backend):
     alpha, omega, h, count = two_pixel_view()
     cfg = HLCConfig()

@@ -41,5 +41,5 @@ def walk_native(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: f
     pixel, entries = layer_ops.walk_rows(omega, h, alpha, count, tau_h,
                                          cfg.layer_grouping == "running_mean",
                                          cfg.footprint == "alpha", cfg.eps, cfg.sec_rel_scale,
-                                         layers, per_entry)
+                                         layers, per_entry, q_foot_mean=cfg.q_foot == "mean")
     return PixelWalk(**pixel), entries

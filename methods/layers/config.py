@@ -11,10 +11,13 @@ Every threshold, weight and schedule point is a field so that the paper's sensit
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from methods.config_tree import HASH_NEUTRAL
 
 LAYER_GROUPINGS = ("running_mean", "previous")
 FOOTPRINTS = ("alpha", "none")
+Q_FOOT_READINGS = ("mean", "sum")
 
 
 @dataclass
@@ -30,6 +33,11 @@ class HLCConfig:
     # Footprint support of a contributor (Q_foot, eqs. 4, 6): "alpha" = its pixel opacity
     # alpha_i(u) (the default reading); "none" = 1 (S_k = W_k, footprint cue switched off).
     footprint: str = "alpha"
+    # Q_foot,k of a layer (eqs. 4, 10) from its contributors' footprint supports: "mean" = their
+    # omega-weighted mean, sum omega_i alpha_i / (W_k + eps) (the default reading); "sum" = the
+    # unnormalised sum omega_i alpha_i. Added after records existed: at its default it stays out
+    # of the config hash (methods.config_tree.HASH_NEUTRAL).
+    q_foot: str = field(default="mean", metadata={HASH_NEUTRAL: True})
 
     # Dispersion responses (eq. 3): quantiles of sigma_h over valid pixels O(u) >= valid_opacity.
     valid_opacity: float = 0.5
@@ -73,6 +81,8 @@ class HLCConfig:
             raise ValueError(f"HLCConfig.layer_grouping={self.layer_grouping!r}: expected one of {LAYER_GROUPINGS}")
         if self.footprint not in FOOTPRINTS:
             raise ValueError(f"HLCConfig.footprint={self.footprint!r}: expected one of {FOOTPRINTS}")
+        if self.q_foot not in Q_FOOT_READINGS:
+            raise ValueError(f"HLCConfig.q_foot={self.q_foot!r}: expected one of {Q_FOOT_READINGS}")
         if not (0.0 < self.tau_h_min <= self.tau_h_max):
             raise ValueError(f"HLCConfig: need 0 < tau_h_min <= tau_h_max, got {self.tau_h_min}, {self.tau_h_max}")
         if self.tau_h_gsd_factor <= 0:

@@ -13,15 +13,20 @@ from torch import Tensor
 
 
 def close_layer(sum_w: Tensor, sum_wh: Tensor, sum_wfoot: Tensor, closes: Tensor, eps: float,
-                W: Tensor, h_bar: Tensor, q_foot: Tensor, S: Tensor, inv: Tensor) -> None:
+                W: Tensor, h_bar: Tensor, q_foot: Tensor, S: Tensor, inv: Tensor,
+                q_foot_mean: bool = True) -> None:
     """Eq. 4 of the layer ending at this entry, from its running sums of omega, omega h and
-    omega Q_foot,i: W_k = sum omega, h_bar_k = sum omega h / (W_k + eps), Q_foot,k (the
-    omega-weighted mean footprint, docs/paper-readings.md) and S_k = W_k sqrt(Q_foot,k + eps);
-    written into ``W``, ``h_bar``, ``q_foot``, ``S`` (``inv`` is scratch)."""
+    omega Q_foot,i: W_k = sum omega, h_bar_k = sum omega h / (W_k + eps), Q_foot,k and
+    S_k = W_k sqrt(Q_foot,k + eps); written into ``W``, ``h_bar``, ``q_foot``, ``S`` (``inv`` is
+    scratch). Q_foot,k is the omega-weighted mean footprint sum omega Q_foot,i / (W_k + eps)
+    (``q_foot_mean``, the default reading), else the unnormalised sum omega Q_foot,i
+    (``HLCConfig.q_foot``, docs/paper-readings.md)."""
     torch.mul(sum_w, closes, out=W)
     torch.add(W, eps, out=inv).reciprocal_()
     torch.mul(sum_wh, closes, out=h_bar).mul_(inv)
-    torch.mul(sum_wfoot, closes, out=q_foot).mul_(inv)
+    torch.mul(sum_wfoot, closes, out=q_foot)
+    if q_foot_mean:
+        q_foot.mul_(inv)
     torch.add(q_foot, eps, out=S).sqrt_().mul_(W)
 
 

@@ -19,7 +19,7 @@ The readings where the paper is silent (docs/paper-readings.md; each threshold a
 field of :class:`~methods.layers.config.HLCConfig`), in short: O(u) sums the listed
 contributors; Omega = {O(u) >= valid_opacity}; a contributor joins the current layer when it
 lies within tau_h of the layer's running omega-weighted mean; Q_foot,k is the omega-weighted mean
-of alpha over layer k; argmax ties go to the front-most layer; only sigma_h (so rho_sigma), B_sec
+of alpha over layer k (``q_foot = "sum"``: the unnormalised sum); argmax ties go to the front-most layer; only sigma_h (so rho_sigma), B_sec
 and F_far carry gradients; eq. 2 is evaluated in centred form.
 """
 from __future__ import annotations

@@ -39,17 +39,20 @@ class LayerWalk:
     Forward (front to back): entry k opens a layer when it is valid and lies more than tau_h from
     the current layer's reference altitude (its running omega-weighted mean, or the previous
     entry's altitude); entry k - 1 closes a layer when entry k opens one or is padding (the valid
-    entries are a prefix). On closing: W_k, h_bar_k, Q_foot,k, S_k, and the running best and
-    second-best scores (a strictly larger score replaces the best: ties stay with the front-most
+    entries are a prefix). On closing: W_k, h_bar_k, Q_foot,k (``q_foot_mean``: the
+    omega-weighted mean of the footprints, else their sum; ``HLCConfig.q_foot``), S_k, and the
+    running best and second-best scores (a strictly larger score replaces the best: ties stay with the front-most
     layer), H_dom and the dominant entry. Backward: M_far,k, Q_rel,k and the per-entry layer
     coefficients that spread M_far,k and M_far,k (1 - Q_rel,k) over the layer's entries.
     """
 
     def __init__(self, h: Tensor, w: Tensor, wh: Tensor, wfoot: Tensor, mf: Tensor, tau_h: float,
-                 grouping: str, eps: float, sec_rel_scale: float = 0.5, statistics: bool = True):
+                 grouping: str, eps: float, sec_rel_scale: float = 0.5, statistics: bool = True,
+                 q_foot_mean: bool = True):
         K, P = h.shape
         self.through, self.end = torch.empty_like(h), torch.empty_like(h)
         self.statistics = statistics
+        self.q_foot_mean = q_foot_mean
         if statistics:
             (self.W, self.h_bar, self.q_foot, self.S, self.M_far, self.q_rel_k, self.coef_far,
              self.coef_sec) = (torch.empty_like(h) for _ in range(8))
@@ -101,7 +104,7 @@ class LayerWalk:
 
     def _close(self, j: int, c: slice, sw: Tensor, swh: Tensor, swf: Tensor, eps: float) -> None:
         close_layer(sw, swh, swf, self.end[j, c], eps, self.W[j, c], self.h_bar[j, c],
-                    self.q_foot[j, c], self.S[j, c], self._inv)
+                    self.q_foot[j, c], self.S[j, c], self._inv, self.q_foot_mean)
         track_dominant(self.S[j, c], self.h_bar[j, c], j, self.best[c], self.second[c],
                        self.sum_S[c], self.H_dom[c], self.dom_entry[c], self._tmp, self._inv)
 
@@ -151,7 +154,7 @@ def walk_torch(alpha: Tensor, omega: Tensor, h: Tensor, count: Tensor, k_end: in
         wd, Od = w.detach(), O.detach()
         wfoot = wd * entry_rows(alpha.detach(), k_end) * mf if cfg.footprint == "alpha" else wd
         walk = LayerWalk(hz.detach(), wd, wh.detach(), wfoot, mf, tau_h, cfg.layer_grouping, eps,
-                         cfg.sec_rel_scale)
+                         cfg.sec_rel_scale, q_foot_mean=cfg.q_foot == "mean")
         at_dom = walk.through.gather(0, walk.dom_entry.to(torch.int64).unsqueeze(0)).squeeze(0)
         detached = dict(H_dom=walk.H_dom, C_dom=dominant_confidence(walk.best, walk.sum_S, eps),
                         G_dom=dominant_gap(walk.best, walk.second, eps),

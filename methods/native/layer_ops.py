@@ -35,12 +35,12 @@ class _LayerWalkCPU(torch.autograd.Function):
     then need not redo the walk)."""
 
     @staticmethod
-    def forward(ctx, omega, h, alpha, count, tau_h, running_mean, footprint_alpha, eps,
-                sec_rel_scale, layers, full):
+    def forward(ctx, omega, h, alpha, count, tau_h, running_mean, footprint_alpha, q_foot_mean,
+                eps, sec_rel_scale, layers, full):
         keep = any(ctx.needs_input_grad[:2])
         pixel, entries, coefficients = torch.ops.hlc_layers.forward(
-            omega, h, alpha, count, tau_h, running_mean, footprint_alpha, eps, sec_rel_scale,
-            layers, full, keep)
+            omega, h, alpha, count, tau_h, running_mean, footprint_alpha, q_foot_mean, eps,
+            sec_rel_scale, layers, full, keep)
         ctx.save_for_backward(omega, h, count, pixel, coefficients)
         ctx.eps = eps
         ctx.mark_non_differentiable(entries)
@@ -49,7 +49,7 @@ class _LayerWalkCPU(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_pixel, _):
-        none = (None,) * 9
+        none = (None,) * 10
         if g_pixel is None or not any(ctx.needs_input_grad[:2]):
             return (None, None, *none)
         omega, h, count, pixel, coefficients = ctx.saved_tensors
@@ -62,21 +62,22 @@ class _LayerWalkCPU(torch.autograd.Function):
 
 def walk_rows(omega: Tensor, h: Tensor, alpha: Tensor, count: Tensor, tau_h: float,
               running_mean: bool, footprint_alpha: bool, eps: float, sec_rel_scale: float,
-              layers: bool = True, per_entry: bool = False
+              layers: bool = True, per_entry: bool = False, q_foot_mean: bool = True
               ) -> tuple[dict[str, Tensor], dict[str, Tensor] | None]:
     """Per-pixel fields (:data:`PIXEL_FIELDS` but the :data:`INTERNAL` ones; the
     :data:`DIFFERENTIABLE` ones keep their graph, the rest are detached) and, with
     ``per_entry``, the per-entry rows [K, P]
     (:data:`ENTRY_FIELDS`), from contributor rows [K, P] or blocks [P / 256, K, 256] of one
     dtype (float32 or float64) and count [P] int64 (pixel p = lane p % 256 of block p // 256).
-    ``running_mean`` / ``footprint_alpha``: the layer grouping and footprint readings
-    (``HLCConfig.layer_grouping == "running_mean"``, ``footprint == "alpha"``).
+    ``running_mean`` / ``footprint_alpha`` / ``q_foot_mean``: the layer grouping, footprint and
+    Q_foot,k readings (``HLCConfig.layer_grouping == "running_mean"``, ``footprint == "alpha"``,
+    ``q_foot == "mean"``).
     ``layers=False`` computes O(u) and sigma_h only (the other fields are 0)."""
     load_cpu()
     pixel, entries = clean_errors(
         _LayerWalkCPU.apply, omega.contiguous(), h.contiguous(),
         alpha.detach().to(omega.dtype).contiguous(), count.to(torch.int64).contiguous(),
-        float(tau_h), bool(running_mean), bool(footprint_alpha), float(eps),
+        float(tau_h), bool(running_mean), bool(footprint_alpha), bool(q_foot_mean), float(eps),
         float(sec_rel_scale), layers, per_entry, prefix="layer_statistics")
     out = {name: pixel[i] if name in DIFFERENTIABLE else pixel[i].detach()
            for i, name in enumerate(PIXEL_FIELDS) if name not in INTERNAL}
