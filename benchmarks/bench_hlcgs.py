@@ -142,6 +142,9 @@ def _t_start_models(contributors: int | None = None) -> tuple[dict, int]:
             warm.train_step(step)
         state = _T_START_STATE[key] = warm.state_dict()
     models = {"eogs": eogs_cls(), "hlcgs": hlc_cls()}
+    # the gradient diagnostics (4 extra backward passes at T_start, mid-run and the end) are
+    # instrumentation, not the method's step: off here, their cost is timed on its own
+    models["hlcgs"].gradient_diagnostics = False
     models["eogs"].setup(scene, eogs_cls.default_config("cpu"), seed=0)
     models["hlcgs"].setup(scene, hcfg, seed=0)
     for m in models.values():

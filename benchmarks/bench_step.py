@@ -13,9 +13,10 @@ busy process under two OpenMP wait policies.
   several minutes). Results are float-tolerance equal, not bit-identical (the native projection
   rounds differently; tests/test_raster_cpu.py compares the two).
 * ``test_slowdown_beside_a_busy_process``: a child process times steps alone, then beside a
-  one-thread busy loop it starts itself, then alone again; once with libgomp's own spin count
-  (300,000) and once with the project's (methods/machine.py, 1,000). The target is a slowdown
-  <= 2x beside one busy process (ideal on 2 cores: 1.5x).
+  one-thread busy loop it starts itself, then alone again; with libgomp's own spin count
+  (300,000) and with the project's (methods/machine.py, 1,000), the busy loop at normal priority
+  and at ``nice 19``. The target is a slowdown <= 2x beside one busy process (ideal on 2 cores:
+  1.5x; beside a niced one: 1x).
 
 Environment: HLCBENCH_BENCH_STEPS (timed steps per round, default 4), HLCBENCH_BENCH_ROUNDS
 (default 3), HLCBENCH_BENCH_REAL (see above). Figures go to benchmarks/results/step_speed.json.
@@ -157,9 +158,10 @@ CHILD = textwrap.dedent("""
             m.train_step(s)
         return (time.perf_counter() - t0) / n
 
-    n = int(sys.argv[1])
+    n, niced = int(sys.argv[1]), sys.argv[2] == "niced"
     alone = run(n)
-    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    busy = subprocess.Popen((["nice", "-n", "19"] if niced else [])
+                            + [sys.executable, "-c", "while True: pass"])
     try:
         time.sleep(0.5)
         beside = run(n)
@@ -171,11 +173,12 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def _child(spincount: str | None, steps: int) -> dict:
+def _child(spincount: str | None, steps: int, niced: bool) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
     if spincount is not None:
         env["GOMP_SPINCOUNT"] = spincount
-    r = subprocess.run([sys.executable, "-c", CHILD, str(steps)], cwd=ROOT, env=env,
+    r = subprocess.run([sys.executable, "-c", CHILD, str(steps), "niced" if niced else "plain"],
+                       cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=3600)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -188,8 +191,10 @@ def test_slowdown_beside_a_busy_process(benchmark):
     out = {}
 
     def run():
-        out["libgomp_default_300000"] = _child("300000", steps)
-        out[f"project_{OPENMP_SPINCOUNT}"] = _child(None, steps)
+        for niced in (False, True):
+            tail = "_beside_niced" if niced else ""
+            out[f"libgomp_default_300000{tail}"] = _child("300000", steps, niced)
+            out[f"project_{OPENMP_SPINCOUNT}{tail}"] = _child(None, steps, niced)
 
     benchmark.pedantic(run, rounds=1, iterations=1)
     out["steps"] = steps
