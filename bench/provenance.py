@@ -102,6 +102,9 @@ def environment() -> dict:
             "torch_threads": torch.get_num_threads(),
             "torch_interop_threads": torch.get_num_interop_threads(),
             "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+            # the OpenMP wait policy the job ran under (methods/machine.py sets the spin count)
+            "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"),
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
             "cpu_model": cpu_model(), "cpu_count": os.cpu_count(), "cpu_affinity": affinity,
             "gpus": gpus}
 
