@@ -1,4 +1,2 @@
 """The benchmark harness: data, runs, evaluation, reports (python -m bench)."""
-from methods.machine import quiet_openmp_waits as _quiet_openmp_waits
-
-_quiet_openmp_waits()  # before torch loads libgomp
+import methods  # noqa: F401  (its package file sets the OpenMP wait policy before torch loads)

@@ -201,9 +201,10 @@ def test_contributor_count_trade_off(benchmark, K):
     results.parent.mkdir(exist_ok=True)
     rows = [r for r in (json.loads(results.read_text()) if results.exists() else [])
             if r["K"] != K or r["aoi"] != row["aoi"]]
-    tmp = results.with_suffix(".tmp")
-    tmp.write_text(json.dumps(sorted(rows + [row], key=lambda r: (r["aoi"], r["K"])), indent=1))
-    tmp.replace(results)
+    from metrics.raster_io import atomic_write_text
+
+    atomic_write_text(results, json.dumps(sorted(rows + [row], key=lambda r: (r["aoi"], r["K"])),
+                                          indent=1))
     print(f"\nK = {K}: ratio {row['ratio']:.3f}, listed opacity share "
           f"{row['listed_opacity_share']:.3f}, valid-pixel share {row['valid_share']:.3f}")
     assert stats.get("steps", 0) >= steps

@@ -52,11 +52,11 @@ def _rounds() -> int:
 
 
 def _record(key: str, value: dict) -> None:
+    from metrics.raster_io import atomic_write_text
+
     data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     data[key] = value
-    tmp = RESULTS.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-    tmp.replace(RESULTS)
+    atomic_write_text(RESULTS, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
 def _all_stages(cfg):

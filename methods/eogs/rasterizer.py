@@ -26,7 +26,7 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
-from methods.native import backends, build, raster_ops
+from methods.native import backends, raster_ops
 
 from .raster_torch import contributor_weights as contributor_weights_torch
 from .raster_torch import rasterize_torch

@@ -12,6 +12,12 @@ from .build import load_cpu, load_cuda
 from .op_errors import clean_errors
 
 
+def _grad_or_zeros(g: Tensor | None, shape, device=None) -> Tensor:
+    """An output's upstream gradient as the ops take it (float32, contiguous); zeros of
+    ``shape`` when autograd passed None (an output that got no gradient)."""
+    return torch.zeros(shape, device=device) if g is None else g.to(torch.float32).contiguous()
+
+
 class _RasterizeCPU(torch.autograd.Function):
     """Native CPU rasterisation. With num_contributors = K > 0 it also returns the listed
     contributors' (alpha, omega, h) [tiles, K, 256] as composited (tile-major, see
@@ -43,14 +49,12 @@ class _RasterizeCPU(torch.autograd.Function):
             ctx.saved_tensors
         out_shape, listed_shape = ctx.shapes
 
-        def grad(g, shape):
-            return torch.zeros(shape) if g is None else g.to(torch.float32).contiguous()
-
-        g_out, g_opacity = grad(g_out, out_shape), grad(g_opacity, T_final.shape)
+        g_out = _grad_or_zeros(g_out, out_shape)
+        g_opacity = _grad_or_zeros(g_opacity, T_final.shape)
         listed = (g_omega is not None or g_h is not None) and listed_shape.numel() > 0
         empty = g_out.new_zeros(0)
-        g_omega = grad(g_omega, listed_shape) if listed else empty
-        g_h = grad(g_h, listed_shape) if listed else empty
+        g_omega = _grad_or_zeros(g_omega, listed_shape) if listed else empty
+        g_h = _grad_or_zeros(g_h, listed_shape) if listed else empty
         grads = [None] * 5
         if any(ctx.needs_input_grad[:4]) or (listed and ctx.needs_input_grad[5]):
             grads = list(torch.ops.hlc_raster.backward(
@@ -114,13 +118,10 @@ class _Project(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_means2d, g_conics, g_altitude, _):
         means, log_scales, quats, A, b = ctx.saved_tensors
-
-        def grad(g, like):
-            return torch.zeros_like(like) if g is None else g.float().contiguous()
-
+        n, dev = means.shape[0], means.device
         g = ctx.ops.project_backward(
-            means, log_scales, quats, A, b, *ctx.size, grad(g_means2d, means[:, :2]),
-            grad(g_conics, means), grad(g_altitude, means[:, 0]))
+            means, log_scales, quats, A, b, *ctx.size, _grad_or_zeros(g_means2d, (n, 2), dev),
+            _grad_or_zeros(g_conics, (n, 3), dev), _grad_or_zeros(g_altitude, (n,), dev))
         return None, g[0], g[1], g[2], None, None, None, None
 
 
