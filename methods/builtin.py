@@ -17,6 +17,7 @@ BUILTIN = {
     "eogs-eq1": "methods.eogs.eq1_readout:EOGSEq1Method",
     "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
     "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
+    "3dgs": "methods.gs3d.method:GS3DMethod",
 }
 
 # Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config

@@ -287,7 +287,8 @@ def test_missing_sections_are_one_line_notes(tmp_path):
         assert line in text
     assert "### Quantitative DSM results on the SYN scenes" in text
     tex = build_report(load_selection(tmp_path), "latex")
-    assert "% Ablation: omitted" in tex and _tex_structure(tex) == 2
+    # the main comparison, the per-AOI results and the runtime
+    assert "% Ablation: omitted" in tex and _tex_structure(tex) == 3
 
 
 def test_figures_share_a_colour_range_per_aoi(runs_dir, tmp_path):

@@ -27,6 +27,7 @@ ALLOWED = {
     "hlcgs": {"eogs", "layers"},
     "dispersion_reg": {"eogs", "layers"},
     "replacement": {"eogs", "layers"},
+    "gs3d": {"eogs"},
 }
 FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py"}
 

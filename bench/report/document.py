@@ -32,6 +32,7 @@ class Section:
 
 
 SECTIONS: list[Section] = [
+    Section("main", "Main comparison", sections.main_tables),
     Section("results", "Per-AOI results", sections.results_tables),
     *(Section(key, title, fn, ("sel", "cache"))
       for key, title, fn in paired_sections.PAIRED_SECTIONS),

@@ -22,10 +22,11 @@ import numpy as np
 from bench.records import STATUS_OK, load_records
 from bench.run_record import RunRecord, fingerprint_of
 
-# Row order of the tables: the paper's, then any other method alphabetically.
-METHOD_ORDER = ("eogs", "eogs-eq1", "eogs-replacement", "dispersion-reg",
-                "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs", "hlcgs-eq1",
-                "hlcgs-replacement")
+# Row order of the tables: the paper's (classical stereo, the other Gaussian methods, EOGS and
+# its variants, the HLC-GS family), then any other method alphabetically.
+METHOD_ORDER = ("cars", "3dgs", "2dgs", "sat2dgs", "eogs", "eogs-eq1", "eogs-replacement",
+                "dispersion-reg", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs",
+                "hlcgs-eq1", "hlcgs-replacement")
 
 
 def aoi_group(aoi: str) -> str:

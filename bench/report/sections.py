@@ -50,6 +50,80 @@ def _common_aois(sel: Selection, methods: list[str]) -> list[str]:
     return sorted(set.intersection(*sets)) if sets else []
 
 
+# ---------------------------------------------------------------------------- main comparison
+# The paper's names of the rows of its main table (tables 1-2), for the methods the suite has
+PAPER_LABELS = {"cars": "CARS", "3dgs": "3DGS", "2dgs": "2DGS", "sat2dgs": "Sat-2DGS",
+                "eogs": "EOGS", "hlcgs": "HLC-GS"}
+
+
+def _per_seed_means(sel: Selection, method: str, aois: list[str], key: str) -> list[float]:
+    """For each seed that every AOI of ``aois`` has a run of: the metric's mean over the AOIs."""
+    by = sel.by_aoi(method)
+    per_seed: dict[int, dict[str, float]] = {}
+    for a in aois:
+        for r in by.get(a, []):
+            v = r.metrics.get(key) if r.metrics else None
+            if v is not None and math.isfinite(float(v)):
+                per_seed.setdefault(r.seed, {})[a] = float(v)
+    return [float(np.mean(list(v.values()))) for _, v in sorted(per_seed.items())
+            if len(v) == len(aois)]
+
+
+def main_tables(sel: Selection) -> list:
+    """The paper's main comparison (tables 1-2) per AOI group: one row per method in the
+    paper's order, MAE / RMSE / PAG_2.5 / PAG_7.5 averaged over the group's AOIs (mean ± sd over
+    the seeds that ran on every AOI), with the mean training time per job and the peak memory.
+    A method without a run on every AOI of the group gets no numbers, only a note."""
+    aois = sel.aois()
+    if not aois:
+        return ["Main comparison: omitted — no run record with metrics"]
+    out = []
+    for group in GROUP_ORDER:
+        g_aois = [a for a in aois if aoi_group(a) == group]
+        if not g_aois:
+            continue
+        methods = [m for m in sel.methods if any(a in sel.by_aoi(m) for a in g_aois)]
+        cols = ([Col("Method", digits=None)] + metric_cols()
+                + [Col("Seeds", digits=0), Col("Train (min)"), Col("Peak RSS (MiB)", digits=0)])
+        rows, stds, partial = [], [], []
+        for m in methods:
+            if not all(a in sel.by_aoi(m) for a in g_aois):
+                partial.append(m)
+                continue
+            row, sd = [PAPER_LABELS.get(m, m)], [None]
+            n_seeds = None
+            for key, _, _ in MAIN_METRICS:
+                vals = _per_seed_means(sel, m, g_aois, key)
+                n_seeds = len(vals)
+                row.append(float(np.mean(vals)) if vals else None)
+                sd.append(float(np.std(vals, ddof=1)) if len(vals) > 1 else None)
+            runs = [r for a in g_aois for r in sel.by_aoi(m)[a]]
+            train = [float((r.rec.get("times_s") or {}).get("train")) for r in runs
+                     if (r.rec.get("times_s") or {}).get("train") is not None]
+            rss = [(r.rec.get("memory") or {}).get("peak_rss_bytes") for r in runs]
+            rss = [x for x in rss if x]
+            row += [n_seeds, float(np.mean(train)) / 60.0 if train else None,
+                    max(rss) / 2**20 if rss else None]
+            sd += [None, None, None]
+            rows.append(row)
+            stds.append(sd)
+        if not rows:
+            out.append(f"Main comparison ({group}): omitted — no method ran on every {group} AOI "
+                       f"({', '.join(g_aois)})")
+            continue
+        t = Table.build(f"Main comparison on the {group} scenes (preset {sel.preset})",
+                        f"main_comparison_{group.lower()}", cols, rows, stds)
+        t.notes.append(f"Means over the {len(g_aois)} {group} AOIs ({', '.join(g_aois)}); ± the "
+                       "standard deviation over the seeds that ran on every AOI; training time "
+                       "is the mean per job, peak memory the largest peak RSS of a job. Times "
+                       "compare only runs of one machine.")
+        if partial:
+            t.notes.append(f"Not in the table (runs missing on some {group} AOIs): "
+                           f"{', '.join(partial)}.")
+        out.append(t)
+    return out
+
+
 # ---------------------------------------------------------------------------- per-AOI tables
 def results_tables(sel: Selection) -> list:
     """Per-AOI MAE / RMSE / PAG_2.5 / PAG_7.5, one table per AOI group (paper tables 1-2);

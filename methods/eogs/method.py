@@ -88,6 +88,7 @@ class EOGSMethod(Method):
         vc = config.views
         self.min_alt = float(scene.min_alt)
         self.pivot = 0.5 * (scene.min_alt + scene.max_alt) if vc.shear_about_mid_altitude else 0.0
+        self.linspace_grid = vc.eogs_linspace_grid  # pixel centres of resampling and export
 
         self.cameras, self.images, self.sun_maps, self.sun_cameras, self.uv, self.gsd = \
             [], [], [], [], [], []
@@ -338,8 +339,7 @@ class EOGSMethod(Method):
                                        num_contributors=self.export_contributors_needed())
         m1, m2, acc = res.features[..., 0], res.features[..., 1], res.opacity
         alt = self._altitude(m1, acc, ec.normalise_altitude)
-        u, v = pixel_uv(cam.width, cam.height, self.config.views.eogs_linspace_grid,
-                        dtype=torch.float64)
+        u, v = pixel_uv(cam.width, cam.height, self.linspace_grid, dtype=torch.float64)
         enh = back_project(cam_np, self.scene.frame, u.numpy(), v.numpy(),
                            alt.double().cpu().numpy())
         view = NadirView(cam_np, grid, enh[..., 0], enh[..., 1], ec.splat_radius)

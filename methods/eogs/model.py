@@ -94,11 +94,12 @@ def spatial_lr_scale(means: torch.Tensor) -> float:
 
 
 class GaussianModel:
-    """Gaussian parameters with one Adam group each (spec 4.3) and in-place pruning.
+    """Gaussian parameters with one Adam group each (spec 4.3), in-place pruning and, for
+    methods with density control, appending and resetting.
 
     Adam runs with ``eps = 1e-15`` and constant learning rates. :meth:`prune` drops rows from
     both the parameters and Adam's moments, so training continues as if those Gaussians had
-    never been there.
+    never been there; :meth:`append` adds rows with zero moments.
     """
 
     def __init__(self, params: dict[str, torch.Tensor], lrs: dict[str, float], eps: float,
@@ -106,14 +107,16 @@ class GaussianModel:
         missing = set(PARAM_NAMES) - set(params)
         if missing:
             raise ValueError(f"missing Gaussian parameters: {sorted(missing)}")
+        # PARAM_NAMES first, then a method's own per-Gaussian rows (3DGS's higher SH bands)
+        self.names = PARAM_NAMES + tuple(k for k in params if k not in PARAM_NAMES)
         self.params = {k: torch.nn.Parameter(params[k].detach().to(device).clone())
-                       for k in PARAM_NAMES}
+                       for k in self.names}
         self.lrs = dict(lrs)
         self.eps = eps
         self.optimizer = self._make_optimizer()
 
     def _make_optimizer(self) -> torch.optim.Adam:
-        groups = [{"params": [self.params[k]], "lr": self.lrs[k], "name": k} for k in PARAM_NAMES]
+        groups = [{"params": [self.params[k]], "lr": self.lrs[k], "name": k} for k in self.names]
         return torch.optim.Adam(groups, lr=0.0, eps=self.eps)
 
     def __len__(self) -> int:
@@ -172,14 +175,51 @@ class GaussianModel:
             self.params[group["name"]] = new
         return dropped
 
+    @torch.no_grad()
+    def append(self, rows: dict[str, torch.Tensor]) -> int:
+        """Add Gaussians (one tensor per parameter name, same row count) with zero Adam moments,
+        as if they had been there with no gradient so far (3DGS's densification postfix)."""
+        if set(rows) != set(self.names):
+            raise ValueError(f"append needs every parameter {list(self.names)}, got {sorted(rows)}")
+        n = {int(t.shape[0]) for t in rows.values()}
+        if len(n) != 1:
+            raise ValueError(f"append: row counts differ between parameters: {sorted(n)}")
+        for group in self.optimizer.param_groups:
+            old = group["params"][0]
+            extra = rows[group["name"]].detach().to(old)
+            new = torch.nn.Parameter(torch.cat([old.detach(), extra]))
+            state = self.optimizer.state.pop(old, None)
+            if state is not None:
+                for key in ("exp_avg", "exp_avg_sq"):
+                    state[key] = torch.cat([state[key], torch.zeros_like(extra)])
+                self.optimizer.state[new] = state
+            group["params"][0] = new
+            self.params[group["name"]] = new
+        return n.pop()
+
+    @torch.no_grad()
+    def replace(self, name: str, values: torch.Tensor) -> None:
+        """Overwrite parameter ``name`` with ``values`` and zero its Adam moments (3DGS's
+        opacity reset: the reset values start afresh)."""
+        param = self.params[name]
+        if values.shape != param.shape:
+            raise ValueError(f"replace {name!r}: shape {tuple(values.shape)}, expected "
+                             f"{tuple(param.shape)}")
+        param.copy_(values)
+        state = self.optimizer.state.get(param)
+        if state is not None:
+            for key in ("exp_avg", "exp_avg_sq"):
+                state[key].zero_()
+
     def state_dict(self) -> dict:
         return {"params": {k: v.detach().cpu().clone() for k, v in self.params.items()},
                 "optimizer": self.optimizer.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
         device = self.params["means"].device
+        self.names = PARAM_NAMES + tuple(k for k in state["params"] if k not in PARAM_NAMES)
         self.params = {k: torch.nn.Parameter(state["params"][k].detach().to(device).clone())
-                       for k in PARAM_NAMES}
+                       for k in self.names}
         self.optimizer = self._make_optimizer()
         # torch's Optimizer.load_state_dict keeps the given moment tensors (no copy when dtype and
         # device match): without the copy, two models loaded from one state would share them.

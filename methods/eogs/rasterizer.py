@@ -32,7 +32,7 @@ from .raster_torch import contributor_weights as contributor_weights_torch
 from .raster_torch import rasterize_torch
 
 __all__ = ["Projection", "RasterResult", "project_gaussians", "rasterize", "render",
-           "contributor_weights", "BACKENDS"]
+           "contributor_weights", "quat_to_rotmat", "BACKENDS"]
 
 BACKENDS = ("auto", "torch", "cpu", "cuda")
 COV2D_DILATION = 0.3  # docs/eogs.md 3.2 item 3 (vanilla 3DGS low-pass); csrc/gauss_math.h's too
@@ -117,7 +117,7 @@ def _check_shape(t, name: str, shape: tuple, fn: str) -> None:
         raise ValueError(f"{fn}: {name} must have shape {want}, got {list(t.shape)}")
 
 
-def _quat_to_rotmat(quats: Tensor) -> Tensor:
+def quat_to_rotmat(quats: Tensor) -> Tensor:
     """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z), normalised here."""
     q = quats / quats.norm(dim=-1, keepdim=True).clamp(min=1e-12)
     w, x, y, z = q.unbind(-1)
@@ -174,7 +174,7 @@ def project_gaussians(means: Tensor, log_scales: Tensor | None, quats: Tensor | 
     M = A[:2] * torch.tensor([width / 2.0, height / 2.0], dtype=means.dtype,
                              device=means.device)[:, None]  # top two rows of J A
     if covariances is None:
-        L = (M @ _quat_to_rotmat(quats.to(means))) * torch.exp(log_scales.to(means))[:, None, :]
+        L = (M @ quat_to_rotmat(quats.to(means))) * torch.exp(log_scales.to(means))[:, None, :]
         sxx = (L[:, 0] * L[:, 0]).sum(-1)
         sxy = (L[:, 0] * L[:, 1]).sum(-1)
         syy = (L[:, 1] * L[:, 1]).sum(-1)
