@@ -29,7 +29,12 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--masks-dir", default=None,
                    help="folder with tree_masks/NAME.png and vis_masks/NAME.tif")
     e.add_argument("--protocol", default="eogs", choices=sorted(PROTOCOLS))
-    e.add_argument("--no-forest-mask", action="store_true", help="keep forest cells")
+    forest = e.add_mutually_exclusive_group()
+    forest.add_argument("--no-forest-mask", action="store_true",
+                        help="keep forest cells (default: the protocol's; eogs and subpixel "
+                             "exclude them, the satsplat protocols keep them)")
+    forest.add_argument("--forest-mask", action="store_true",
+                        help="exclude forest cells whatever the protocol's default")
     e.add_argument("--vis-mask", action="store_true", help="exclude the visibility mask")
     e.add_argument("--coverage", default=None,
                    help="raster (> 0 = the model covers the cell) that completeness counts, e.g. "
@@ -54,7 +59,8 @@ def _format(summary: dict) -> str:
 
 def cmd_eval(args) -> int:
     truth = read_truth(args.truth_dir, args.aoi, masks_dir=args.masks_dir)
-    ev = evaluate(args.pred, truth, args.protocol, use_forest_mask=not args.no_forest_mask,
+    forest = False if args.no_forest_mask else (True if args.forest_mask else None)
+    ev = evaluate(args.pred, truth, args.protocol, use_forest_mask=forest,
                   use_vis_mask=args.vis_mask, coverage=args.coverage)
     summary = ev.to_dict()
     summary["prediction"] = str(args.pred)

@@ -8,14 +8,18 @@ cells (the paper's "strict common mask").
 Cells: *evaluable* = truth cells that have a reference height (a NaN / nodata truth cell is a
 hole of the reference, never scored; ``reference_share`` in the metrics is the share of the truth
 grid that has a value, with a warning below :data:`REFERENCE_SHARE_WARN`) and are not excluded
-by the water mask (always), the forest mask
-(``use_forest_mask``), the visibility mask (``use_vis_mask``) and ``extra_mask`` (True =
-exclude). ``completeness`` = share of evaluable cells that the prediction *covers*: its cropped
+by the water mask (always, for protocols without ``excluded_classes``; for a protocol with them,
+those classes of the truth's class raster instead), the forest mask
+(``use_forest_mask``, the protocol's ``forest_mask`` when None), the visibility mask
+(``use_vis_mask``) and ``extra_mask`` (True = exclude). ``completeness`` = share of evaluable cells that the prediction *covers*: its cropped
 value is finite (before registration) and, when a ``coverage`` raster is given, that raster is
 > 0 there (a method that fills empty space with a background altitude, as EOGS does, covers a
 cell only where its model does; the harness passes ``opacity >= 0.05``, see
 :data:`COVERAGE_OPACITY`); ``n_holes`` = evaluable cells not covered. The metrics use the cells
-where the registered prediction is finite (and, for ``mask_stage="truth_grid"``, evaluable).
+where the registered prediction is finite (and, for ``mask_stage`` ``"truth_grid"`` or
+``"metrics"``, evaluable). A protocol with ``residual_cap`` clips the signed errors to
+``+-cap`` (``n_capped`` counts the cells it changed); one with ``building_class`` adds
+``mae_buildings`` (MAE over the evaluated cells of that class) and ``n_eval_buildings``.
 """
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ from metrics.protocols import Protocol, get_protocol
 from metrics.raster_io import Raster, read_raster
 from metrics.registration import register
 from metrics.scores import DEFAULT_PAG, check_thresholds, error_metrics
-from metrics.truth import Truth, TruthError, reference_cells
+from metrics.truth import WATER_CLASS, Truth, TruthError, reference_cells
 
 LOW_COMPLETENESS = 0.5
 # A reference with more holes than this (s2p's stereo DSM of its Pleiades triplet has 17.7 %,
@@ -63,6 +67,8 @@ class Evaluation:
     warnings: list[str] = field(default_factory=list)
     aoi: str = ""
     masks: dict = field(default_factory=dict)  # which masks were applied, and cell counts
+    buildings: np.ndarray | None = None  # bool, the protocol's building cells (None: no
+    #                                      building MAE)
 
     def to_dict(self) -> dict:
         """JSON-able summary (no arrays)."""
@@ -95,7 +101,10 @@ def _check_truth(truth: Truth, proto: Protocol) -> tuple[np.ndarray, np.ndarray]
         reference = reference_cells(dsm, proto.min_evaluated_cells, name)
     except TruthError as exc:
         raise EvaluationError(str(exc)) from None
-    for mname in ("water", "forest", "visibility"):
+    names = ["water", "forest", "visibility"]
+    if proto.excluded_classes or proto.building_class is not None:
+        names.append("cls")
+    for mname in names:
         m = getattr(truth, mname)
         if m is not None and np.shape(m) != dsm.shape:
             raise EvaluationError(f"{name}: {mname} mask shape {np.shape(m)} differs from the "
@@ -103,14 +112,64 @@ def _check_truth(truth: Truth, proto: Protocol) -> tuple[np.ndarray, np.ndarray]
     return dsm.astype(np.float32, copy=False), reference
 
 
-def _excluded(truth: Truth, reference: np.ndarray, use_forest_mask: bool, use_vis_mask: bool,
-              extra_mask, warnings: list[str]) -> tuple[np.ndarray, dict]:
+def _class_exclusion(truth: Truth, proto: Protocol, warnings: list[str]) -> tuple[np.ndarray,
+                                                                                   dict]:
+    """The cells a protocol always excludes (True) and their counts: the truth's water mask, or,
+    for a protocol with ``excluded_classes``, those classes of the truth's class raster."""
     shape = truth.dsm.shape
-    water = np.asarray(truth.water, dtype=bool)
-    excl = water | ~reference
-    info = {"water": int(water.sum()), "reference_holes": int(np.count_nonzero(~reference)),
-            "forest": None, "visibility": None, "extra": None,
-            "forest_source": truth.forest_source}
+    if proto.excluded_classes is None:
+        water = np.asarray(truth.water, dtype=bool)
+        return water, {"water": int(water.sum())}
+    codes = tuple(int(c) for c in proto.excluded_classes)
+    none = np.zeros(shape, bool)
+    if not codes:
+        return none, {"water": 0, "excluded_classes": {}}
+    if truth.cls is None:
+        warnings.append(f"truth {truth.aoi!r}: no class raster, so classes "
+                        f"{', '.join(map(str, codes))} were not excluded")
+        return none, {"water": 0, "excluded_classes": None}
+    cls = np.asarray(truth.cls)
+    counts = {str(c): int(np.count_nonzero(cls == c)) for c in codes}
+    return np.isin(cls, codes), {"water": counts.get(str(WATER_CLASS), 0),
+                                 "excluded_classes": counts}
+
+
+def _building_cells(truth: Truth, proto: Protocol, warnings: list[str]) -> np.ndarray | None:
+    """The truth's cells of the protocol's building class; None when it defines none or the
+    truth has no class raster (with a warning then)."""
+    if proto.building_class is None:
+        return None
+    if truth.cls is None:
+        warnings.append(f"truth {truth.aoi!r}: no class raster, so no building MAE (class "
+                        f"{proto.building_class})")
+        return None
+    return np.asarray(truth.cls) == proto.building_class
+
+
+def _building_metrics(error: np.ndarray, valid: np.ndarray, buildings: np.ndarray | None,
+                      warnings: list[str], what: str) -> dict:
+    """``n_eval_buildings`` and ``mae_buildings`` (mean |error| over the evaluated building
+    cells; left out, with a warning, when there is none); empty without building cells."""
+    if buildings is None:
+        return {}
+    cells = valid & buildings
+    n = int(np.count_nonzero(cells))
+    out = {"n_eval_buildings": n}
+    if n:
+        out["mae_buildings"] = float(np.abs(error[cells].astype(np.float64)).mean())
+    else:
+        warnings.append(f"{what}: no evaluated building cell, so no building MAE")
+    return out
+
+
+def _excluded(truth: Truth, reference: np.ndarray, proto: Protocol, use_forest_mask: bool,
+              use_vis_mask: bool, extra_mask, warnings: list[str]) -> tuple[np.ndarray, dict]:
+    shape = truth.dsm.shape
+    by_class, info = _class_exclusion(truth, proto, warnings)
+    excl = by_class | ~reference
+    info.update({"reference_holes": int(np.count_nonzero(~reference)),
+                 "forest": None, "visibility": None, "extra": None,
+                 "forest_source": truth.forest_source})
     if use_forest_mask:
         if truth.forest_source == "none":
             warnings.append(f"truth {truth.aoi!r}: no class raster or tree mask, so no forest "
@@ -148,10 +207,13 @@ def _as_raster(pred) -> Raster:
 
 
 def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
-             use_forest_mask: bool = True, use_vis_mask: bool = False,
+             use_forest_mask: bool | None = None, use_vis_mask: bool = False,
              pag_thresholds=DEFAULT_PAG, extra_mask: np.ndarray | None = None,
              coverage=None) -> Evaluation:
     """Evaluate ``pred`` (Raster or GeoTIFF path) against ``truth`` under ``protocol``.
+
+    ``use_forest_mask=None`` applies the protocol's default (``Protocol.forest_mask``: on for
+    ``eogs`` and ``subpixel``, off for the ``satsplat`` protocols).
 
     Raises :class:`~metrics.errors.EvaluationError` (a ValueError) on unusable input: no or a
     different CRS, no overlap with the truth grid, infinite truth heights, masks of another
@@ -159,6 +221,11 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
     fewer evaluated cells than the protocol's ``min_evaluated_cells``.
     """
     proto = get_protocol(protocol)
+    if proto.residual_cap is not None and not proto.residual_cap > 0:
+        raise EvaluationError(f"protocol {proto.id!r}: residual_cap must be > 0, got "
+                              f"{proto.residual_cap!r}")
+    if use_forest_mask is None:
+        use_forest_mask = proto.forest_mask
     taus = check_thresholds(pag_thresholds)
     gt, reference = _check_truth(truth, proto)
     raster = _as_raster(pred)
@@ -175,8 +242,8 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
         warnings.append(f"truth {truth.aoi!r}: {100 * (1 - reference_share):.1f} % of the truth "
                         "grid has no reference height; the metrics describe the other "
                         f"{100 * reference_share:.1f} %")
-    excl, mask_info = _excluded(truth, reference, use_forest_mask, use_vis_mask, extra_mask,
-                                warnings)
+    excl, mask_info = _excluded(truth, reference, proto, use_forest_mask, use_vis_mask,
+                                extra_mask, warnings)
     evaluable = ~excl
     n_evaluable = int(evaluable.sum())
     if n_evaluable == 0:
@@ -204,6 +271,8 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
         ref, mov = gt, np.where(excl, np.nan, crop)
     elif proto.mask_stage == "truth_grid":
         ref, mov = np.where(excl, np.nan, gt.astype(np.float64)), crop
+    elif proto.mask_stage == "metrics":  # registration on every reference cell (holes are NaN)
+        ref, mov = gt.astype(np.float64), crop
     else:
         raise EvaluationError(f"protocol {proto.id!r}: unknown mask_stage {proto.mask_stage!r}")
     reg = register(ref, mov, radius=proto.search_radius, min_side=proto.min_side,
@@ -213,13 +282,10 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
 
     # EOGS stores the registered DSM in the prediction's float32 and clips it in float32
     registered = reg.apply(mov).astype(np.float32)
-    lo = np.float32(gt[reference].min()) - np.float32(proto.clip_margin)
-    hi = np.float32(gt[reference].max()) + np.float32(proto.clip_margin)
-    clipped = (registered < lo) | (registered > hi)
-    registered = np.clip(registered, lo, hi)
+    registered, clipped = _clip_to_truth_range(registered, gt[reference], proto.clip_margin)
     error = registered - gt
     valid = np.isfinite(error)
-    if proto.mask_stage == "truth_grid":
+    if proto.mask_stage in ("truth_grid", "metrics"):
         valid &= evaluable
     n_eval = int(valid.sum())
     if n_eval == 0:
@@ -230,12 +296,17 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
                               f"prediction and the truth (protocol {proto.id!r} evaluates at "
                               f"least {proto.min_evaluated_cells})")
     error = np.where(valid, error, np.float32(np.nan)).astype(np.float32)
+    error, n_capped = _cap_residuals(error, proto.residual_cap)
+    buildings = _building_cells(truth, proto, warnings)
 
     metrics = error_metrics(error[valid], taus, what=name)
     metrics.update(completeness=float(completeness), n_holes=int(n_evaluable - n_covered),
                    n_evaluable=n_evaluable, n_cells=int(gt.size),
                    reference_share=reference_share,
                    n_clipped=int(np.count_nonzero(clipped & valid)))
+    if n_capped is not None:
+        metrics["n_capped"] = n_capped
+    metrics.update(_building_metrics(error, valid, buildings, warnings, name))
     if proto.subpixel:
         shift = {"dx": float(reg.dx), "dy": float(reg.dy)}
     else:
@@ -246,7 +317,30 @@ def evaluate(pred, truth: Truth, protocol: str | Protocol = "eogs", *,
                      coverage=cov_source)
     return Evaluation(metrics=metrics, registered=registered, error=error, valid=valid,
                       shift=shift, protocol=proto.as_dict(), warnings=warnings, aoi=truth.aoi,
-                      masks=mask_info)
+                      masks=mask_info, buildings=buildings)
+
+
+def _clip_to_truth_range(registered: np.ndarray, heights: np.ndarray,
+                         margin: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``registered`` clipped (in float32, as EOGS) to ``[min(heights) - margin,
+    max(heights) + margin]`` and the cells it changed; unchanged when ``margin`` is None."""
+    if margin is None:
+        return registered, np.zeros(registered.shape, bool)
+    lo = np.float32(heights.min()) - np.float32(margin)
+    hi = np.float32(heights.max()) + np.float32(margin)
+    clipped = (registered < lo) | (registered > hi)
+    return np.clip(registered, lo, hi), clipped
+
+
+def _cap_residuals(error: np.ndarray, cap: float | None) -> tuple[np.ndarray, int | None]:
+    """Signed errors clipped to ``[-cap, cap]`` (a capped cell still counts, at ``cap``) and the
+    number of cells changed; ``error`` itself and None when ``cap`` is None. NaN stays NaN."""
+    if cap is None:
+        return error, None
+    c = np.float32(cap)
+    with np.errstate(invalid="ignore"):
+        n = int(np.count_nonzero(np.abs(error) > c))
+    return np.clip(error, -c, c).astype(np.float32), n
 
 
 def restrict(ev: Evaluation, cells: np.ndarray, pag_thresholds=DEFAULT_PAG,
@@ -261,8 +355,12 @@ def restrict(ev: Evaluation, cells: np.ndarray, pag_thresholds=DEFAULT_PAG,
     error = np.where(valid, ev.error, np.float32(np.nan)).astype(np.float32)
     metrics = dict(ev.metrics)
     metrics.update(error_metrics(error[valid], pag_thresholds, what=label))
+    warnings = list(ev.warnings)
+    if ev.buildings is not None:
+        metrics.pop("mae_buildings", None)
+        metrics.update(_building_metrics(error, valid, ev.buildings, warnings, label))
     return dataclasses.replace(ev, metrics=metrics, error=error, valid=valid,
-                               warnings=list(ev.warnings), masks=dict(ev.masks))
+                               warnings=warnings, masks=dict(ev.masks))
 
 
 def evaluate_common(preds: dict, truth: Truth, protocol: str | Protocol = "eogs",

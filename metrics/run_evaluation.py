@@ -1,6 +1,8 @@
 """A run's evaluation, the one entry point that ``bench``'s harness and its accuracy curve call
-(docs/evaluation.md): the DSM scored with the forest mask (the record's metrics), without it (the
-per-class breakdown and the relief slope, trees included), and a second raster scored the same
+(docs/evaluation.md): the DSM scored with the protocol's forest-mask default (the record's
+metrics; the mask is on for ``eogs`` and ``subpixel``, off for the ``satsplat`` protocols, whose
+published numbers keep trees), without it (the per-class breakdown and the relief slope, trees
+included), and a second raster scored the same
 way when the method exports one (the dominant height ``H_dom`` of the layer methods, for the
 confidence-bin analysis).
 
@@ -27,15 +29,15 @@ class RunEvaluation:
     truth: Truth = field(repr=False)
     protocol: str
     coverage: object = None
-    masked: Evaluation = None  # forest mask on: the record's metrics and error map
+    masked: Evaluation = None  # protocol's forest mask: the record's metrics and error map
     dominant: Evaluation | None = None  # the second raster (H_dom), scored like the DSM
     dominant_problem: str | None = None  # why it could not be scored (e.g. all NaN)
 
     @cached_property
     def unmasked(self) -> Evaluation:
-        """Forest mask off (``masked`` itself when the truth has no forest); computed when
-        first asked for (the class breakdown, the relief slope)."""
-        if not self.truth.forest.any():
+        """Forest mask off (``masked`` itself when the truth has no forest or ``masked`` kept
+        it); computed when first asked for (the class breakdown, the relief slope)."""
+        if not self.truth.forest.any() or not self.masked.masks.get("use_forest_mask", True):
             return self.masked
         return evaluate(self.dsm, self.truth, self.protocol, use_forest_mask=False,
                         coverage=self.coverage)
@@ -85,15 +87,15 @@ class RunEvaluation:
 def evaluate_run(dsm, truth: Truth, protocol: str, *, coverage=None,
                  dominant=None) -> RunEvaluation:
     """Evaluate a run's DSM (a path or :class:`~metrics.raster_io.Raster`) against ``truth``
-    with ``protocol``: with and without the forest mask, ``coverage`` (the covered cells'
+    with ``protocol``: with the protocol's forest-mask default and without the mask, ``coverage`` (the covered cells'
     raster) counting completeness; ``dominant`` (a raster or None) scored like the DSM with the
     forest mask, a ValueError there kept as :attr:`RunEvaluation.dominant_problem` (the DSM's
     evaluation stands)."""
     out = RunEvaluation(dsm, truth, protocol, coverage,
-                        evaluate(dsm, truth, protocol, use_forest_mask=True, coverage=coverage))
+                        evaluate(dsm, truth, protocol, use_forest_mask=None, coverage=coverage))
     if dominant is not None:
         try:
-            out.dominant = evaluate(dominant, truth, protocol, use_forest_mask=True)
+            out.dominant = evaluate(dominant, truth, protocol, use_forest_mask=None)
         except ValueError as exc:
             out.dominant_problem = str(exc)
     return out

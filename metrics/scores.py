@@ -56,7 +56,7 @@ def metric_range(name: str) -> tuple[float, float]:
         return 0.0, 100.0
     if name == "completeness":
         return 0.0, 1.0
-    if name in ("mae", "rmse", "median_ae") or name.startswith("n_"):
+    if name in ("mae", "rmse", "median_ae", "mae_buildings") or name.startswith("n_"):
         return 0.0, math.inf
     return -math.inf, math.inf
 

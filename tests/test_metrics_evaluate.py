@@ -35,7 +35,7 @@ def planted(gt, dx, dy, dz, margin=20, seed=0):
 
 
 def test_protocol_registry():
-    assert set(PROTOCOLS) == {"eogs", "subpixel"}
+    assert set(PROTOCOLS) == {"eogs", "subpixel", "satsplat", "satsplat-published"}
     for k, p in PROTOCOLS.items():
         assert p.id == k and p.version and p.as_dict() == {"id": k, "version": p.version}
     assert PROTOCOLS["eogs"].downsample == "eogs_quirk" and PROTOCOLS["eogs"].vertical == "mean"
