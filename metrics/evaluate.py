@@ -11,15 +11,16 @@ grid that has a value, with a warning below :data:`REFERENCE_SHARE_WARN`) and ar
 by the water mask (always, for protocols without ``excluded_classes``; for a protocol with them,
 those classes of the truth's class raster instead), the forest mask
 (``use_forest_mask``, the protocol's ``forest_mask`` when None), the visibility mask
-(``use_vis_mask``) and ``extra_mask`` (True = exclude). ``completeness`` = share of evaluable cells that the prediction *covers*: its cropped
-value is finite (before registration) and, when a ``coverage`` raster is given, that raster is
-> 0 there (a method that fills empty space with a background altitude, as EOGS does, covers a
-cell only where its model does; the harness passes ``opacity >= 0.05``, see
-:data:`COVERAGE_OPACITY`); ``n_holes`` = evaluable cells not covered. The metrics use the cells
-where the registered prediction is finite (and, for ``mask_stage`` ``"truth_grid"`` or
-``"metrics"``, evaluable). A protocol with ``residual_cap`` clips the signed errors to
-``+-cap`` (``n_capped`` counts the cells it changed); one with ``building_class`` adds
-``mae_buildings`` (MAE over the evaluated cells of that class) and ``n_eval_buildings``.
+(``use_vis_mask``) and ``extra_mask`` (True = exclude). ``completeness`` = share of evaluable
+cells that the prediction *covers*: its cropped value is finite (before registration) and, when
+a ``coverage`` raster is given, that raster is > 0 there (a method that fills empty space with
+a background altitude, as EOGS does, covers a cell only where its model does; the harness passes
+``opacity >= 0.05``, see :data:`COVERAGE_OPACITY`); ``n_holes`` = evaluable cells not covered.
+The metrics use the cells where the registered prediction is finite (and, for ``mask_stage``
+``"truth_grid"`` or ``"metrics"``, evaluable). A protocol with ``residual_cap`` clips the
+signed errors to ``+-cap`` (``n_capped`` counts the cells it changed); one with
+``building_class`` adds ``mae_buildings`` (MAE over the evaluated cells of that class) and
+``n_eval_buildings``.
 """
 from __future__ import annotations
 

@@ -2,9 +2,8 @@
 (docs/evaluation.md): the DSM scored with the protocol's forest-mask default (the record's
 metrics; the mask is on for ``eogs`` and ``subpixel``, off for the ``satsplat`` protocols, whose
 published numbers keep trees), without it (the per-class breakdown and the relief slope, trees
-included), and a second raster scored the same
-way when the method exports one (the dominant height ``H_dom`` of the layer methods, for the
-confidence-bin analysis).
+included), and a second raster scored the same way when the method exports one (the dominant
+height ``H_dom`` of the layer methods, for the confidence-bin analysis).
 
     ev = evaluate_run(dsm, truth, protocol, coverage=..., dominant=...)
     ev.record_fields()   # metrics, evaluation, protocol, class_breakdown, dominant
@@ -87,10 +86,10 @@ class RunEvaluation:
 def evaluate_run(dsm, truth: Truth, protocol: str, *, coverage=None,
                  dominant=None) -> RunEvaluation:
     """Evaluate a run's DSM (a path or :class:`~metrics.raster_io.Raster`) against ``truth``
-    with ``protocol``: with the protocol's forest-mask default and without the mask, ``coverage`` (the covered cells'
-    raster) counting completeness; ``dominant`` (a raster or None) scored like the DSM with the
-    forest mask, a ValueError there kept as :attr:`RunEvaluation.dominant_problem` (the DSM's
-    evaluation stands)."""
+    with ``protocol``: with the protocol's forest-mask default and without the mask,
+    ``coverage`` (the covered cells' raster) counting completeness; ``dominant`` (a raster or
+    None) scored like the DSM, a ValueError there kept as
+    :attr:`RunEvaluation.dominant_problem` (the DSM's evaluation stands)."""
     out = RunEvaluation(dsm, truth, protocol, coverage,
                         evaluate(dsm, truth, protocol, use_forest_mask=None, coverage=coverage))
     if dominant is not None:
