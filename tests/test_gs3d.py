@@ -10,7 +10,8 @@ import torch
 
 from methods import registry
 from methods.eogs.model import GaussianModel, rgb_to_sh
-from methods.gs3d.config import GS3D_ITERATIONS, DensityConfig, GS3DConfig, apply_preset
+from methods.gs3d.config import (GS3D_ITERATIONS, DensityConfig, GS3DConfig, apply_preset,
+                                 schedule_for)
 from methods.gs3d.density import DensityControl, logit
 from methods.gs3d.method import GS3DMethod
 from methods.gs3d.sh import C0, sh_basis, sh_colours, view_direction
@@ -180,9 +181,12 @@ def scene():
     return synthetic_scene("SYN_SUBURB", preset="tiny", seed=0)
 
 
-def _config():
+def _config(iterations=24):
+    """The tiny preset's rates on a shorter schedule (densification at every step before step
+    12, opacity resets every 2 steps, all SH bands from step 3), fewer Gaussians."""
     cfg = GS3DMethod.default_config("tiny")
     return dataclasses.replace(cfg, device="cpu",
+                               schedule=schedule_for(GS3DConfig().schedule, iterations),
                                init=dataclasses.replace(cfg.init, density=0.04))
 
 

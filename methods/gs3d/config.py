@@ -109,7 +109,9 @@ class GS3DConfig:
             raise ValueError(f"density.split_count must be >= 2, got {self.density.split_count}")
 
 
-def _schedule_for(schedule: GS3DSchedule, iterations: int) -> GS3DSchedule:
+def schedule_for(schedule: GS3DSchedule, iterations: int) -> GS3DSchedule:
+    """``schedule`` for a run of ``iterations`` steps: every point and interval scaled by
+    ``iterations / 30000``, intervals at least 1."""
     scaled = scale_schedule(schedule, iterations, reference=GS3D_ITERATIONS)
     return dataclasses.replace(scaled, **{k: max(1, getattr(scaled, k))
                                           for k in GS3DSchedule.INTERVALS})
@@ -126,7 +128,7 @@ def apply_preset(config: GS3DConfig, preset: str) -> GS3DConfig:
                          f"{', '.join(METHOD_PRESETS)}")
     iterations = {"spec": GS3D_ITERATIONS, "paper": PAPER_ITERATIONS, "cpu": CPU_ITERATIONS,
                   "tiny": TINY_ITERATIONS}[preset]
-    config = dataclasses.replace(config, schedule=_schedule_for(config.schedule, iterations))
+    config = dataclasses.replace(config, schedule=schedule_for(config.schedule, iterations))
     if preset in ("spec", "paper"):
         return config
     k, o = SHORT_RUN_LR_SCALE, config.optim
