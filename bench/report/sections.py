@@ -50,6 +50,17 @@ def _common_aois(sel: Selection, methods: list[str]) -> list[str]:
     return sorted(set.intersection(*sets)) if sets else []
 
 
+def aoi_groups(sel: Selection):
+    """(group, its AOIs, the methods with a run on any of them) for each AOI group of the
+    selection that has AOIs, in :data:`GROUP_ORDER`."""
+    aois = sel.aois()
+    for group in GROUP_ORDER:
+        g_aois = [a for a in aois if aoi_group(a) == group]
+        if g_aois:
+            yield group, g_aois, [m for m in sel.methods
+                                  if any(a in sel.by_aoi(m) for a in g_aois)]
+
+
 # ---------------------------------------------------------------------------- main comparison
 # The paper's names of the rows of its main table (tables 1-2), for the methods the suite has
 PAPER_LABELS = {"cars": "CARS", "3dgs": "3DGS", "2dgs": "2DGS", "sat2dgs": "Sat-2DGS",
@@ -74,15 +85,10 @@ def main_tables(sel: Selection) -> list:
     paper's order, MAE / RMSE / PAG_2.5 / PAG_7.5 averaged over the group's AOIs (mean ± sd over
     the seeds that ran on every AOI), with the mean training time per job and the peak memory.
     A method without a run on every AOI of the group gets no numbers, only a note."""
-    aois = sel.aois()
-    if not aois:
+    if not sel.aois():
         return ["Main comparison: omitted — no run record with metrics"]
     out = []
-    for group in GROUP_ORDER:
-        g_aois = [a for a in aois if aoi_group(a) == group]
-        if not g_aois:
-            continue
-        methods = [m for m in sel.methods if any(a in sel.by_aoi(m) for a in g_aois)]
+    for group, g_aois, methods in aoi_groups(sel):
         cols = ([Col("Method", digits=None)] + metric_cols()
                 + [Col("Seeds", digits=0), Col("Train (min)"), Col("Peak RSS (MiB)", digits=0)])
         rows, stds, partial = [], [], []
@@ -128,15 +134,10 @@ def main_tables(sel: Selection) -> list:
 def results_tables(sel: Selection) -> list:
     """Per-AOI MAE / RMSE / PAG_2.5 / PAG_7.5, one table per AOI group (paper tables 1-2);
     the Mean columns only for methods with every AOI of the group."""
-    aois = sel.aois()
-    if not aois:
+    if not sel.aois():
         return ["Per-AOI results: omitted — no run record with metrics"]
     out = []
-    for group in GROUP_ORDER:
-        g_aois = [a for a in aois if aoi_group(a) == group]
-        if not g_aois:
-            continue
-        methods = [m for m in sel.methods if any(a in sel.by_aoi(m) for a in g_aois)]
+    for group, g_aois, methods in aoi_groups(sel):
         show_mean = len(g_aois) > 1
         blocks = g_aois + (["Mean"] if show_mean else [])
         cols = [Col("Method", digits=None)] + [c for b in blocks for c in metric_cols(group=b)]

@@ -71,58 +71,32 @@ class EOGSMethod(Method):
 
     # ------------------------------------------------------------------ setup
     def setup(self, scene, config, seed: int) -> None:
-        if not isinstance(config, EOGSConfig):
-            raise TypeError(f"{self.name}: config must be an EOGSConfig, got "
-                            f"{type(config).__name__}")
-        scene = scene.for_training()  # nothing derived from the truth reaches training
-        views = scene.train_views
-        if not views:
-            raise ValueError(f"{self.name}: scene {scene.name!r} has no training views")
-        self.config = config
-        self.seed = int(seed)
-        self.scene = scene
-        self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu")
-                                   if config.device == "auto" else config.device)
-        if self.device.type == "cpu":
-            retain_freed_memory()  # a third of a CPU step was page faults (allocator.py)
+        scene, views = self._begin_setup(scene, config, seed, EOGSConfig)
         vc = config.views
-        self.min_alt = float(scene.min_alt)
         self.pivot = 0.5 * (scene.min_alt + scene.max_alt) if vc.shear_about_mid_altitude else 0.0
         self.linspace_grid = vc.eogs_linspace_grid  # pixel centres of resampling and export
 
         self.cameras, self.images, self.sun_maps, self.sun_cameras, self.uv, self.gsd = \
             [], [], [], [], [], []
         for v in views:
-            cam = Camera.from_affine(v.camera, self.device)
-            img = np.asarray(v.image)
-            if img.shape != (cam.height, cam.width, 3):
-                raise ValueError(f"view {v.name!r}: image shape {img.shape} does not match its "
-                                 f"camera ({cam.height}, {cam.width}, 3)")
+            cam, img = self._view_tensors(v)
             sun = torch.as_tensor(np.asarray(v.sun_dir, np.float64), dtype=torch.float32,
                                   device=self.device)
             Ls, ts = sun_view_map(cam.A, sun, self.pivot, vc.sun_view_factor)
             self.cameras.append(cam)
-            self.images.append(torch.as_tensor(img, dtype=torch.float32, device=self.device))
+            self.images.append(img)
             self.sun_maps.append((Ls, ts))
             self.sun_cameras.append(cam.mapped(Ls, ts, vc.sun_view_factor * cam.width,
                                                vc.sun_view_factor * cam.height))
             self.uv.append(pixel_uv(cam.width, cam.height, vc.eogs_linspace_grid, self.device))
             self.gsd.append(image_gsd(cam, scene.frame.scale))
 
-        ic = config.init  # the box spans every view's footprint (EOGS: every image's corners)
-        lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
-                                     scene.max_alt), ic.box_margin, ic.box_about_centre)
-        params = initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
-                                   ic.knn, ic.min_sq_dist,
-                                   0.5 if config.fixes.half_initial_scale else 1.0,
-                                   np.random.default_rng(self.seed), ic.max_count)
+        params = self._initial_params(config.init,
+                                      0.5 if config.fixes.half_initial_scale else 1.0)
         self.spatial_lr_scale = spatial_lr_scale(params["means"])
         oc = config.optim
-        lr_means = oc.lr_xyz * self.spatial_lr_scale
-        if oc.max_xyz_step_m > 0:  # the budget's cap in metres per step (config.OptimConfig)
-            lr_means = min(lr_means, oc.max_xyz_step_m / scene.frame.scale)
-        lrs = {"means": lr_means, "f_dc": oc.lr_f_dc,
-               "opacity_logit": oc.lr_opacity, "log_scales": oc.lr_scaling,
+        lrs = {"means": self._position_rate(oc, oc.lr_xyz * self.spatial_lr_scale),
+               "f_dc": oc.lr_f_dc, "opacity_logit": oc.lr_opacity, "log_scales": oc.lr_scaling,
                "quats": oc.lr_rotation}
         self.model = GaussianModel(params, lrs, oc.eps, self.device)
         self.n_initial = len(self.model)
@@ -139,6 +113,53 @@ class EOGSMethod(Method):
         self._generator = torch.Generator().manual_seed(self.seed)  # background, shear
         self.step = 0
         self.timings: dict[str, float] = defaultdict(float)
+
+    def _begin_setup(self, scene, config, seed: int, config_class: type):
+        """The part of :meth:`setup` every Gaussian method shares: checks the config's type,
+        drops the truth, keeps the config, seed, scene, device and the scene's lowest altitude;
+        returns (the scene without truth, its training views)."""
+        if not isinstance(config, config_class):
+            raise TypeError(f"{self.name}: config must be a {config_class.__name__}, got "
+                            f"{type(config).__name__}")
+        scene = scene.for_training()  # nothing derived from the truth reaches training
+        views = scene.train_views
+        if not views:
+            raise ValueError(f"{self.name}: scene {scene.name!r} has no training views")
+        self.config = config
+        self.seed = int(seed)
+        self.scene = scene
+        self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu")
+                                   if config.device == "auto" else config.device)
+        if self.device.type == "cpu":
+            retain_freed_memory()  # a third of a CPU step was page faults (allocator.py)
+        self.min_alt = float(scene.min_alt)
+        return scene, views
+
+    def _view_tensors(self, view) -> tuple[Camera, torch.Tensor]:
+        """A training view's camera and image [H, W, 3] on the method's device."""
+        cam = Camera.from_affine(view.camera, self.device)
+        img = np.asarray(view.image)
+        if img.shape != (cam.height, cam.width, 3):
+            raise ValueError(f"view {view.name!r}: image shape {img.shape} does not match its "
+                             f"camera ({cam.height}, {cam.width}, 3)")
+        return cam, torch.as_tensor(img, dtype=torch.float32, device=self.device)
+
+    def _initial_params(self, ic, scale_factor: float) -> dict[str, torch.Tensor]:
+        """Spec 4.1: random Gaussians in the initialisation box, drawn with the run's seed; the
+        box spans every view's footprint (EOGS: every image's corners)."""
+        scene = self.scene
+        lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
+                                     scene.max_alt), ic.box_margin, ic.box_about_centre)
+        return initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
+                                 ic.knn, ic.min_sq_dist, scale_factor,
+                                 np.random.default_rng(self.seed), ic.max_count)
+
+    def _position_rate(self, oc, rate: float) -> float:
+        """The position rate ``rate`` (normalised units per step) under the budget's cap of
+        ``oc.max_xyz_step_m`` metres per step (config.OptimConfig; 0 = no cap)."""
+        if oc.max_xyz_step_m > 0:
+            return min(rate, oc.max_xyz_step_m / self.scene.frame.scale)
+        return rate
 
     @property
     def num_steps(self) -> int:

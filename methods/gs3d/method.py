@@ -21,18 +21,15 @@ views; here it is the radius of the initial cloud (half of EOGS's ``R``), used w
 from __future__ import annotations
 
 import random
-import time
 from collections import defaultdict
 
-import numpy as np
 import torch
 
 from methods.eogs import losses as L
-from methods.eogs.allocator import retain_freed_memory
-from methods.eogs.cameras import Camera, scene_box
+from methods.eogs.cameras import Camera
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod, image_gsd
-from methods.eogs.model import GaussianModel, init_box, initial_gaussians, spatial_lr_scale
+from methods.eogs.model import GaussianModel, spatial_lr_scale
 
 from .config import GS3DConfig, apply_preset
 from .density import DensityControl
@@ -54,48 +51,25 @@ class GS3DMethod(EOGSMethod):
 
     # ------------------------------------------------------------------ setup
     def setup(self, scene, config, seed: int) -> None:
-        if not isinstance(config, GS3DConfig):
-            raise TypeError(f"{self.name}: config must be a GS3DConfig, got "
-                            f"{type(config).__name__}")
-        scene = scene.for_training()
-        views = scene.train_views
-        if not views:
-            raise ValueError(f"{self.name}: scene {scene.name!r} has no training views")
-        self.config, self.seed, self.scene = config, int(seed), scene
-        self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu")
-                                   if config.device == "auto" else config.device)
-        if self.device.type == "cpu":
-            retain_freed_memory()
-        self.min_alt = float(scene.min_alt)
+        scene, views = self._begin_setup(scene, config, seed, GS3DConfig)
         self.pivot = 0.5 * (scene.min_alt + scene.max_alt)  # of the exported altitude moments
         self.linspace_grid = False
         self.cameras, self.images, self.directions, self.gsd = [], [], [], []
         for v in views:
-            cam = Camera.from_affine(v.camera, self.device)
-            img = np.asarray(v.image)
-            if img.shape != (cam.height, cam.width, 3):
-                raise ValueError(f"view {v.name!r}: image shape {img.shape} does not match its "
-                                 f"camera ({cam.height}, {cam.width}, 3)")
+            cam, img = self._view_tensors(v)
             self.cameras.append(cam)
-            self.images.append(torch.as_tensor(img, dtype=torch.float32, device=self.device))
+            self.images.append(img)
             self.directions.append(view_direction(cam.A.double()).float())
             self.gsd.append(image_gsd(cam, scene.frame.scale))
 
-        ic, oc = config.init, config.optim
-        lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
-                                     scene.max_alt), ic.box_margin, ic.box_about_centre)
-        params = initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
-                                   ic.knn, ic.min_sq_dist, 1.0, np.random.default_rng(self.seed),
-                                   ic.max_count)
+        oc = config.optim
+        params = self._initial_params(config.init, 1.0)
         n = params["means"].shape[0]
         params["f_rest"] = torch.zeros(n, num_coefficients(MAX_SH_DEGREE) - 1, 3)
         self.extent = 0.5 * spatial_lr_scale(params["means"])
-        lr_means = oc.lr_xyz * self.extent
-        if oc.max_xyz_step_m > 0:
-            lr_means = min(lr_means, oc.max_xyz_step_m / scene.frame.scale)
-        lrs = {"means": lr_means, "f_dc": oc.lr_f_dc, "f_rest": oc.lr_f_rest,
-               "opacity_logit": oc.lr_opacity, "log_scales": oc.lr_scaling,
-               "quats": oc.lr_rotation}
+        lrs = {"means": self._position_rate(oc, oc.lr_xyz * self.extent), "f_dc": oc.lr_f_dc,
+               "f_rest": oc.lr_f_rest, "opacity_logit": oc.lr_opacity,
+               "log_scales": oc.lr_scaling, "quats": oc.lr_rotation}
         self.model = GaussianModel(params, lrs, oc.eps, self.device)
         self.n_initial = n
         self.density = DensityControl(n, self.device)
