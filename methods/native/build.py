@@ -3,8 +3,9 @@ question "is it available here?". Nothing else of the project compiles or loads 
 the ops and their autograd functions are :mod:`methods.native.raster_ops` and
 :mod:`methods.native.layer_ops`.
 
-* CPU: the rasterizer (csrc/raster_cpu_*.cpp, C++/OpenMP), ops ``torch.ops.hlc_raster.*``, and
-  the height-layer walk (csrc/layers_cpu.cpp), ops ``torch.ops.hlc_layers.*``: one library;
+* CPU: the rasterizer (csrc/raster_cpu_*.cpp, C++/OpenMP), ops ``torch.ops.hlc_raster.*``, the
+  height-layer walk (csrc/layers_cpu.cpp), ops ``torch.ops.hlc_layers.*``, and the surfel
+  rasterizer (csrc/surfel_cpu.cpp), ops ``torch.ops.hlc_surfel.*``: one library;
 * CUDA: csrc/raster_cuda.cu (torch-free kernels) + csrc/raster_cuda_glue.cpp, ops
   ``torch.ops.hlc_raster_cuda.*``; built only where torch sees a CUDA device.
 
@@ -55,7 +56,8 @@ class _Extension:
 _CPU = _Extension("hlc_raster_cpu", ("raster_cpu_ops.cpp", "raster_cpu_binning.cpp",
                                      "raster_cpu_forward.cpp", "raster_cpu_backward.cpp",
                                      "raster_cpu_weights.cpp", "raster_cpu_project.cpp",
-                                     "layers_cpu.cpp", "raster_cpu.h", "gauss_math.h"), 7,
+                                     "layers_cpu.cpp", "surfel_cpu.cpp", "raster_cpu.h",
+                                     "gauss_math.h", "surfel_math.h"), 8,
                   ["-O3", "-march=native", "-fno-trapping-math", "-fno-math-errno", "-fopenmp"],
                   ["-fopenmp"])
 _CUDA = _Extension("hlc_raster_cuda", ("raster_cuda_glue.cpp", "raster_cuda.cu", "raster_cuda.h",

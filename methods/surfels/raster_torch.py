@@ -185,7 +185,7 @@ def rasterize_surfels_torch(center: Tensor, binv: Tensor, plane: Tensor, normals
         px, py = pix % W, torch.div(pix, W, rounding_mode="floor")
     alpha, _, a = _pairs(center, binv, plane, opacities, gid, px, py)
     log1m = torch.log1p(-alpha).double()
-    log_T = _seg_exclusive(log1m, start_idx, seg)
+    log_T = _seg_exclusive(log1m, start_idx, seg)  # float64, as log1m
     with torch.no_grad():
         alive = (log_T + log1m) >= math.log(T_EPS)
     w = alpha * torch.exp(log_T).to(dt) * alive
@@ -214,9 +214,11 @@ def _pairs(center, binv, plane, opacities, gid, px, py):
 
 
 def _seg_exclusive(x: Tensor, start_idx: Tensor, seg: Tensor) -> Tensor:
-    """Exclusive prefix sums of ``x`` within each pixel's segment of consecutive pairs."""
-    cs = torch.cumsum(x, 0) - x
-    return cs - cs[start_idx][seg]
+    """Exclusive prefix sums of ``x`` within each pixel's segment of consecutive pairs (a global
+    cumulative sum in float64, so that float32 inputs lose nothing to the long running total)."""
+    xd = x.double()
+    cs = torch.cumsum(xd, 0) - xd
+    return (cs - cs[start_idx][seg]).to(x.dtype)
 
 
 @torch.no_grad()
