@@ -18,6 +18,7 @@ BUILTIN = {
     "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
     "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
     "3dgs": "methods.gs3d.method:GS3DMethod",
+    "2dgs": "methods.surfels.method:Surfel2DGSMethod",
 }
 
 # Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config
