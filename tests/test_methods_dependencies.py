@@ -8,8 +8,10 @@ nor bench), read from every import statement of methods/**/*.py, top-level or in
   built on them, and the interface / registry modules at the top import no package at all (the
   registry names the built-ins by strings);
 * native code (methods.native, the csrc extension, ``torch.ops.hlc_*``) is reached only through
-  the front-ends: the rasterizer (methods/eogs/rasterizer.py) and the layer library's backend
-  (methods/layers/backend.py).
+  the front-ends: the rasterizer (methods/eogs/rasterizer.py), the surfel rasterizer
+  (methods/surfels/rasterizer.py) and the layer library's backend (methods/layers/backend.py);
+* surfels (2dgs) builds on the backbone's helpers (eogs: cameras, losses, export, model) and the
+  native ops, like eogs.
 """
 from __future__ import annotations
 
@@ -28,8 +30,10 @@ ALLOWED = {
     "dispersion_reg": {"eogs", "layers"},
     "replacement": {"eogs", "layers"},
     "gs3d": {"eogs"},
+    "surfels": {"eogs", "native"},
 }
-FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py"}
+FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py",
+              "methods/surfels/rasterizer.py"}
 
 
 def _package(rel: str) -> str | None:
