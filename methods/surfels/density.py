@@ -13,7 +13,8 @@
   those wider than ``max_screen_px`` on screen or ``max_world_fraction`` x extent;
 * every ``opacity_reset_interval`` steps before ``densify_until``: opacity = min(opacity, 0.01).
 
-New rows start with zero Adam moments, as 3DGS's ``densification_postfix``.
+New rows start with zero Adam moments (:meth:`GaussianModel.append`, 3DGS's
+``densification_postfix``).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import torch
 
 from methods.eogs.model import GaussianModel
 
-from .raster_torch import quat_to_rotmat
+from methods.eogs.rasterizer import quat_to_rotmat
 
 
 class DensityStats:
@@ -61,31 +62,12 @@ class DensityStats:
 
 
 @torch.no_grad()
-def append_rows(model: GaussianModel, new: dict[str, torch.Tensor]) -> None:
-    """Append surfels (one tensor per parameter) with zero Adam moments."""
-    for group in model.optimizer.param_groups:
-        old = group["params"][0]
-        name = group["name"]
-        param = torch.nn.Parameter(torch.cat([old.detach(), new[name].to(old)]))
-        state = model.optimizer.state.pop(old, None)
-        if state is not None:
-            for key in ("exp_avg", "exp_avg_sq"):
-                state[key] = torch.cat([state[key], torch.zeros_like(new[name].to(old))])
-            model.optimizer.state[param] = state
-        group["params"][0] = param
-        model.params[name] = param
-
-
-@torch.no_grad()
 def reset_opacity(model: GaussianModel, ceiling: float) -> None:
-    """opacity = min(opacity, ``ceiling``), with the opacity's Adam moments zeroed (3DGS's
-    ``replace_tensor_to_optimizer``)."""
+    """opacity = min(opacity, ``ceiling``), its Adam moments zeroed (:meth:`GaussianModel.replace`,
+    3DGS's ``replace_tensor_to_optimizer``)."""
     p = model.params["opacity_logit"]
-    p.copy_(torch.minimum(p, torch.full_like(p, math.log(ceiling / (1.0 - ceiling)))))
-    state = model.optimizer.state.get(p)
-    if state:
-        state["exp_avg"].zero_()
-        state["exp_avg_sq"].zero_()
+    model.replace("opacity_logit",
+                  torch.minimum(p, torch.full_like(p, math.log(ceiling / (1.0 - ceiling)))))
 
 
 @torch.no_grad()
@@ -115,7 +97,7 @@ def densify_and_prune(model: GaussianModel, stats: DensityStats, cfg, extent: fl
                  "opacity_logit": params["opacity_logit"][split].repeat(k)}
         new = {name: torch.cat([new[name], extra[name]]) for name in new}
     n_new = int(new["means"].shape[0])
-    append_rows(model, new)
+    model.append(new)
     stats.extend(n_new)
     prune = torch.cat([split, torch.zeros(n_new, dtype=torch.bool, device=split.device)])
     prune |= model.opacities() < cfg.opacity_cull

@@ -21,21 +21,18 @@ from __future__ import annotations
 
 import copy
 import random
-import time
 from collections import defaultdict
-from contextlib import contextmanager
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-from methods.base import DSMResult, Method
+from methods.base import DSMResult
 from methods.eogs import losses as L
-from methods.eogs.allocator import retain_freed_memory
-from methods.eogs.cameras import Camera, pixel_uv, scene_box
+from methods.eogs.cameras import Camera, pixel_uv
 from methods.eogs.export import NadirView, back_project, nadir_camera
 from methods.eogs.lr_schedule import is_constant, rate_factors
-from methods.eogs.model import GaussianModel, init_box, initial_gaussians, spatial_lr_scale
+from methods.eogs.method import EOGSMethod
+from methods.eogs.model import GaussianModel, spatial_lr_scale
 
 from .config import SurfelConfig, apply_preset
 from .density import DensityStats, densify_and_prune, reset_opacity
@@ -74,8 +71,10 @@ def screen_radius(binv: torch.Tensor) -> torch.Tensor:
                        torch.zeros_like(lam_min))
 
 
-class Surfel2DGSMethod(Method):
-    """2DGS with its published objective, weights, schedule and density control."""
+class Surfel2DGSMethod(EOGSMethod):
+    """2DGS with its published objective, weights, schedule and density control. It shares
+    EOGSMethod's setup helpers (config check, truth removal, device, view tensors, initial
+    cloud, capped position rate), view order and timers, nothing of its training or export."""
 
     name = "2dgs"
     config_class = SurfelConfig
@@ -85,51 +84,29 @@ class Surfel2DGSMethod(Method):
         return apply_preset(cls.config_class(), preset)
 
     def setup(self, scene, config, seed: int) -> None:
-        if not isinstance(config, SurfelConfig):
-            raise TypeError(f"{self.name}: config must be a SurfelConfig, got "
-                            f"{type(config).__name__}")
-        scene = scene.for_training()
-        views = scene.train_views
-        if not views:
-            raise ValueError(f"{self.name}: scene {scene.name!r} has no training views")
-        self.config, self.seed, self.scene = config, int(seed), scene
-        self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu")
-                                   if config.device == "auto" else config.device)
-        if self.device.type == "cpu":
-            retain_freed_memory()
-        self.min_alt, self.max_alt = float(scene.min_alt), float(scene.max_alt)
+        scene, views = self._begin_setup(scene, config, seed, SurfelConfig)
+        self.max_alt = float(scene.max_alt)
         self.cameras, self.images = [], []
         for v in views:
-            cam = Camera.from_affine(v.camera, self.device)
-            img = np.asarray(v.image)
-            if img.shape != (cam.height, cam.width, 3):
-                raise ValueError(f"view {v.name!r}: image shape {img.shape} does not match its "
-                                 f"camera ({cam.height}, {cam.width}, 3)")
+            cam, img = self._view_tensors(v)
             self.cameras.append(cam)
-            self.images.append(torch.as_tensor(img, dtype=torch.float32, device=self.device))
-        ic = config.init.eogs
-        lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
-                                     scene.max_alt), ic.box_margin, ic.box_about_centre)
-        rng = np.random.default_rng(self.seed)
-        params = initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
-                                   ic.knn, ic.min_sq_dist, 1.0, rng, ic.max_count)
+            self.images.append(img)
+        params = self._initial_params(config.init.eogs, 1.0)
         n = params["means"].shape[0]
         params["log_scales"] = params["log_scales"][:, :2].contiguous()
+        self._generator = torch.Generator().manual_seed(self.seed)  # rotations, split samples
         # 2DGS's create_from_pcd: torch.rand(N, 4) rotations (normalised when used)
-        params["quats"] = torch.as_tensor(rng.random((n, 4)), dtype=torch.float32)
+        params["quats"] = torch.rand(n, 4, generator=self._generator)
         self.extent = spatial_lr_scale(params["means"])  # 3DGS's cameras_extent role (EOGS's R)
         oc = config.optim
-        lr_means = oc.lr_xyz * self.extent
-        if oc.max_xyz_step_m > 0:
-            lr_means = min(lr_means, oc.max_xyz_step_m / scene.frame.scale)
-        lrs = {"means": lr_means, "f_dc": oc.lr_f_dc, "opacity_logit": oc.lr_opacity,
-               "log_scales": oc.lr_scaling, "quats": oc.lr_rotation}
+        lrs = {"means": self._position_rate(oc, oc.lr_xyz * self.extent), "f_dc": oc.lr_f_dc,
+               "opacity_logit": oc.lr_opacity, "log_scales": oc.lr_scaling,
+               "quats": oc.lr_rotation}
         self.model = GaussianModel(params, lrs, oc.eps, self.device)
         self.n_initial = len(self.model)
         self.stats = DensityStats(self.n_initial, self.device)
         self._py_random = random.Random(self.seed)
         self._stack: list[int] = []
-        self._generator = torch.Generator().manual_seed(self.seed)  # split samples
         self.background = torch.tensor(config.background, dtype=torch.float32,
                                        device=self.device)
         # the periods a short run can use (docs/surfels.md): a densification averages the
@@ -141,22 +118,6 @@ class Surfel2DGSMethod(Method):
         self.step = 0
         self.densify_log: list[dict] = []
         self.timings: dict[str, float] = defaultdict(float)
-
-    @property
-    def num_steps(self) -> int:
-        return int(self.config.schedule.iterations)
-
-    @contextmanager
-    def _timed(self, key: str):
-        t0 = time.perf_counter()
-        yield
-        self.timings[key] += time.perf_counter() - t0
-
-    def _next_view(self) -> int:
-        if not self._stack:
-            self._stack = list(range(len(self.cameras)))
-            self._py_random.shuffle(self._stack)
-        return self._stack.pop()
 
     def _render(self, cam: Camera, colours: torch.Tensor | None):
         m = self.model

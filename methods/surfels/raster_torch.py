@@ -41,6 +41,7 @@ import torch
 from torch import Tensor
 
 from methods.eogs.raster_torch import ALPHA_MAX, ALPHA_MIN, POWER_MAX, T_EPS, support_boxes
+from methods.eogs.rasterizer import quat_to_rotmat
 
 FILTER_INV_SQUARE = 2.0  # 2DGS (diff-surfel-rasterization auxiliary.h): sigma = sqrt(2)/2 px
 # B = [e_u e_v]_xy is treated as singular (the surfel culled) below this |det B| relative to
@@ -61,13 +62,6 @@ class SurfelProjection:
     def altitude(self) -> Tensor:
         """[N] centre altitude: the compositing sort key."""
         return self.plane[:, 0]
-
-
-def quat_to_rotmat(quats: Tensor) -> Tensor:
-    """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z), normalised here."""
-    from methods.eogs.rasterizer import _quat_to_rotmat
-
-    return _quat_to_rotmat(quats)
 
 
 def project_surfels(means: Tensor, log_scales: Tensor, quats: Tensor, A: Tensor, b: Tensor,
