@@ -61,7 +61,10 @@ class DensifyConfig:
     grad_threshold: float = 0.0002  # densify_grad_threshold, on the (u, v) gradient norm
     percent_dense: float = 0.01  # clone below, split above this fraction of the extent
     opacity_cull: float = 0.05
-    max_screen_px: float = 20.0  # after the first opacity reset: prune radii above this
+    # after the first opacity reset, prune surfels wider than this on screen: 0 = off, as it is
+    # in effect in 2DGS's (= 3DGS's) code, whose densification zeroes the largest radii before
+    # the prune reads them (docs/gs3d.md found the same for 3dgs); 20 = what the paper describes
+    max_screen_px: float = 0.0
     max_world_fraction: float = 0.1  # ... and scales above this fraction of the extent
     reset_opacity: float = 0.01  # reset: opacity = min(opacity, this)
     split_count: int = 2

@@ -10,7 +10,8 @@
   ``percent_dense`` x extent, else **split** into ``split_count`` surfels drawn from the disk's
   Gaussian (N(0, diag(s_u, s_v, 0)) rotated onto it) with scales / (0.8 split_count); then
   surfels of opacity below ``opacity_cull`` are pruned, and after the first opacity reset also
-  those wider than ``max_screen_px`` on screen or ``max_world_fraction`` x extent;
+  those wider than ``max_world_fraction`` x extent (and ``max_screen_px`` on screen when > 0:
+  off by default, as in effect in 2DGS's code, config.DensifyConfig);
 * every ``opacity_reset_interval`` steps before ``densify_until``: opacity = min(opacity, 0.01).
 
 New rows start with zero Adam moments (:meth:`GaussianModel.append`, 3DGS's
@@ -102,7 +103,8 @@ def densify_and_prune(model: GaussianModel, stats: DensityStats, cfg, extent: fl
     prune = torch.cat([split, torch.zeros(n_new, dtype=torch.bool, device=split.device)])
     prune |= model.opacities() < cfg.opacity_cull
     if prune_big:
-        prune |= stats.max_radius > cfg.max_screen_px
+        if cfg.max_screen_px > 0:
+            prune |= stats.max_radius > cfg.max_screen_px
         prune |= torch.exp(model.log_scales).max(dim=1).values > cfg.max_world_fraction * extent
     keep = ~prune
     model.prune(keep)
