@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from methods import registry
-from methods.eogs.model import GaussianModel, rgb_to_sh
-from methods.gs3d.config import (GS3D_ITERATIONS, DensityConfig, GS3DConfig, apply_preset,
+from methods.eogs.density import DensityConfig, DensityControl, logit, ndc_gradient
+from methods.eogs.model import GaussianModel
+from methods.gs3d.config import (GS3D_ITERATIONS, GS3DConfig, apply_preset,
                                  schedule_for)
-from methods.gs3d.density import DensityControl, logit
 from methods.gs3d.method import GS3DMethod
 from methods.gs3d.sh import C0, sh_basis, sh_colours, view_direction
 
@@ -94,8 +94,8 @@ def _density_case():
     # pixel gradients; x W/2 = x 50 in NDC: 1e-5 px -> 5e-4 >= 2e-4, 1e-6 -> 5e-5 < 2e-4
     grads = torch.tensor([[1e-5, 0.0], [0.0, 1e-5], [1e-6, 0.0], [1e-5, 0.0]])
     radii = torch.tensor([3, 5, 2, 4], dtype=torch.int32)
-    dc.add_stats(grads, radii, 100, 100)
-    dc.add_stats(grads, torch.tensor([3, 0, 2, 4], dtype=torch.int32), 100, 100)
+    dc.add_stats(ndc_gradient(grads, 100, 100), radii)
+    dc.add_stats(ndc_gradient(grads, 100, 100), torch.tensor([3, 0, 2, 4], dtype=torch.int32))
     return m, dc
 
 
@@ -113,7 +113,7 @@ def test_densify_clones_splits_and_prunes():
                                   torch.Generator().manual_seed(0))
     # 0 and 3 cloned, 1 split into 2 (original gone), 3 and its clone pruned (opacity 0.001 <
     # 0.005: 3DGS densifies before it prunes)
-    assert counts == {"cloned": 2, "split": 1, "pruned": 2}
+    assert counts == {"cloned": 2, "split": 1, "pruned": 2, "count": 5}
     assert len(m) == 5  # 4 + 2 clones + 2 halves - the split original - 2 pruned
     f = m.params["f_dc"].detach()
     # survivors in order: 0, 2, the clone of 0, the two halves of 1
@@ -133,7 +133,7 @@ def test_densify_world_size_prune_and_budget():
     # after a reset has passed: Gaussian 1 (0.05 > 0.1 x extent 0.3) is pruned, not split...
     counts = dc.densify_and_prune(m, DensityConfig(grad_threshold=1.0), 0.3, True,
                                   torch.Generator().manual_seed(0))
-    assert counts == {"cloned": 0, "split": 0, "pruned": 2} and len(m) == 2
+    assert counts == {"cloned": 0, "split": 0, "pruned": 2, "count": 2}
     # ... and a budget of one more Gaussian takes the largest-gradient candidate only
     m, dc = _density_case()
     dc.grad_sum[0] *= 2  # Gaussian 0 (a clone: cost 1) beats Gaussian 1 (a split: cost 1)

@@ -10,8 +10,8 @@ import torch
 from methods import registry
 from methods.eogs.cameras import Camera
 from methods.eogs.model import GaussianModel
-from methods.surfels.config import DensifyConfig, SurfelConfig, apply_preset
-from methods.surfels.density import DensityStats, densify_and_prune, reset_opacity
+from methods.surfels.config import SurfelConfig, apply_preset
+from methods.eogs.density import DensityConfig, DensityControl
 from methods.surfels.method import Surfel2DGSMethod, surface_normals
 
 
@@ -62,17 +62,17 @@ def test_density_control_clones_splits_prunes_and_resets():
     m = _model([[0.001, 0.001], [0.5, 0.2], [0.001, 0.001], [0.5, 0.5]])
     with torch.no_grad():
         m.params["opacity_logit"][2] = -5.0  # below the 0.05 cull
-    st = DensityStats(4, "cpu")
-    st.add(torch.tensor([[1e-3, 0.0], [1e-3, 0.0], [0.0, 0.0], [0.0, 1e-5]]),
-           torch.ones(4), torch.ones(4, dtype=torch.bool))
-    info = densify_and_prune(m, st, DensifyConfig(), 1.0, False, torch.Generator())
+    st = DensityControl(4, "cpu")
+    st.add_stats(torch.tensor([[1e-3, 0.0], [1e-3, 0.0], [0.0, 0.0], [0.0, 1e-5]]),
+                 torch.ones(4), torch.ones(4, dtype=torch.bool))
+    info = st.densify_and_prune(m, SurfelConfig().densify, 1.0, False, torch.Generator())
     # 0 cloned (small, hot), 1 split in two (big, hot) and removed, 2 culled, 3 kept (cold)
-    assert info == {"cloned": 1, "split": 1, "pruned": 2, "surfels": 5}
+    assert info == {"cloned": 1, "split": 1, "pruned": 1, "count": 5}
     s = torch.exp(m.log_scales)
     assert torch.allclose(s[-2:], torch.tensor([[0.5, 0.2]]).repeat(2, 1) / 1.6)
     assert bool((m.means[-2:, 2] == 0).all())  # split samples stay in the disk's plane
-    assert len(st.grad) == 5 and float(st.grad.abs().sum()) == 0.0
-    reset_opacity(m, 0.01)
+    assert len(st.grad_sum) == 5 and float(st.grad_sum.abs().sum()) == 0.0
+    st.reset_opacity(m, 0.01)
     assert float(m.opacities().detach().max()) <= 0.01 + 1e-7
 
 

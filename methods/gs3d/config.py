@@ -14,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from methods.builtin import METHOD_PRESETS
+from methods.eogs.density import DensityConfig
 from methods.eogs.config import (CPU_ITERATIONS, PAPER_ITERATIONS, SHORT_RUN_LR_SCALE,
                                  SHORT_RUN_MAX_XYZ_STEP_M, SHORT_RUN_WARMUP, TINY_ITERATIONS,
                                  ExportConfig, InitConfig, scale_schedule)
@@ -66,25 +67,6 @@ class GS3DOptim:
 
 
 @dataclass
-class DensityConfig:
-    """Adaptive density control (3DGS section 5.2, ``densify_and_prune``)."""
-
-    grad_threshold: float = 2e-4  # densify_grad_threshold: mean |d loss / d NDC mean|
-    percent_dense: float = 0.01  # clone at or below this share of the extent, split above
-    split_count: int = 2  # N of densify_and_split
-    split_shrink: float = 0.8  # new scale = scale / (0.8 N)
-    min_opacity: float = 0.005  # prune below
-    # prune larger than this (px) once an opacity reset has passed; 0 = off, which is what 3DGS's
-    # code does in effect (methods/gs3d/density.py), its paper says 20
-    max_screen_px: float = 0.0
-    max_world_share: float = 0.1  # ... and larger than this share of the extent in the world
-    reset_opacity: float = 0.01  # opacity reset: min(opacity, this)
-    # budget: densification adds no Gaussian beyond this count (0 = no cap, 3DGS's rule); the
-    # candidates with the largest gradients go first
-    max_gaussians: int = 0
-
-
-@dataclass
 class GS3DConfig:
     schedule: GS3DSchedule = field(default_factory=GS3DSchedule)
     init: InitConfig = field(default_factory=lambda: InitConfig(colour=0.5, opacity=0.1))
@@ -105,8 +87,6 @@ class GS3DConfig:
         for name in GS3DSchedule.INTERVALS:
             if getattr(s, name) < 1:
                 raise ValueError(f"schedule.{name} must be >= 1, got {getattr(s, name)}")
-        if self.density.split_count < 2:
-            raise ValueError(f"density.split_count must be >= 2, got {self.density.split_count}")
 
 
 def schedule_for(schedule: GS3DSchedule, iterations: int) -> GS3DSchedule:

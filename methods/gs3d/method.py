@@ -9,14 +9,15 @@ the DSM grid). What is 3DGS's own: colours from spherical harmonics up to degree
 every ``sh_degree_interval`` steps, seen along the view's one ray direction
 (:mod:`methods.gs3d.sh`); the loss ``0.8 L1 + 0.2 (1 - SSIM)`` (3DGS eq. 7) against the image,
 with no shadow, ambient, per-image colour, sparsity or consistency term; a fixed black
-background; adaptive density control (:mod:`methods.gs3d.density`) and opacity resets; the
+background; adaptive density control (:mod:`methods.eogs.density`) and opacity resets; the
 position rate decaying exponentially; Adam on every parameter. As in 3DGS, densification runs
 after the backward and before the optimiser step, so the step of an event updates nothing
 (its new parameter tensors have no gradient yet).
 
-The scene extent of 3DGS (the radius of its camera centres, x 1.1) does not exist for satellite
-views; here it is the radius of the initial cloud (half of EOGS's ``R``), used where 3DGS uses
-``cameras_extent``: the position rate and the clone / split and world-size thresholds.
+The scene extent of 3DGS (1.1 x the radius of its camera centres) does not exist for satellite
+views; here it is what EOGS's code (a 3DGS derivative) puts in its place, the spatial scale ``R``
+of the initial cloud (``2 max |mean - centroid|``; :func:`methods.eogs.model.spatial_lr_scale`),
+as ``2dgs`` does: it scales the position rate and the clone / split and world-size thresholds.
 """
 from __future__ import annotations
 
@@ -27,12 +28,12 @@ import torch
 
 from methods.eogs import losses as L
 from methods.eogs.cameras import Camera
+from methods.eogs.density import DensityControl, ndc_gradient
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod, image_gsd
 from methods.eogs.model import GaussianModel, spatial_lr_scale
 
 from .config import GS3DConfig, apply_preset
-from .density import DensityControl
 from .sh import num_coefficients, sh_colours, view_direction
 
 STATE_FORMAT = "3dgs-state/1"
@@ -66,7 +67,7 @@ class GS3DMethod(EOGSMethod):
         params = self._initial_params(config.init, 1.0)
         n = params["means"].shape[0]
         params["f_rest"] = torch.zeros(n, num_coefficients(MAX_SH_DEGREE) - 1, 3)
-        self.extent = 0.5 * spatial_lr_scale(params["means"])
+        self.extent = spatial_lr_scale(params["means"])  # 3DGS's cameras_extent role
         lrs = {"means": self._position_rate(oc, oc.lr_xyz * self.extent), "f_dc": oc.lr_f_dc,
                "f_rest": oc.lr_f_rest, "opacity_logit": oc.lr_opacity,
                "log_scales": oc.lr_scaling, "quats": oc.lr_rotation}
@@ -119,12 +120,12 @@ class GS3DMethod(EOGSMethod):
         sc, dc = self.config.schedule, self.config.density
         if step >= sc.densify_until:
             return
-        self.density.add_stats(proj.means2d.grad, proj.radii, cam.width, cam.height)
+        self.density.add_stats(ndc_gradient(proj.means2d.grad, cam.width, cam.height), proj.radii)
         if step > sc.densify_from and step % sc.densify_interval == 0:
             counts = self.density.densify_and_prune(
                 self.model, dc, self.extent, step > sc.opacity_reset_interval, self._generator)
-            for key, value in counts.items():
-                self.densified[key] += value
+            for key in ("cloned", "split", "pruned"):
+                self.densified[key] += counts[key]
             self.densified["events"] += 1
         if step % sc.opacity_reset_interval == 0:
             self.density.reset_opacity(self.model, dc.reset_opacity)
@@ -139,12 +140,10 @@ class GS3DMethod(EOGSMethod):
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        d = self.density
         return {"format": STATE_FORMAT, "method": self.name, "step": self.step,
                 "n_initial": self.n_initial, "extent": self.extent,
                 "n_cameras": len(self.cameras), "model": self.model.state_dict(),
-                "density": {"grad_sum": d.grad_sum.cpu().clone(), "views": d.views.cpu().clone(),
-                            "max_radii": d.max_radii.cpu().clone()},
+                "density": self.density.state_dict(),
                 "densified": dict(self.densified),
                 "rng": {"python": self._py_random.getstate(), "stack": list(self._stack),
                         "torch": self._generator.get_state()}}
@@ -160,8 +159,7 @@ class GS3DMethod(EOGSMethod):
         self.n_initial = int(state["n_initial"])
         self.extent = float(state["extent"])
         self.model.load_state_dict(state["model"])
-        for key in ("grad_sum", "views", "max_radii"):
-            setattr(self.density, key, state["density"][key].to(self.device).clone())
+        self.density.load_state_dict(state["density"])
         self.densified = dict(state["densified"])
         self._py_random.setstate(state["rng"]["python"])
         self._stack = list(state["rng"]["stack"])

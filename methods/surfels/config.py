@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from methods.builtin import METHOD_PRESETS
 from methods.eogs.config import (CPU_ITERATIONS, PAPER_ITERATIONS, TINY_ITERATIONS, InitConfig,
                                  OptimConfig, scale_schedule, short_run_schedule)
+from methods.eogs.density import DensityConfig
 
 TWODGS_ITERATIONS = 30_000  # 2DGS's own schedule (arguments/__init__.py)
 
@@ -55,22 +56,6 @@ class SurfelLosses:
 
 
 @dataclass
-class DensifyConfig:
-    """2DGS's (= 3DGS's) adaptive density control, methods/surfels/density.py."""
-
-    grad_threshold: float = 0.0002  # densify_grad_threshold, on the (u, v) gradient norm
-    percent_dense: float = 0.01  # clone below, split above this fraction of the extent
-    opacity_cull: float = 0.05
-    # after the first opacity reset, prune surfels wider than this on screen: 0 = off, as it is
-    # in effect in 2DGS's (= 3DGS's) code, whose densification zeroes the largest radii before
-    # the prune reads them (docs/gs3d.md found the same for 3dgs); 20 = what the paper describes
-    max_screen_px: float = 0.0
-    max_world_fraction: float = 0.1  # ... and scales above this fraction of the extent
-    reset_opacity: float = 0.01  # reset: opacity = min(opacity, this)
-    split_count: int = 2
-
-
-@dataclass
 class SurfelInit:
     """EOGS's random initialisation (box, density, k-NN scales, colour: methods/eogs/model.py)
     with 2DGS's initial opacity (0.1, above its 0.05 cull) and random rotations
@@ -87,7 +72,8 @@ class SurfelConfig:
     # 3DGS/2DGS rates (EOGS's defaults are the same numbers); 2DGS decays the position rate to
     # 1/100 of it (position_lr_final / position_lr_init)
     optim: OptimConfig = field(default_factory=lambda: OptimConfig(xyz_decay_to=0.01))
-    densify: DensifyConfig = field(default_factory=DensifyConfig)
+    # 3DGS's density control (methods/eogs/density.py) with 2DGS's cull: opacity below 0.05
+    densify: DensityConfig = field(default_factory=lambda: DensityConfig(min_opacity=0.05))
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black unless white_background
     opacity_eps: float = 1e-6  # eps of the expected altitude sum w a / (sum w + eps)
     export_pixel_pitch: float | None = None  # nadir pitch in metres (None: the grid's GSD)
@@ -100,8 +86,6 @@ class SurfelConfig:
         for name in ("distortion", "normal", "l1", "dssim"):
             if getattr(self.losses, name) < 0:
                 raise ValueError(f"losses.{name} must be >= 0")
-        if self.densify.split_count < 1:
-            raise ValueError("densify.split_count must be >= 1")
 
 
 def apply_preset(config: SurfelConfig, preset: str) -> SurfelConfig:

@@ -6,7 +6,7 @@ surfel rasterizer (colour, opacity, altitude, normal, distortion), and minimise 
 ``L = 0.8 L1 + 0.2 D-SSIM + alpha L_d + beta L_n`` with the depth distortion L_d (eq. 13, on the
 altitude normalised over the scene's altitude range) after ``distortion_start`` and the normal
 consistency L_n (eq. 14: rendered normal against the normal of the rendered expected-altitude
-surface) after ``normal_start``; Adam; 2DGS's density control (methods/surfels/density.py).
+surface) after ``normal_start``; Adam; 2DGS's density control (3DGS's: methods/eogs/density.py).
 No shadow, no sun view, no per-image radiometry: 2DGS models none of them.
 
 The DSM is the nadir view's **expected** altitude ``sum w a / sum w`` (2DGS's
@@ -29,13 +29,13 @@ import torch.nn.functional as F
 from methods.base import DSMResult
 from methods.eogs import losses as L
 from methods.eogs.cameras import Camera, pixel_uv
+from methods.eogs.density import DensityControl
 from methods.eogs.export import NadirView, back_project, nadir_camera
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, spatial_lr_scale
 
 from .config import SurfelConfig, apply_preset
-from .density import DensityStats, densify_and_prune, reset_opacity
 from .rasterizer import SurfelRaster, project_surfels, rasterize_surfels
 
 STATE_FORMAT = "2dgs-state/1"
@@ -104,7 +104,7 @@ class Surfel2DGSMethod(EOGSMethod):
                "quats": oc.lr_rotation}
         self.model = GaussianModel(params, lrs, oc.eps, self.device)
         self.n_initial = len(self.model)
-        self.stats = DensityStats(self.n_initial, self.device)
+        self.density = DensityControl(self.n_initial, self.device)
         self._py_random = random.Random(self.seed)
         self._stack: list[int] = []
         self.background = torch.tensor(config.background, dtype=torch.float32,
@@ -167,17 +167,17 @@ class Surfel2DGSMethod(EOGSMethod):
                 c = proj.center.detach()
                 visible = (radius > 0) & (c[:, 0] + radius > 0) & (c[:, 0] - radius < cam.width) \
                     & (c[:, 1] + radius > 0) & (c[:, 1] - radius < cam.height)
-                self.stats.add(g_uv, radius, visible)
+                self.density.add_stats(g_uv, radius, visible)
             self._set_learning_rates(step)
             self.model.step()
             self.model.zero_grad()
             if step < sc.densify_until:
                 if step > sc.densify_from and step % self.densify_interval == 0:
-                    info = densify_and_prune(self.model, self.stats, dc, self.extent,
+                    info = self.density.densify_and_prune(self.model, dc, self.extent,
                                              step > self.reset_interval, self._generator)
                     self.densify_log.append({"step": step, **info})
                 if step % self.reset_interval == 0:
-                    reset_opacity(self.model, dc.reset_opacity)
+                    self.density.reset_opacity(self.model, dc.reset_opacity)
         self.step = step
         out = {k: float(t.detach()) for k, t in terms.items()}
         out["total"] = float(total.detach())
@@ -212,7 +212,7 @@ class Surfel2DGSMethod(EOGSMethod):
         return {"format": STATE_FORMAT, "method": self.name, "step": self.step,
                 "n_initial": self.n_initial, "extent": self.extent,
                 "n_cameras": len(self.cameras), "model": self.model.state_dict(),
-                "stats": self.stats.state_dict(),
+                "stats": self.density.state_dict(),
                 "rng": {"python": self._py_random.getstate(), "stack": list(self._stack),
                         "torch": self._generator.get_state()}}
 
@@ -227,7 +227,7 @@ class Surfel2DGSMethod(EOGSMethod):
         self.n_initial = int(state["n_initial"])
         self.extent = float(state["extent"])
         self.model.load_state_dict(copy.deepcopy(state["model"]))
-        self.stats.load_state_dict(state["stats"])
+        self.density.load_state_dict(state["stats"])
         self._py_random.setstate(state["rng"]["python"])
         self._stack = list(state["rng"]["stack"])
         self._generator.set_state(state["rng"]["torch"])
