@@ -303,7 +303,7 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
                           sun_elevation=meta["sun_elevation"], sun_azimuth=meta["sun_azimuth"],
                           sun_dir=rpcmod.sun_direction(meta["sun_elevation"], meta["sun_azimuth"]),
                           acquisition_date=str(meta["acquisition_date"]), split=split,
-                          fit_residual_px=fit.rms_px))
+                          fit_residual_px=fit.rms_px, rpc=rpcmod.rpc_to_dict(meta["_rpc"])))
     if truth is not None:
         grid, extent = _grid_from_truth(truth), "truth"
     else:

@@ -17,6 +17,8 @@ BUILTIN = {
     "eogs-eq1": "methods.eogs.eq1_readout:EOGSEq1Method",
     "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
     "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
+    # the classical stereo anchor; runs an external CARS (docs/classical.md)
+    "cars": "methods.cars.method:CARSMethod",
 }
 
 # Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config

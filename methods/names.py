@@ -29,10 +29,11 @@ R_HLC = "R_HLC"  # risk map (eq. 7)
 LAYER_DIAGNOSTICS = (H_DOM, C_DOM, G_DOM, R_HLC)
 R_HLC_PRE = "R_HLC_pre"  # hlcgs: R_HLC of the model at T_start, before HLC's first update
 REPLACED = "replaced"  # eogs- / hlcgs-replacement: share of a cell's nadir pixels that took H_dom
+FILLED = "filled"  # cars: 1 where CARS filled the cell (dsm/filling.tif > 1), 0 where matched
 
 # Units of the diagnostics (GeoTIFF band units; "1": dimensionless).
 UNITS = {OPACITY: "1", SIGMA_H: "metre", H_DOM: "metre", C_DOM: "1", G_DOM: "1", R_HLC: "1",
-         R_HLC_PRE: "1", REPLACED: "1"}
+         R_HLC_PRE: "1", REPLACED: "1", FILLED: "1"}
 
 # Files of a run folder.
 DSM_FILE = "dsm.tif"

@@ -84,6 +84,10 @@ class View:
     acquisition_date: str
     split: str  # "train" or "test"
     fit_residual_px: float = 0.0  # RMS residual of the RPC-to-affine fit, pixels
+    # The image's RPC itself, as in its JSON (the rpcm dict form, docs/data.md), for a method
+    # that works from the sensor model and not from the affine fit (the classical `cars`
+    # anchor, docs/classical.md); None where the reader had none (hand-built scenes).
+    rpc: dict | None = None
 
 
 @dataclass(frozen=True)
