@@ -10,7 +10,9 @@ The harness (``bench``) owns the loop::
     result = method.export_dsm(scene.grid)
 
 Methods never read or write files: they get a :class:`methods.scene.Scene` and return a
-:class:`DSMResult` on a :class:`methods.scene.DSMGrid`.
+:class:`DSMResult` on a :class:`methods.scene.DSMGrid`. The one exception is the classical
+anchor ``cars`` (:mod:`methods.cars`), which runs the file-based CARS pipeline in a temporary
+folder of its own (docs/classical.md).
 
 Besides training, a method may start from a finished run of another method (the post-hoc
 baselines and readout variants): it names that method in :attr:`Method.checkpoint_source`; the
