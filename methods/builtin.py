@@ -17,6 +17,7 @@ BUILTIN = {
     "eogs-eq1": "methods.eogs.eq1_readout:EOGSEq1Method",
     "hlcgs-eq1": "methods.hlcgs.method:HLCGSEq1",
     "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
+    "3dgs": "methods.gs3d.method:GS3DMethod",
     # the classical stereo anchor; runs an external CARS (docs/classical.md)
     "cars": "methods.cars.method:CARSMethod",
 }

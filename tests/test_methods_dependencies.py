@@ -27,6 +27,8 @@ ALLOWED = {
     "hlcgs": {"eogs", "layers"},
     "dispersion_reg": {"eogs", "layers"},
     "replacement": {"eogs", "layers"},
+    "gs3d": {"eogs"},
+    "cars": set(),  # the classical anchor: no other method package
 }
 FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py"}
 
