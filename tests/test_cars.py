@@ -320,6 +320,7 @@ def test_fake_cars_end_to_end(monkeypatch, tmp_path, scene):
     info = m.info()
     assert info["filled_share"] == pytest.approx(np.nanmean(filled))
     assert info["workers"] == 3 and info["cars_dsm_gsd_m"] == 1.0 and len(info["pairs"]) == 2
+    assert info["cars_largest_process_rss_mib"] > 0
     # the checkpoint re-exports the same DSM
     m2 = CARSMethod()
     m2.setup(scene, CARSConfig(max_pairs=2, workers=3), 0)

@@ -48,6 +48,7 @@ class CARSMethod(Method):
         self.workers = int(config.workers) or _job_threads()
         self.src: dict | None = None
         self.cars_s = 0.0
+        self.cars_rss_mib: float | None = None
         self._filled_share: float | None = None
         self._valid_share: float | None = None
 
@@ -67,6 +68,7 @@ class CARSMethod(Method):
         t0 = time.perf_counter()
         dsm_dir = cp.run_cars(self.exe, workdir, cars_config, self.config.timeout_s)
         self.cars_s = time.perf_counter() - t0
+        self.cars_rss_mib = _largest_child_rss_mib()
         self.src = cp.read_cars_dsm(dsm_dir)
         shutil.rmtree(workdir, ignore_errors=True)  # kept after a failure: its log is named
         return {}
@@ -101,12 +103,27 @@ class CARSMethod(Method):
             "pair_angles_deg": [round(ang, 2) for _, _, ang in self.pairs],
             "workers": self.workers, "cars_s": round(self.cars_s, 2),
         }
+        if self.cars_rss_mib is not None:
+            # the harness's peak memory is its own process's; CARS runs in others
+            out["cars_largest_process_rss_mib"] = self.cars_rss_mib
         if self.src is not None:
             out["cars_dsm_gsd_m"] = float(abs(self.src["transform"][0]))
         if self._valid_share is not None:
             out["valid_share"] = self._valid_share
             out["filled_share"] = self._filled_share
         return out
+
+
+def _largest_child_rss_mib() -> float | None:
+    """The peak resident memory of the largest process this one has waited for so far, CARS or
+    one of its workers (``RUSAGE_CHILDREN``: the largest, not their sum; of every child of the
+    process, so a bound for this run); None where the platform has no getrusage."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover -- not on Windows
+        return None
+    kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # KiB on Linux
+    return round(kib / 1024.0, 1)
 
 
 def _job_threads() -> int:
