@@ -36,12 +36,13 @@ def scene(tiny_root):
 
 
 @pytest.fixture
-def no_cars(monkeypatch, tmp_path):
-    """No $HLCBENCH_CARS and a PATH without a `cars`."""
+def no_cars(monkeypatch):
+    """No $HLCBENCH_CARS and a PATH without a `cars`: the PATH's folders that hold none (the
+    others, git among them, stay: the run record's provenance asks git and caches the answer)."""
     monkeypatch.delenv(cp.ENV_VAR, raising=False)
-    empty = tmp_path / "emptybin"
-    empty.mkdir()
-    monkeypatch.setenv("PATH", str(empty))
+    keep = [d for d in os.environ.get("PATH", "").split(os.pathsep)
+            if d and not (Path(d) / "cars").exists()]
+    monkeypatch.setenv("PATH", os.pathsep.join(keep))
 
 
 def _fake_cars(tmp_path: Path, body: str) -> Path:
