@@ -19,6 +19,8 @@ BUILTIN = {
     "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
     "3dgs": "methods.gs3d.method:GS3DMethod",
     "2dgs": "methods.surfels.method:Surfel2DGSMethod",
+    # the classical stereo anchor; runs an external CARS (docs/classical.md)
+    "cars": "methods.cars.method:CARSMethod",
 }
 
 # Config validators beyond the configs' own ``validate()`` (methods/validation.py): a config

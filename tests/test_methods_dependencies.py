@@ -31,6 +31,7 @@ ALLOWED = {
     "replacement": {"eogs", "layers"},
     "gs3d": {"eogs"},
     "surfels": {"eogs", "native"},
+    "cars": set(),  # the classical anchor: no other method package
 }
 FRONT_ENDS = {"methods/eogs/rasterizer.py", "methods/layers/backend.py",
               "methods/surfels/rasterizer.py"}
