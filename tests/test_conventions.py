@@ -4,6 +4,7 @@ Dask extra and its workers, the native build's dependencies."""
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -49,8 +50,10 @@ def test_run_help_lists_methods_presets_and_devices(capsys):
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    for name in ("eogs", "hlcgs", "hlcgs-no-rm", "dispersion-reg", "eogs-replacement"):
-        assert name in out
+    names = re.sub(r"-\s+", "-", out)  # argparse wraps the method list at hyphens
+    for name in ("eogs", "hlcgs", "hlcgs-no-rm", "dispersion-reg", "eogs-replacement", "3dgs",
+                 "2dgs", "cars"):
+        assert name in names
     assert "spec | paper | cpu | tiny" in out and "auto | cpu | cuda | cuda:N" in out
     assert "--threads" in out and "--workers" in out
 
