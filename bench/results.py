@@ -133,10 +133,10 @@ def _selection(df: pd.DataFrame, preset: str | None):
 def table(df: pd.DataFrame, section: str = "results", *, preset: str | None = None,
           rois: dict | None = None) -> list:
     """The tables (:class:`bench.report.tables.Table`) of report section ``section``
-    (``bench.report.document.SECTIONS`` keys: results, claim, block_sensitivity, paired, readout,
-    edge_error, ablation, hlc_gradients, replacement, dispersion, runtime, sensitivity,
-    confidence, quartiles,
-    risk, roi, ...) built from the runs of the rows of ``df``. Raises ValueError with the section's note when it has no table."""
+    (``bench.report.document.SECTIONS`` keys: main, results, claim, block_sensitivity, paired,
+    readout, edge_error, ablation, hlc_gradients, replacement, dispersion, runtime, sensitivity,
+    confidence, quartiles, risk, roi, ...) built from the runs of the rows of ``df``. Raises
+    ValueError with the section's note when it has no table."""
     from bench.report.document import build
     from bench.report.tables import Table
 
