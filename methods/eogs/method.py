@@ -380,16 +380,29 @@ class EOGSMethod(Method):
                 "radiometry": {k: t.detach().cpu().clone()
                                for k, t in self.radiometry.state_dict().items()},
                 "camera_optimizer": self.camera_optimizer.state_dict(),
-                "rng": {"python": self._py_random.getstate(), "stack": list(self._stack),
-                        "torch": self._generator.get_state()}}
+                "rng": self._rng_state()}
 
-    def load_state_dict(self, state: dict) -> None:
-        if state.get("format") != STATE_FORMAT:
-            raise ValueError(f"{self.name}: not an EOGS checkpoint (format "
-                             f"{state.get('format')!r}, expected {STATE_FORMAT!r})")
+    def _rng_state(self) -> dict:
+        """The camera order's and the torch generator's state (every Gaussian method's)."""
+        return {"python": self._py_random.getstate(), "stack": list(self._stack),
+                "torch": self._generator.get_state()}
+
+    def _load_rng_state(self, rng: dict) -> None:
+        self._py_random.setstate(rng["python"])
+        self._stack = list(rng["stack"])
+        self._generator.set_state(rng["torch"])
+
+    def _check_state(self, state: dict, state_format: str, what: str) -> None:
+        """Refuse a checkpoint of another format or another number of training cameras."""
+        if state.get("format") != state_format:
+            raise ValueError(f"{self.name}: not {what} checkpoint (format "
+                             f"{state.get('format')!r}, expected {state_format!r})")
         if state["n_cameras"] != len(self.cameras):
             raise ValueError(f"{self.name}: checkpoint has {state['n_cameras']} training cameras, "
                              f"the scene {len(self.cameras)}")
+
+    def load_state_dict(self, state: dict) -> None:
+        self._check_state(state, STATE_FORMAT, "an EOGS")
         self.step = int(state["step"])
         self.n_initial = int(state["n_initial"])
         self.spatial_lr_scale = float(state["spatial_lr_scale"])
@@ -397,9 +410,7 @@ class EOGSMethod(Method):
         self.radiometry.load_state_dict(state["radiometry"])
         # a copy, as in GaussianModel.load_state_dict: the optimizer would keep the state's tensors
         self.camera_optimizer.load_state_dict(copy.deepcopy(state["camera_optimizer"]))
-        self._py_random.setstate(state["rng"]["python"])
-        self._stack = list(state["rng"]["stack"])
-        self._generator.set_state(state["rng"]["torch"])
+        self._load_rng_state(state["rng"])
 
     def info(self) -> dict:
         n = len(self.model)

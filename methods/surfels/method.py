@@ -213,24 +213,16 @@ class Surfel2DGSMethod(EOGSMethod):
                 "n_initial": self.n_initial, "extent": self.extent,
                 "n_cameras": len(self.cameras), "model": self.model.state_dict(),
                 "stats": self.density.state_dict(),
-                "rng": {"python": self._py_random.getstate(), "stack": list(self._stack),
-                        "torch": self._generator.get_state()}}
+                "rng": self._rng_state()}
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("format") != STATE_FORMAT:
-            raise ValueError(f"{self.name}: not a 2dgs checkpoint (format "
-                             f"{state.get('format')!r}, expected {STATE_FORMAT!r})")
-        if state["n_cameras"] != len(self.cameras):
-            raise ValueError(f"{self.name}: checkpoint has {state['n_cameras']} training cameras, "
-                             f"the scene {len(self.cameras)}")
+        self._check_state(state, STATE_FORMAT, "a 2dgs")
         self.step = int(state["step"])
         self.n_initial = int(state["n_initial"])
         self.extent = float(state["extent"])
         self.model.load_state_dict(copy.deepcopy(state["model"]))
         self.density.load_state_dict(state["stats"])
-        self._py_random.setstate(state["rng"]["python"])
-        self._stack = list(state["rng"]["stack"])
-        self._generator.set_state(state["rng"]["torch"])
+        self._load_rng_state(state["rng"])
 
     def info(self) -> dict:
         n = len(self.model)
