@@ -327,15 +327,22 @@ class EOGSMethod(Method):
         out["total"] = float(total.detach())
         return out
 
-    def _set_learning_rates(self, step: int) -> None:
-        """The rates of ``step`` (:func:`methods.eogs.lr_schedule.rate_factors`)."""
+    def _set_gaussian_rates(self, step: int) -> float | None:
+        """The Gaussians' rates of ``step`` (:func:`methods.eogs.lr_schedule.rate_factors`);
+        returns the common factor, None when the rates are constant (nothing set)."""
         oc = self.config.optim
         if is_constant(oc):
-            return
+            return None
         factor, xyz = rate_factors(oc, step, self.num_steps)
         self.model.set_lr_factor(factor, {"means": xyz})
-        for group in self.camera_optimizer.param_groups:
-            group["lr"] = oc.lr_camera * factor
+        return factor
+
+    def _set_learning_rates(self, step: int) -> None:
+        """The rates of ``step`` of the Gaussians and of the per-image colour models."""
+        factor = self._set_gaussian_rates(step)
+        if factor is not None:
+            for group in self.camera_optimizer.param_groups:
+                group["lr"] = self.config.optim.lr_camera * factor
 
     @torch.no_grad()
     def _normalise_colours(self) -> None:

@@ -29,7 +29,6 @@ import torch
 from methods.eogs import losses as L
 from methods.eogs.cameras import Camera
 from methods.eogs.density import DensityControl, ndc_gradient
-from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod, image_gsd
 from methods.eogs.model import GaussianModel, spatial_lr_scale
 
@@ -91,7 +90,7 @@ class GS3DMethod(EOGSMethod):
             raise ValueError(f"{self.name}: train_step({step}) out of order (last step "
                              f"{self.step}, {self.num_steps} in all)")
         cfg, sc, lc = self.config, self.config.schedule, self.config.losses
-        self._set_learning_rates(step)
+        self._set_gaussian_rates(step)
         i = self._next_view()
         cam = self.cameras[i]
         bg = (torch.rand(3, generator=self._generator) if cfg.random_background
@@ -131,14 +130,6 @@ class GS3DMethod(EOGSMethod):
             self.density.reset_opacity(self.model, dc.reset_opacity)
             self.densified["resets"] += 1
 
-    def _set_learning_rates(self, step: int) -> None:
-        oc = self.config.optim
-        if is_constant(oc):
-            return
-        factor, xyz = rate_factors(oc, step, self.num_steps)
-        self.model.set_lr_factor(factor, {"means": xyz})
-
-    # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         return {"format": STATE_FORMAT, "method": self.name, "step": self.step,
                 "n_initial": self.n_initial, "extent": self.extent,

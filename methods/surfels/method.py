@@ -31,7 +31,6 @@ from methods.eogs import losses as L
 from methods.eogs.cameras import Camera, pixel_uv
 from methods.eogs.density import DensityControl
 from methods.eogs.export import NadirView, back_project, nadir_camera
-from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, spatial_lr_scale
 
@@ -168,7 +167,7 @@ class Surfel2DGSMethod(EOGSMethod):
                 visible = (radius > 0) & (c[:, 0] + radius > 0) & (c[:, 0] - radius < cam.width) \
                     & (c[:, 1] + radius > 0) & (c[:, 1] - radius < cam.height)
                 self.density.add_stats(g_uv, radius, visible)
-            self._set_learning_rates(step)
+            self._set_gaussian_rates(step)
             self.model.step()
             self.model.zero_grad()
             if step < sc.densify_until:
@@ -182,13 +181,6 @@ class Surfel2DGSMethod(EOGSMethod):
         out = {k: float(t.detach()) for k, t in terms.items()}
         out["total"] = float(total.detach())
         return out
-
-    def _set_learning_rates(self, step: int) -> None:
-        oc = self.config.optim
-        if is_constant(oc):
-            return
-        factor, xyz = rate_factors(oc, step, self.num_steps)
-        self.model.set_lr_factor(factor, {"means": xyz})
 
     @torch.no_grad()
     def export_dsm(self, grid) -> DSMResult:
