@@ -79,6 +79,47 @@ def front_to_back(altitude: Tensor) -> Tensor:
     return torch.argsort(altitude, descending=True, stable=True)
 
 
+@torch.no_grad()
+def box_pairs(box: Tensor, order: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Every (primitive, pixel) pair of the pixel boxes ``box`` [N, 4] (x0, x1, y0, y1,
+    inclusive; empty when x1 < x0), primitives in ``order``, each box row by row: ids ``gid``
+    and pixel columns / rows ``px``, ``py``."""
+    x0, x1, y0, y1 = box.unbind(1)
+    wx = (x1 - x0 + 1).clamp(min=0)
+    cnt = wx * (y1 - y0 + 1).clamp(min=0)
+    cnt_o = cnt[order]
+    total = int(cnt_o.sum())
+    gid = torch.repeat_interleave(order, cnt_o, output_size=total)
+    starts = torch.cumsum(cnt_o, 0) - cnt_o
+    off = torch.arange(total, device=box.device) - torch.repeat_interleave(starts, cnt_o,
+                                                                            output_size=total)
+    wxg = wx[gid]
+    return gid, x0[gid] + off % wxg, y0[gid] + off // wxg
+
+
+@torch.no_grad()
+def pixel_segments(gid: Tensor, pix: Tensor, width: int):
+    """Pairs (ids ``gid``, flat pixel indices ``pix``) in front-to-back order, regrouped by
+    pixel: a stable sort keeps that order within each pixel. Returns ``(gid, pix, seg,
+    start_idx, px, py)``: ``seg`` the pixel segment of each pair, ``start_idx`` the first pair of
+    each segment, ``px`` / ``py`` the pixel's column and row."""
+    pix, perm = torch.sort(pix, stable=True)
+    gid = gid[perm]
+    is_start = torch.ones(gid.numel(), dtype=torch.bool, device=gid.device)
+    is_start[1:] = pix[1:] != pix[:-1]
+    seg = torch.cumsum(is_start, 0) - 1
+    start_idx = torch.nonzero(is_start).squeeze(1)
+    return gid, pix, seg, start_idx, pix % width, torch.div(pix, width, rounding_mode="floor")
+
+
+def segment_exclusive(x: Tensor, start_idx: Tensor, seg: Tensor) -> Tensor:
+    """Exclusive prefix sums of ``x`` within each pixel's segment of consecutive pairs (a global
+    cumulative sum in float64, so that float32 inputs lose nothing to the long running total)."""
+    xd = x.double()
+    cs = torch.cumsum(xd, 0) - xd
+    return (cs - cs[start_idx][seg]).to(x.dtype)
+
+
 def rasterize_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tensor,
                     altitude: Tensor, width: int, height: int, background: Tensor,
                     num_contributors: int = 0):
@@ -95,40 +136,17 @@ def rasterize_torch(means2d: Tensor, conics: Tensor, opacities: Tensor, features
     K = int(num_contributors)
     with torch.no_grad():
         box = support_boxes(means2d, conics, opacities, W, H)
-        x0, x1, y0, y1 = box.unbind(1)
-        wx = (x1 - x0 + 1).clamp(min=0)
-        cnt = wx * (y1 - y0 + 1).clamp(min=0)
-        order = front_to_back(altitude)
-        cnt_o = cnt[order]
-        total = int(cnt_o.sum())
-        gid = torch.repeat_interleave(order, cnt_o, output_size=total)
-        starts = torch.cumsum(cnt_o, 0) - cnt_o
-        off = torch.arange(total, device=dev) - torch.repeat_interleave(starts, cnt_o,
-                                                                         output_size=total)
-        wxg = wx[gid]
-        px = x0[gid] + off % wxg
-        py = y0[gid] + off // wxg
-        del off, wxg, starts
+        gid, px, py = box_pairs(box, front_to_back(altitude))
         power = _pair_power(means2d, conics, gid, px, py)
         alpha = pair_alpha(opacities[gid], power)
         keep = (power <= POWER_MAX) & (alpha >= ALPHA_MIN)
-        gid, pix = gid[keep], (py * W + px)[keep]
-        del px, py, power, alpha, keep
-        # pairs are in front-to-back order, so a stable sort by pixel keeps that order per pixel
-        pix, perm = torch.sort(pix, stable=True)
-        gid = gid[perm]
-        del perm
+        del power, alpha
+        gid, pix, seg, start_idx, px, py = pixel_segments(gid[keep], (py * W + px)[keep], W)
         M = gid.numel()
-        is_start = torch.ones(M, dtype=torch.bool, device=dev)
-        is_start[1:] = pix[1:] != pix[:-1]
-        seg = torch.cumsum(is_start, 0) - 1
-        start_idx = torch.nonzero(is_start).squeeze(1)
-        px, py = pix % W, torch.div(pix, W, rounding_mode="floor")
     power = _pair_power(means2d, conics, gid, px, py)
     alpha = pair_alpha(opacities[gid], power)
     log1m = torch.log1p(-alpha).double()
-    cs_ex = torch.cumsum(log1m, 0) - log1m  # global exclusive prefix
-    log_T = cs_ex - cs_ex[start_idx][seg]  # exclusive prefix within each pixel
+    log_T = segment_exclusive(log1m, start_idx, seg)
     with torch.no_grad():
         alive = (log_T + log1m) >= math.log(T_EPS)  # stop before T would drop below 1e-4
     w = alpha * torch.exp(log_T).to(dt) * alive

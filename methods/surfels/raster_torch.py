@@ -40,7 +40,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from methods.eogs.raster_torch import ALPHA_MAX, ALPHA_MIN, POWER_MAX, T_EPS, support_boxes
+from methods.eogs.raster_torch import (ALPHA_MAX, ALPHA_MIN, POWER_MAX, T_EPS, box_pairs,
+                                       pixel_segments, segment_exclusive, support_boxes)
 from methods.eogs.rasterizer import quat_to_rotmat
 
 FILTER_INV_SQUARE = 2.0  # 2DGS (diff-surfel-rasterization auxiliary.h): sigma = sqrt(2)/2 px
@@ -153,41 +154,22 @@ def rasterize_surfels_torch(center: Tensor, binv: Tensor, plane: Tensor, normals
     dev, dt = center.device, center.dtype
     with torch.no_grad():
         box = surfel_boxes(center, binv, opacities, W, H)
-        x0, x1, y0, y1 = box.unbind(1)
-        wx = (x1 - x0 + 1).clamp(min=0)
-        cnt = wx * (y1 - y0 + 1).clamp(min=0)
         order = torch.argsort(plane[:, 0], descending=True, stable=True)
-        cnt_o = cnt[order]
-        total = int(cnt_o.sum())
-        gid = torch.repeat_interleave(order, cnt_o, output_size=total)
-        starts = torch.cumsum(cnt_o, 0) - cnt_o
-        off = torch.arange(total, device=dev) - torch.repeat_interleave(starts, cnt_o,
-                                                                         output_size=total)
-        wxg = wx[gid]
-        px = x0[gid] + off % wxg
-        py = y0[gid] + off // wxg
+        gid, px, py = box_pairs(box, order)
         alpha, rho, _ = _pairs(center, binv, plane, opacities, gid, px, py)
         keep = (0.5 * rho <= POWER_MAX) & (alpha >= ALPHA_MIN)
-        gid, pix = gid[keep], (py * W + px)[keep]
-        pix, perm = torch.sort(pix, stable=True)  # stable: front-to-back order kept per pixel
-        gid = gid[perm]
-        M = gid.numel()
-        is_start = torch.ones(M, dtype=torch.bool, device=dev)
-        is_start[1:] = pix[1:] != pix[:-1]
-        seg = torch.cumsum(is_start, 0) - 1
-        start_idx = torch.nonzero(is_start).squeeze(1)
-        px, py = pix % W, torch.div(pix, W, rounding_mode="floor")
+        gid, pix, seg, start_idx, px, py = pixel_segments(gid[keep], (py * W + px)[keep], W)
     alpha, _, a = _pairs(center, binv, plane, opacities, gid, px, py)
     log1m = torch.log1p(-alpha).double()
-    log_T = _seg_exclusive(log1m, start_idx, seg)  # float64, as log1m
+    log_T = segment_exclusive(log1m, start_idx, seg)  # float64, as log1m
     with torch.no_grad():
         alive = (log_T + log1m) >= math.log(T_EPS)
     w = alpha * torch.exp(log_T).to(dt) * alive
     m = (a - depth_offset) * depth_scale
     # distortion: sum_i w_i (m_i^2 A_i + M2_i - 2 m_i M1_i), A, M1, M2 the sums over j < i
-    A_ex = _seg_exclusive(w, start_idx, seg)
-    M1_ex = _seg_exclusive(w * m, start_idx, seg)
-    M2_ex = _seg_exclusive(w * m * m, start_idx, seg)
+    A_ex = segment_exclusive(w, start_idx, seg)
+    M1_ex = segment_exclusive(w * m, start_idx, seg)
+    M2_ex = segment_exclusive(w * m * m, start_idx, seg)
     dist_pair = w * (m * m * A_ex + M2_ex - 2.0 * m * M1_ex)
 
     def acc(x):
@@ -207,15 +189,6 @@ def _pairs(center, binv, plane, opacities, gid, px, py):
     return pair_eval(center[gid], binv[gid], plane[gid], opacities[gid], dx, dy)
 
 
-def _seg_exclusive(x: Tensor, start_idx: Tensor, seg: Tensor) -> Tensor:
-    """Exclusive prefix sums of ``x`` within each pixel's segment of consecutive pairs (a global
-    cumulative sum in float64, so that float32 inputs lose nothing to the long running total)."""
-    xd = x.double()
-    cs = torch.cumsum(xd, 0) - xd
-    return (cs - cs[start_idx][seg]).to(x.dtype)
-
-
-@torch.no_grad()
 def rasterize_surfels_per_pixel(center, binv, plane, normals, opacities, features, width,
                                 height, background=None, depth_offset=0.0, depth_scale=1.0):
     """The rule as a literal per-pixel loop in float64 (tiny inputs): no boxes, no sorting
