@@ -104,12 +104,11 @@ class DensityControl:
         """One densification event (``cfg``: a :class:`DensityConfig`); returns the counts of
         cloned, split and pruned Gaussians and the count after the event."""
         grads = self.mean_grads()
-        scales = torch.exp(model.log_scales).max(dim=1).values
+        small = torch.exp(model.log_scales).max(dim=1).values <= cfg.percent_dense * extent
         chosen = grads >= cfg.grad_threshold
         if cfg.max_gaussians > 0:
-            chosen = _within_budget(chosen, grads, scales > cfg.percent_dense * extent,
-                                    cfg.split_count, cfg.max_gaussians - len(model))
-        small = scales <= cfg.percent_dense * extent
+            chosen = _within_budget(chosen, grads, ~small, cfg.split_count,
+                                    cfg.max_gaussians - len(model))
         clone, split = chosen & small, chosen & ~small
         n0 = len(model)
         if bool(clone.any()):

@@ -117,6 +117,15 @@ def _check_shape(t, name: str, shape: tuple, fn: str) -> None:
         raise ValueError(f"{fn}: {name} must have shape {want}, got {list(t.shape)}")
 
 
+def _checked_background(background: Tensor | None, channels: int, dtype, device,
+                        fn: str) -> Tensor:
+    """A render's background [channels] on the features' dtype and device (None: zeros)."""
+    if background is None:
+        return torch.zeros(channels, dtype=dtype, device=device)
+    _check_shape(background, "background", (channels,), fn)
+    return background.to(dtype=dtype, device=device)
+
+
 def quat_to_rotmat(quats: Tensor) -> Tensor:
     """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z), normalised here."""
     q = quats / quats.norm(dim=-1, keepdim=True).clamp(min=1e-12)
@@ -240,11 +249,7 @@ def rasterize(means2d: Tensor, conics: Tensor, opacities: Tensor, features: Tens
         if t.dtype != dtype or t.device != device:
             raise ValueError(f"{fn}: {name} is {t.dtype} on {t.device}, means2d is {dtype} on "
                              f"{device}")
-    if background is None:
-        background = torch.zeros(C, dtype=dtype, device=device)
-    else:
-        _check_shape(background, "background", (C,), fn)
-        background = background.to(dtype=dtype, device=device)
+    background = _checked_background(background, C, dtype, device, fn)
     if isinstance(num_contributors, bool) or not isinstance(num_contributors, int) \
             or num_contributors < 0:
         raise ValueError(f"{fn}: num_contributors must be an int >= 0, got {num_contributors!r}")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from methods.eogs.rasterizer import _check_shape, _check_size
+from methods.eogs.rasterizer import _check_shape, _check_size, _checked_background
 from methods.native import backends
 
 from .raster_torch import SurfelProjection, project_surfels as _project_torch
@@ -91,11 +91,7 @@ def rasterize_surfels(proj: SurfelProjection, opacities: Tensor, features: Tenso
         if t.dtype != dtype or t.device != device:
             raise ValueError(f"{fn}: {name} is {t.dtype} on {t.device}, center is {dtype} on "
                              f"{device}")
-    if background is None:
-        background = torch.zeros(C, dtype=dtype, device=device)
-    else:
-        _check_shape(background, "background", (C,), fn)
-        background = background.to(dtype=dtype, device=device)
+    background = _checked_background(background, C, dtype, device, fn)
     for name, v in (("depth_offset", depth_offset), ("depth_scale", depth_scale)):
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not abs(v) < float("inf"):
             raise ValueError(f"{fn}: {name} must be a finite number, got {v!r}")
