@@ -65,6 +65,9 @@ def register(sub) -> None:
     p.add_argument("--curve-every", type=int, default=0, metavar="N",
                    help="on AOIs with truth, export and score the DSM every N steps into the "
                         "record's 'curve' (reporting only; the DSM is the same as without)")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="write a resume point every N steps (and at every curve point), so that "
+                        "an interrupted job continues from there; the result is the same")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
     p.set_defaults(func=cmd_run)
@@ -124,7 +127,8 @@ def plan(args):
     try:
         return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
                            device, grid_gsd=args.grid_gsd, threads=args.threads,
-                           curve_every=args.curve_every, locations=locations)
+                           curve_every=args.curve_every, locations=locations,
+                           checkpoint_every=args.checkpoint_every)
     except JobError as exc:
         raise UsageError(str(exc)) from None
 
@@ -206,7 +210,8 @@ def cmd_run(args) -> int:
         except KeyboardInterrupt:
             print(file=sys.stderr)
             log.warning("interrupted: finished jobs are kept, the interrupted one left no "
-                        "record; run the same command again to resume")
+                        "record; run the same command again to resume (from its last resume "
+                        "point, if it wrote one: --curve-every, --checkpoint-every)")
             return 130
         finally:
             executor.close()

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import records
+from bench import records, resume
 from bench.checkpoints import find_checkpoint, load_checkpoint
 from bench.hashing import fingerprint, to_plain
 from bench.jobs import Job
@@ -33,7 +33,7 @@ from bench.provenance import record_header
 from bench.run_record import STATUS_FAILED, STATUS_OK, RunRecord, new_record
 from bench.run_files import (coverage_file, dominant_file, output_digests, raster_tags,
                              save_checkpoint, write_error_maps, write_outputs)
-from methods.names import CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE
+from methods.names import CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE, OPACITY
 
 HISTORY_POINTS = 50
 
@@ -69,7 +69,9 @@ def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
 def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
     """The DSM of ``method`` as it stands after ``step`` steps, exported and scored against the
     truth (reporting only: nothing of it reaches the method): the scores of
-    :meth:`metrics.run_evaluation.RunEvaluation.curve_scores`, and the Gaussian count."""
+    :meth:`metrics.run_evaluation.RunEvaluation.curve_scores`, the mean accumulated opacity of
+    the nadir view over the grid (``nadir_opacity``, for a method exporting ``opacity``) and the
+    Gaussian count."""
     from rasterio.transform import Affine
 
     from metrics.raster_io import Raster
@@ -81,37 +83,96 @@ def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
                     grid.crs, path=f"{job.label} at step {step}")
     scores = evaluate_run(raster, scene.truth, job.protocol).curve_scores()
     point = {"step": int(step), "train_s": round(float(train_s), 3), **scores}
+    opacity = result.diagnostics.get(OPACITY)
+    if opacity is not None and np.isfinite(opacity).any():
+        point["nadir_opacity"] = round(float(np.nanmean(opacity)), 4)
     info = method.info() if hasattr(method, "info") else {}
     if "gaussians" in info:
         point["gaussians"] = int(info["gaussians"])
     return point
 
 
-def _train(method, job: Job, progress: Progress, history: list, curve=None) -> tuple:
-    """Run every training step. ``curve``: a callable ``(step, train_s)`` called every
-    ``job.curve_every`` steps and after the last one; its time is not training time and is
-    returned apart (``losses, curve_s``)."""
+def _train(method, job: Job, progress: Progress, history: list, curve=None, start: int = 0,
+           keep=None) -> tuple:
+    """Run training steps ``start + 1`` .. the last. ``curve``: a callable ``(step, train_s)``
+    called every ``job.curve_every`` steps and after the last one; ``keep``: a callable
+    ``(step, train_s, aside_s, losses)`` that writes a resume point (:mod:`bench.resume`),
+    called after each curve point and every ``job.checkpoint_every`` steps (never after the last
+    step). ``train_s`` counts this process's training seconds, ``aside_s`` its seconds of curve
+    points and resume points so far, which are not training time. Returns ``(losses, train_s,
+    aside_s)``."""
     n = int(method.num_steps)
-    progress.start(n)
+    progress.start(n, done=start)
     every = max(1, n // HISTORY_POINTS)
     losses: dict = {}
-    curve_s = 0.0
+    aside_s = 0.0
     t_start = time.perf_counter()
     try:
-        for step in range(1, n + 1):
+        for step in range(start + 1, n + 1):
             losses = {k: float(v) for k, v in (method.train_step(step) or {}).items()}
             if not all(np.isfinite(list(losses.values()) or [0.0])):
                 raise FloatingPointError(f"non-finite loss at step {step}: {losses}")
             if step % every == 0 or step == n:
                 history.append([step, losses])
             progress.update(step, losses)
-            if curve is not None and (step % job.curve_every == 0 or step == n):
+            pointed = curve is not None and (step % job.curve_every == 0 or step == n)
+            due = pointed or (job.checkpoint_every > 0 and step % job.checkpoint_every == 0)
+            if pointed or (due and keep is not None):
                 t0 = time.perf_counter()
-                curve(step, t0 - t_start - curve_s)
-                curve_s += time.perf_counter() - t0
+                train_s = t0 - t_start - aside_s
+                if pointed:
+                    curve(step, train_s)
+                if keep is not None and due and step < n:
+                    keep(step, train_s, aside_s + time.perf_counter() - t0, losses)
+                aside_s += time.perf_counter() - t0
     finally:
         progress.close()
-    return losses, curve_s
+    return losses, time.perf_counter() - t_start - aside_s, aside_s
+
+
+def _train_resumable(method, job: Job, scene, progress: Progress, history: list, rec: dict,
+                     final: Path) -> tuple[dict, dict]:
+    """Train ``method``, from the job's resume point when there is one (:mod:`bench.resume`),
+    writing the curve into ``rec`` and resume points beside ``final`` as it goes. Returns the
+    last losses and the seconds ``{"train": of the steps, "aside": of curve and resume points}``,
+    both over every process the job ran in."""
+    resumable = resume.is_resumable(method)
+    point, why = resume.load(final, job, job.device) if resumable else (None, None)
+    if why:
+        progress.note(why)
+    start, before_s, curve_before_s = 0, 0.0, 0.0
+    attempts = [resume.attempt(0)]
+    if point is not None:
+        method.load_state_dict(point.method_state)
+        start, before_s, curve_before_s = point.step, point.train_s, point.curve_s
+        history[:] = point.history
+        attempts = point.attempts + [resume.attempt(point.step)]
+        progress.note(f"resuming after step {point.step} of {int(method.num_steps)} "
+                      f"({resume.resume_dir(final)})")
+        rec["resumed"] = attempts
+    curve = None
+    if job.curve_every and scene.truth is not None:
+        rec["curve"] = list(point.curve or []) if point is not None else []
+        rec["curve_every"] = int(job.curve_every)
+        resume.start_curve_file(final, rec["curve"])
+
+        def curve(step, train_s):
+            p = curve_point(method, scene, job, step, before_s + train_s)
+            rec["curve"].append(p)
+            resume.append_curve_point(final, p)
+    elif job.curve_every:
+        rec["curve"] = None
+        progress.note(f"no ground truth for {job.aoi}: no accuracy curve")
+    keep = None
+    if resumable:
+        def keep(step, train_s, aside_s, losses):
+            resume.save(final, job, resume.ResumePoint(
+                step=step, method_state=method.state_dict(), history=list(history),
+                curve=rec.get("curve"), losses=losses, train_s=before_s + train_s,
+                curve_s=curve_before_s + aside_s, attempts=attempts))
+
+    losses, train_s, aside_s = _train(method, job, progress, history, curve, start, keep)
+    return losses, {"train": before_s + train_s, "aside": curve_before_s + aside_s}
 
 
 @functools.lru_cache(maxsize=2)
@@ -160,21 +221,13 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
         progress.note(f"reusing the checkpoint of {source}")
     else:
         rec["reused_checkpoint"] = None
-        curve = None
-        if job.curve_every and scene.truth is not None:
-            rec["curve"] = []
-            rec["curve_every"] = int(job.curve_every)
-
-            def curve(step, train_s):
-                rec["curve"].append(curve_point(method, scene, job, step, train_s))
-        elif job.curve_every:
-            rec["curve"] = None
-            progress.note(f"no ground truth for {job.aoi}: no accuracy curve")
+        final = records.run_dir(out, job.aoi, job.method, job.dirname)
         with timer("train"):
-            losses, curve_s = _train(method, job, progress, history, curve)
-        if curve is not None:  # the curve's exports and scores are not training time
-            timer.totals["train"] -= curve_s
-            timer.totals["curve"] = curve_s
+            losses, secs = _train_resumable(method, job, scene, progress, history, rec, final)
+        # the steps' seconds over every process the job ran in, without curve and resume points
+        timer.totals["train"] = secs["train"]
+        if secs["aside"] > 0:
+            timer.totals["curve"] = secs["aside"]
         rec["steps"] = int(method.num_steps)
     rec["final_losses"] = losses
     with timer("export"):
@@ -222,6 +275,8 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
                                             f"to {records.SUPERSEDED}/")
     if not force and old is not None and old.get("status") == STATUS_OK:
         return RunRecord(old, skipped=True)
+    if force:
+        resume.clear(final)
     if job.threads > 0:
         import torch
 
@@ -253,6 +308,8 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
     except OSError as exc:
         stage.abort()
         return _not_committed(job, rec, output_error(exc), stream)
+    if rec["status"] == STATUS_OK:
+        resume.clear(final)
     return rec
 
 

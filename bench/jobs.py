@@ -52,6 +52,8 @@ class Job:
     grid_gsd: float | None = None  # DSM cell size of an AOI without truth (None: the reader's)
     threads: int = 0  # torch threads of the job (0: torch's default); not part of any hash
     curve_every: int = 0  # evaluate the DSM every N training steps for the record (0: never)
+    # write a resume point every N steps (bench/resume.py; 0: only at curve points); no hash
+    checkpoint_every: int = 0
     # the AOI's folder under data_root when it is not named like the AOI: a synthetic scene
     # STYLE@N lives in folder STYLE of its data seed's root (bench/scenes.py)
     data_aoi: str | None = None
@@ -139,7 +141,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 sets: list[str], data_root, data_preset: str | None = None,
                 device: str = "cpu", protocol: str = "eogs",
                 grid_gsd: float | None = None, threads: int = 0,
-                curve_every: int = 0, locations: dict | None = None) -> list[Job]:
+                curve_every: int = 0, locations: dict | None = None,
+                checkpoint_every: int = 0) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
     by seed; duplicates removed.
@@ -151,9 +154,13 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
 
     ``curve_every`` > 0 asks for an accuracy curve in the record; it enters the run hash (a run
     with a curve is another run folder than one without), but not the config hash: the curve is
-    reporting only and never changes what the method computes."""
+    reporting only and never changes what the method computes. ``checkpoint_every`` > 0 writes
+    a resume point every that many steps (:mod:`bench.resume`); it enters no hash, since a
+    resumed job computes what an uninterrupted one does."""
     if curve_every < 0:
         raise JobError(f"--curve-every {curve_every}: must be >= 0")
+    if checkpoint_every < 0:
+        raise JobError(f"--checkpoint-every {checkpoint_every}: must be >= 0")
     configs = method_configs(methods, preset, sets, device)
     jobs, seen = [], set()
     where = {aoi: (locations or {}).get(aoi, (data_root, aoi)) for aoi in aois}
@@ -177,6 +184,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                           data_root=str(where[aoi][0]), data_preset=data_preset,
                           inputs=inputs[aoi], device=device, protocol=protocol,
                           grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every),
+                          checkpoint_every=int(checkpoint_every),
                           data_aoi=None if where[aoi][1] == aoi else where[aoi][1])
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))

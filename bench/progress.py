@@ -42,11 +42,11 @@ class Progress:
         self._last = (0, self.t0)  # (step, time) of the last rate sample
         self.rate = 0.0  # smoothed steps per second
 
-    def start(self, total: int) -> None:
-        """Begin counting ``total`` steps now."""
+    def start(self, total: int, done: int = 0) -> None:
+        """Begin counting ``total`` steps now, ``done`` of them already done (a resumed job)."""
         self.total, self.every = max(int(total), 0), max(1, int(total) // 10)
         self.t0 = time.perf_counter()
-        self._last, self.rate = (0, self.t0), 0.0
+        self._last, self.rate = (int(done), self.t0), 0.0
         if self.tty and not self.quiet:
             from tqdm import tqdm
 
@@ -55,7 +55,7 @@ class Progress:
             desc = self.label if len(self.label) <= room else self.label[:room - 1] + "~"
             self.bar = tqdm(total=self.total, desc=desc, file=self.stream, unit="it",
                             ncols=cols, smoothing=SMOOTHING, mininterval=self.interval,
-                            leave=True)
+                            leave=True, initial=int(done))
 
     def _sample(self, step: int) -> None:
         now = time.perf_counter()

@@ -111,6 +111,7 @@ class RunRecord(RequiredFields, total=False):
     steps: Count | None
     curve: list | None
     curve_every: int | None
+    resumed: list | None  # [{"from_step", "started"}]: the processes a resumed job ran in
     final_losses: dict | None
     diagnostics: list | None
     method_info: dict | None

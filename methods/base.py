@@ -51,6 +51,11 @@ class Method(abc.ABC):
     # Dotted config paths that may differ from the source run's config (fields that act only
     # after training, e.g. the export readout); used by the default accepts_checkpoint.
     checkpoint_ignores: ClassVar[tuple[str, ...]] = ()
+    # True when state_dict() holds everything a training step reads (parameters, optimiser
+    # moments, random generators, running statistics), so that the harness may stop a long job
+    # and resume it from a state dict bit for bit (bench/resume.py); False: an interrupted job
+    # starts again from step 1.
+    resumable: ClassVar[bool] = False
 
     @classmethod
     def default_config(cls, preset: str = "cpu") -> Any:

@@ -63,6 +63,7 @@ class EOGSMethod(Method):
 
     name = "eogs"
     config_class = EOGSConfig
+    resumable = True  # state_dict: parameters, both Adams' moments, camera order, generator
 
     @classmethod
     def default_config(cls, preset: str = "cpu"):

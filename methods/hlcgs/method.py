@@ -139,10 +139,20 @@ class HLCGSMethod(LayerBackbone):
         state = super().state_dict()
         state[R_HLC_PRE] = None if self._pre_risk is None else {
             "raster": self._pre_risk.copy(), "grid": dataclasses.asdict(self._pre_risk_grid)}
+        # the running statistics of info(), so that a resumed job reports the whole run's
+        state["hlc_running"] = {"sums": {k: v.detach().cpu().clone()
+                                         for k, v in self._stat_sums.items()},
+                                "steps": self._stat_steps,
+                                "gradients": [dict(e) for e in self._gradients]}
         return state
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
+        running = state.get("hlc_running")  # absent in checkpoints of earlier versions
+        if running is not None:
+            self._stat_sums = {k: v.to(self.device) for k, v in running["sums"].items()}
+            self._stat_steps = int(running["steps"])
+            self._gradients = [dict(e) for e in running["gradients"]]
         pre = state.get(R_HLC_PRE)
         if pre is None:
             self._pre_risk, self._pre_risk_grid = None, None

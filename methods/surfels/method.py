@@ -205,6 +205,7 @@ class Surfel2DGSMethod(EOGSMethod):
                 "n_initial": self.n_initial, "extent": self.extent,
                 "n_cameras": len(self.cameras), "model": self.model.state_dict(),
                 "stats": self.density.state_dict(),
+                "densify_log": [dict(e) for e in self.densify_log],
                 "rng": self._rng_state()}
 
     def load_state_dict(self, state: dict) -> None:
@@ -214,6 +215,7 @@ class Surfel2DGSMethod(EOGSMethod):
         self.extent = float(state["extent"])
         self.model.load_state_dict(copy.deepcopy(state["model"]))
         self.density.load_state_dict(state["stats"])
+        self.densify_log = [dict(e) for e in state.get("densify_log", [])]
         self._load_rng_state(state["rng"])
 
     def info(self) -> dict:
