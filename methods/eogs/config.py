@@ -17,6 +17,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from methods.builtin import METHOD_PRESETS
+from methods.config_tree import HASH_NEUTRAL
 
 PAPER_ITERATIONS = 10_000  # HLC-GS paper, section 4.2 ("optimized with Adam for 10,000 iterations")
 CPU_ITERATIONS = 600
@@ -118,6 +119,13 @@ class OptimConfig:
     # the scene's normalised frame, so the same rate moves Gaussians 2.4-3x more metres on a
     # 256 m tile than on a 72 m one (docs/real-scale.md); set by the short-run presets.
     max_xyz_step_m: float = 0.0
+    # the frame scale (metres) in which EOGS's geometric rates hold: the position rate lr_xyz * R
+    # and the random-view shear are in units of a frame of this scale instead of the scene's
+    # own (EOGS normalises each scene by its own frame scale, so its rates move Gaussians and
+    # tilt virtual views by more metres on a larger AOI). 0 = the scene's own frame, EOGS's
+    # code; set, a Gaussian moves lr_xyz * R * frame_scale_m metres per step on any AOI
+    # (docs/backbone.md, "One rule for every AOI size").
+    frame_scale_m: float = field(default=0.0, metadata={HASH_NEUTRAL: True})
 
 
 @dataclass

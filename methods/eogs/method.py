@@ -75,6 +75,9 @@ class EOGSMethod(Method):
         scene, views = self._begin_setup(scene, config, seed, EOGSConfig)
         vc = config.views
         self.pivot = 0.5 * (scene.min_alt + scene.max_alt) if vc.shear_about_mid_altitude else 0.0
+        # the random view's shear is per metre of altitude in the image's (u, v) units, which
+        # span the image: it tilts by more metres per metre on a larger one (spec 2.4)
+        self.random_shear = vc.random_shear * self._frame_factor(config.optim)
         self.linspace_grid = vc.eogs_linspace_grid  # pixel centres of resampling and export
 
         self.cameras, self.images, self.sun_maps, self.sun_cameras, self.uv, self.gsd = \
@@ -155,9 +158,17 @@ class EOGSMethod(Method):
                                  ic.knn, ic.min_sq_dist, scale_factor,
                                  np.random.default_rng(self.seed), ic.max_count)
 
+    def _frame_factor(self, oc) -> float:
+        """How many of the scene's normalised units one unit of ``oc.frame_scale_m``'s frame
+        is (config.OptimConfig; 1 when unset: EOGS's rates in the scene's own frame)."""
+        scale = getattr(oc, "frame_scale_m", 0.0)
+        return scale / float(self.scene.frame.scale) if scale > 0 else 1.0
+
     def _position_rate(self, oc, rate: float) -> float:
-        """The position rate ``rate`` (normalised units per step) under the budget's cap of
+        """The position rate ``rate`` (normalised units of the rates' frame per step, see
+        :meth:`_frame_factor`) in the scene's normalised units, under the budget's cap of
         ``oc.max_xyz_step_m`` metres per step (config.OptimConfig; 0 = no cap)."""
+        rate = rate * self._frame_factor(oc)
         if oc.max_xyz_step_m > 0:
             return min(rate, oc.max_xyz_step_m / self.scene.frame.scale)
         return rate
@@ -272,7 +283,7 @@ class EOGSMethod(Method):
 
         if consistency_on:
             with self._timed("random_view"):
-                delta = sample_shear(self._generator, vc.random_shear).to(cam.A)
+                delta = sample_shear(self._generator, self.random_shear).to(cam.A)
                 Lr, tr = shear_map(delta, self.pivot)
                 rres, _, _ = self._render(cam.mapped(Lr, tr), colours, 1, bg)
                 alt_r_map = self._altitude(rres.features[..., 3], rres.opacity,
@@ -425,4 +436,5 @@ class EOGSMethod(Method):
         return {"gaussians": n, "initial_gaussians": self.n_initial,
                 "parameters": n * 14 + sum(p.numel() for p in self.radiometry.parameters()),
                 "step": self.step, "spatial_lr_scale": self.spatial_lr_scale,
-                "timings_s": dict(self.timings)}
+                "position_step_m": self.model.lrs["means"] * float(self.scene.frame.scale),
+                "random_shear": self.random_shear, "timings_s": dict(self.timings)}

@@ -65,6 +65,7 @@ def validate(config) -> None:
     _at_least("init.box_margin", ic.box_margin, 0.0, strict=True)
     _int_at_least("init.max_count", ic.max_count, 0)
     _at_least("optim.max_xyz_step_m", oc.max_xyz_step_m, 0.0)
+    _at_least("optim.frame_scale_m", oc.frame_scale_m, 0.0)
     if not _is_real(ic.opacity) or not 0.0 < ic.opacity < 1.0:
         _fail("init.opacity", "in (0, 1)", ic.opacity)
     _int_at_least("init.knn", ic.knn, 1)

@@ -14,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from methods.builtin import METHOD_PRESETS
+from methods.config_tree import HASH_NEUTRAL
 from methods.eogs.density import DensityConfig
 from methods.eogs.config import (CPU_ITERATIONS, PAPER_ITERATIONS, SHORT_RUN_LR_SCALE,
                                  SHORT_RUN_MAX_XYZ_STEP_M, SHORT_RUN_WARMUP, TINY_ITERATIONS,
@@ -64,6 +65,8 @@ class GS3DOptim:
     lr_warmup_steps: int = 0  # presets only (see methods/eogs/lr_schedule.py)
     lr_warmup_from: float = 1.0
     max_xyz_step_m: float = 0.0  # budget cap in metres per step (methods/eogs/config.py)
+    # the frame the position rate holds in (methods/eogs/config.py, OptimConfig.frame_scale_m)
+    frame_scale_m: float = field(default=0.0, metadata={HASH_NEUTRAL: True})
 
 
 @dataclass
