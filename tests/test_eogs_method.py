@@ -165,6 +165,37 @@ def test_rates_in_a_reference_frame_move_the_same_metres_on_any_scene(scene):
             cfg, optim=dataclasses.replace(cfg.optim, frame_scale_m=-1.0)))
 
 
+def test_opacity_reset_every_n_steps(scene):
+    """schedule.opacity_reset_every = N: after the pruning of steps N, 2N, ... (not the last)
+    every opacity becomes min(opacity, init.opacity) with zero Adam moments; the steps between
+    train as without it; 0 (EOGS) never resets and stays out of the config hash."""
+    from methods.config_tree import hash_neutral_defaults
+
+    cfg = small_config(iterations=8)
+    assert cfg.schedule.opacity_reset_every == 0
+    assert hash_neutral_defaults(cfg)["schedule.opacity_reset_every"] == 0
+    reset = dataclasses.replace(cfg, schedule=dataclasses.replace(cfg.schedule,
+                                                                  opacity_reset_every=3))
+    plain, m = EOGSMethod(), EOGSMethod()
+    plain.setup(scene.for_training(), cfg, seed=0)
+    m.setup(scene.for_training(), reset, seed=0)
+    limit = math.log(cfg.init.opacity / (1 - cfg.init.opacity))
+    for step in range(1, 9):
+        plain.train_step(step)
+        m.train_step(step)
+        logits = m.model.opacity_logit
+        if step < 3:
+            assert torch.equal(logits, plain.model.opacity_logit)
+        if step in (3, 6):
+            assert float(logits.max()) <= limit + 1e-6
+            assert float(plain.model.opacity_logit.max()) > limit  # something had grown
+            moments = m.model.optimizer.state[m.model.params["opacity_logit"]]
+            assert float(moments["exp_avg"].abs().max()) == 0.0
+            assert float(moments["exp_avg_sq"].abs().max()) == 0.0
+        if step == 7:  # trains on from the reset
+            assert float(logits.max()) > limit
+
+
 def test_scale_schedule_scales_every_point():
     s = scale_schedule(EOGSMethod.default_config("paper").schedule, 500)
     assert (s.iterations, s.shadow_start, s.consistency_start, s.altitude_variance_start) == \

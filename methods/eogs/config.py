@@ -44,6 +44,10 @@ class ScheduleConfig:
     consistency_start: int = 1000  # random-view consistency, spec 4.2
     sparsity_start: int = -1  # spec 4.2: always on
     altitude_variance_start: int = 1000  # fix option only (stage of the variance penalty)
+    # every this many steps (0: never, EOGS), after the pruning, every opacity becomes
+    # min(opacity, init.opacity) with its Adam moments zeroed: 3DGS's opacity reset, which EOGS's
+    # successor EOGS++ puts back for its long runs (every 3000 steps); docs/backbone.md
+    opacity_reset_every: int = field(default=0, metadata={HASH_NEUTRAL: True})
 
 
 @dataclass

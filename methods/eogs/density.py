@@ -140,7 +140,7 @@ class DensityControl:
     @torch.no_grad()
     def reset_opacity(self, model: GaussianModel, value: float) -> None:
         """Every opacity becomes ``min(opacity, value)``, its Adam moments zero."""
-        model.replace("opacity_logit", model.opacity_logit.clamp(max=logit(value)))
+        model.reset_opacity(value)
 
 
 def _split_rows(model: GaussianModel, split: torch.Tensor, n: int, shrink: float,

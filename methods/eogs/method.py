@@ -334,6 +334,9 @@ class EOGSMethod(Method):
             self.model.zero_grad()
             self.camera_optimizer.zero_grad(set_to_none=True)
             self.model.prune(self.model.opacity_logit >= cfg.optim.prune_logit)
+            every = sc.opacity_reset_every
+            if every > 0 and step % every == 0 and step < self.num_steps:
+                self.model.reset_opacity(cfg.init.opacity)
         self.step = step
         out = {k: float(t.detach()) for k, t in terms.items()}
         out["total"] = float(total.detach())

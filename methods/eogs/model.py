@@ -211,6 +211,13 @@ class GaussianModel:
             for key in ("exp_avg", "exp_avg_sq"):
                 state[key].zero_()
 
+    @torch.no_grad()
+    def reset_opacity(self, value: float) -> None:
+        """3DGS's opacity reset: every opacity becomes ``min(opacity, value)``, with zero Adam
+        moments."""
+        self.replace("opacity_logit",
+                     self.opacity_logit.clamp(max=math.log(value / (1.0 - value))))
+
     def state_dict(self) -> dict:
         return {"params": {k: v.detach().cpu().clone() for k, v in self.params.items()},
                 "optimizer": self.optimizer.state_dict()}

@@ -64,6 +64,7 @@ def validate(config) -> None:
     _at_least("init.density", ic.density, 0.0, strict=True)
     _at_least("init.box_margin", ic.box_margin, 0.0, strict=True)
     _int_at_least("init.max_count", ic.max_count, 0)
+    _int_at_least("schedule.opacity_reset_every", config.schedule.opacity_reset_every, 0)
     _at_least("optim.max_xyz_step_m", oc.max_xyz_step_m, 0.0)
     _at_least("optim.frame_scale_m", oc.frame_scale_m, 0.0)
     if not _is_real(ic.opacity) or not 0.0 < ic.opacity < 1.0:
