@@ -112,19 +112,21 @@ def test_per_aoi_table_values_bold_and_complete_means(runs_dir):
                           "SYN_A PAG_7.5 ↑"]
     assert header[-4:] == ["Mean MAE ↓", "Mean RMSE ↓", "Mean PAG_2.5 ↑", "Mean PAG_7.5 ↑"]
     rows = {r[0]: r for r in syn[2:]}
-    assert list(rows) == ["eogs", "eogs-replacement", "dispersion-reg", "hlcgs-no-rm",
-                          "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs"]
+    # the paper's order under the display names (bench/report/method_names.py)
+    assert list(rows) == ["EOGS", "EOGS + Replacement", "Height-dispersion reg.",
+                          "HLC-GS w/o RM", "HLC-GS w/o DRC", "HLC-GS w/o SLS", "HLC-GS"]
     maes = [error_metrics(err_of("hlcgs", "SYN_A", s)[np.isfinite(err_of("hlcgs", "SYN_A", s))])["mae"]
             for s in (0, 1)]
-    assert rows["hlcgs"][1] == f"**{np.mean(maes):.2f} ± {np.std(maes, ddof=1):.2f}**"
-    assert not rows["eogs"][1].startswith("**")
+    assert rows["HLC-GS"][1] == f"**{np.mean(maes):.2f} ± {np.std(maes, ddof=1):.2f}**"
+    assert not rows["EOGS"][1].startswith("**")
     # dispersion-reg ran on SYN_A only: no mean, and its SYN_B cells are empty
-    assert rows["dispersion-reg"][-4:] == ["–"] * 4 and rows["dispersion-reg"][5] == "–"
+    disp = rows["Height-dispersion reg."]
+    assert disp[-4:] == ["–"] * 4 and disp[5] == "–"
     m_a = np.mean([error_metrics(e[np.isfinite(e)])["mae"] for e in
                    (err_of("eogs", "SYN_A", 0), err_of("eogs", "SYN_A", 1))])
     m_b = np.mean([error_metrics(e[np.isfinite(e)])["mae"] for e in
                    (err_of("eogs", "SYN_B", 0), err_of("eogs", "SYN_B", 1))])
-    assert rows["eogs"][-4] == cell((m_a + m_b) / 2)
+    assert rows["EOGS"][-4] == cell((m_a + m_b) / 2)
     assert "Quantitative DSM results on the JAX scenes (preset cpu)" in tables
 
 
@@ -132,19 +134,18 @@ def test_ablation_deltas_against_full_hlcgs(runs_dir):
     tables = md_tables(build_report(load_selection(runs_dir), "markdown"))
     t = tables["Ablation of the HLC-GS modules (deltas against the full HLC-GS)"]
     rows = {r[0]: r for r in t[2:]}
-    assert list(rows) == ["(a) EOGS [eogs]", "(b) w/o RM [hlcgs-no-rm]",
-                          "(c) w/o DRC [hlcgs-no-drc]", "(d) w/o SLS [hlcgs-no-sls]",
-                          "(e) HLC-GS [hlcgs]"]
-    assert rows["(a) EOGS [eogs]"][1:4] == ["×", "×", "×"]
-    assert rows["(c) w/o DRC [hlcgs-no-drc]"][1:4] == ["✓", "×", "✓"]
+    assert list(rows) == ["(a) EOGS", "(b) HLC-GS w/o RM", "(c) HLC-GS w/o DRC",
+                          "(d) HLC-GS w/o SLS", "(e) HLC-GS"]
+    assert rows["(a) EOGS"][1:4] == ["×", "×", "×"]
+    assert rows["(c) HLC-GS w/o DRC"][1:4] == ["✓", "×", "✓"]
     aois = ("JAX_004", "SYN_A", "SYN_B")
 
     def mean_mae(m, seeds):
         return np.mean([np.mean([error_metrics(err_of(m, a, s)[np.isfinite(err_of(m, a, s))])["mae"]
                                  for s in seeds]) for a in aois])
     full, no_sls = mean_mae("hlcgs", (0, 1)), mean_mae("hlcgs-no-sls", (0,))
-    assert rows["(d) w/o SLS [hlcgs-no-sls]"][4] == f"{no_sls:.2f} (↑{no_sls - full:.2f})"
-    assert rows["(e) HLC-GS [hlcgs]"][4] == f"**{full:.2f}**"
+    assert rows["(d) HLC-GS w/o SLS"][4] == f"{no_sls:.2f} (↑{no_sls - full:.2f})"
+    assert rows["(e) HLC-GS"][4] == f"**{full:.2f}**"
 
 
 def test_replacement_uses_the_strict_common_mask(runs_dir):
@@ -190,7 +191,7 @@ def test_quartiles_and_risk_match_the_metrics_analyses(runs_dir):
 
 def test_confidence_bins_pool_the_eogs_runs(runs_dir):
     tables = md_tables(build_report(load_selection(runs_dir), "markdown"))
-    t = tables["Accuracy of dominant-height hypotheses by C_dom (eogs model)"]
+    t = tables["Accuracy of dominant-height hypotheses by C_dom (EOGS model)"]
     assert [r[0] for r in t[2:]] == ["0.0-0.2", "0.2-0.4", "0.4-0.6", "0.6-0.8", "0.8-1.0"]
     assert sum(float(r[1]) for r in t[2:]) == pytest.approx(100.0, abs=0.05)
     for r in t[2:]:  # the dominant error is half the eogs error, cell by cell
@@ -201,8 +202,8 @@ def test_sensitivity_from_sweeps(runs_dir):
     tables = md_tables(build_report(load_selection(runs_dir), "markdown"))
     s = tables["Sensitivity: MAE range over the tested values"]
     row = next(r for r in s[2:] if r[0] == "hlc.tau_c")
-    assert row[1] == "hlcgs" and row[2] == "0.35, 0.45, 0.55"
-    d = tables["Sensitivity of hlcgs to hlc.tau_c (JAX_004, SYN_A, SYN_B)"]
+    assert row[1] == "HLC-GS" and row[2] == "0.35, 0.45, 0.55"
+    d = tables["Sensitivity of HLC-GS to hlc.tau_c (JAX_004, SYN_A, SYN_B)"]
     assert [r[0] for r in d[2:]] == ["0.35", "0.45 (default)", "0.55"]
     assert d[3][1].startswith("**")  # the default (no inflation) is best
 
@@ -210,8 +211,8 @@ def test_sensitivity_from_sweeps(runs_dir):
 def test_runtime_and_dispersion_tables(runs_dir):
     tables = md_tables(build_report(load_selection(runs_dir), "markdown"))
     rt = {r[0]: r for r in tables["Runtime per scene"][2:]}
-    assert rt["hlcgs"][1] == "6" and rt["hlcgs"][3] == "2.00" and rt["eogs"][3] == "1.67"
-    assert rt["hlcgs"][4] == "12.000"  # 120 s / 10 steps
+    assert rt["HLC-GS"][1] == "6" and rt["HLC-GS"][3] == "2.00" and rt["EOGS"][3] == "1.67"
+    assert rt["HLC-GS"][4] == "12.000"  # 120 s / 10 steps
     disp = tables["Height-dispersion regularisation under the same backbone"]
     assert [r[0] for r in disp[2:]] == ["EOGS", "Height-dispersion reg.", "HLC-GS"]
     assert "Means over AOIs: SYN_A." in build_report(load_selection(runs_dir), "markdown")
@@ -220,7 +221,7 @@ def test_runtime_and_dispersion_tables(runs_dir):
 def test_roi_rows(runs_dir):
     text = build_report(load_selection(runs_dir), "markdown", rois={"SYN_A": (2, 4, 8, 8)})
     t = md_tables(text)["Local ROI comparison (same cells for every method)"]
-    hl = next(r for r in t[2:] if r[1] == "hlcgs")
+    hl = next(r for r in t[2:] if r[1] == "HLC-GS")
     e = [err_of("hlcgs", "SYN_A", 0), err_of("eogs", "SYN_A", 0)]
     common = np.logical_and.reduce([np.isfinite(err_of(m, "SYN_A", 0)) for m in SCALE])
     win = np.zeros(SHAPE, bool)
@@ -301,7 +302,7 @@ def test_figures_share_a_colour_range_per_aoi(runs_dir, tmp_path):
     assert lo == 0.0 and hi == pytest.approx(np.percentile(allv, 98))
     assert len(errs) == len(SCALE)
     risks, lo, hi = panels["risk"]
-    assert [n for n, _ in risks] == ["hlcgs R_HLC_pre", "hlcgs R_HLC"]
+    assert [n for n, _ in risks] == ["HLC-GS R_HLC_pre", "HLC-GS R_HLC"]
     allr = np.concatenate([a[np.isfinite(a)] for _, a in risks])
     assert lo == 0.0 and hi == pytest.approx(min(np.percentile(allr, 99), 1.0))
     written = write_figures(sel, tmp_path / "fig", aois=["SYN_A"])
@@ -343,7 +344,7 @@ def test_hlc_gradient_section_averages_the_seeds(tmp_path):
     (t,) = hlc_gradient_table(load_selection(tmp_path))
     df = t.values()
     assert list(df["Step"]) == ["3 (T_start)", "6 (middle)", "10 (last)"]
-    assert list(df["Seeds"]) == [2, 2, 2] and set(df["Method"]) == {"hlcgs"}
+    assert list(df["Seeds"]) == [2, 2, 2] and set(df["Method"]) == {"HLC-GS"}
     row = df.iloc[1]
     assert row["DRC active (% of Ω)"] == pytest.approx(37.5)  # mean of 25 % and 50 %
     assert row["DRC active (% of Ω) std"] == pytest.approx(np.std([25.0, 50.0], ddof=1))
@@ -352,4 +353,4 @@ def test_hlc_gradient_section_averages_the_seeds(tmp_path):
     assert row["ratio dom / sec"] == pytest.approx(0.15 / 0.4)  # ratio of the seed means
     assert row["ratio dom / EOGS"] == pytest.approx(0.15 / 1.5)
     assert row["unweighted norm L_sec"] == pytest.approx(2.5)
-    assert "| hlcgs | SYN_A | 6 (middle) | 2 | 37.5 ± 17.7 |" in t.to_markdown()
+    assert "| HLC-GS | SYN_A | 6 (middle) | 2 | 37.5 ± 17.7 |" in t.to_markdown()

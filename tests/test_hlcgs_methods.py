@@ -461,14 +461,14 @@ def test_hlc_gradients_reach_the_record_and_the_report(tiny_root, tmp_path, caps
     (table,) = hlc_gradient_table(load_selection(tmp_path))
     df = table.values()
     assert list(df["Step"]) == ["12 (T_start)", "26 (middle)", "40 (last)"] * 2
-    assert list(df["Method"]) == ["hlcgs-no-drc"] * 3 + ["hlcgs"] * 3
+    assert list(df["Method"]) == ["HLC-GS w/o DRC"] * 3 + ["HLC-GS"] * 3
     rec = {e["step"]: e for e in got["hlcgs"]["method_info"]["hlc_gradients"]["steps"]}
-    row = df[df["Method"] == "hlcgs"].iloc[0]  # one seed: the means are the values
+    row = df[df["Method"] == "HLC-GS"].iloc[0]  # one seed: the means are the values
     g = rec[12]["grad_norm"]
     assert row["gradient norm ‖∇ η λ_sec L_sec‖"] == pytest.approx(g["hlc_sec"])
     assert row["ratio dom / sec"] == pytest.approx(g["hlc_dom"] / g["hlc_sec"])
     assert row["DRC active (% of Ω)"] == pytest.approx(100 * rec[12]["drc_active_share"])
-    assert (df[df["Method"] == "hlcgs-no-drc"]["ratio dom / sec"] == 0).all()
+    assert (df[df["Method"] == "HLC-GS w/o DRC"]["ratio dom / sec"] == 0).all()
     assert "HLC gradient diagnostics" in table.to_markdown()
     assert hlc_gradient_table(load_selection(tmp_path / "none"))[0].startswith(
         "HLC gradient diagnostics: omitted")

@@ -50,7 +50,7 @@ def test_section_table_and_figure(runs, tmp_path):
     (table, fig) = items
     assert isinstance(fig, Figure) and fig.name == "convergence"
     frame = table.frame
-    assert list(frame.iloc[:, 0]) == ["eogs", "hlcgs"]
+    assert list(frame.iloc[:, 0]) == ["EOGS", "HLC-GS"]
     assert frame.iloc[0, 2:5].tolist() == pytest.approx([5.0, 2.5, 5.0 / 3])
     assert math.isnan(frame.iloc[1, 3])  # hlcgs has no common step 20
     assert frame.iloc[0, 5] == pytest.approx(-1.0)  # final building bias

@@ -76,7 +76,7 @@ def test_page_has_every_section_table_and_figure(page, study):
         assert "03-risk-hlcgs-R_HLC_pre.png" in files and "04-c_dom-hlcgs.png" in files
     roi = {p.name for p in (html_dir / "figures" / "SYN_A").iterdir() if "roi" in p.name}
     assert "05-roi_dsm-truth.png" in roi and "06-roi_abs_error-hlcgs.png" in roi
-    assert "SYN_A: DSM of hlcgs, seed 0 (run SYN_A/hlcgs/0-" in text  # what and which run
+    assert "SYN_A: DSM of HLC-GS, seed 0 (run SYN_A/hlcgs/0-" in text  # what and which run
     assert "records.csv" in text and (html_dir / "records.csv").is_file()
     csvs = sorted(p.name for p in (html_dir / "tables").iterdir())
     assert len(csvs) == _n_tables(report) and "ablation.csv" in csvs
@@ -102,7 +102,8 @@ def test_panels_share_one_range_and_show_the_truth(study):
     roi = panels.row("roi_dsm")
     c, r, w, h = ROIS["SYN_A"]
     np.testing.assert_array_equal(roi.panels[0].array, truth[r:r + h, c:c + w])
-    hl = next(p for p in roi.panels if p.name == "hlcgs")
+    hl = next(p for p in roi.panels if p.name == "HLC-GS")
+    assert hl.key == "hlcgs"  # the PNG is named by the registry name
     assert hl.array.shape == (h, w)  # the DSM shares the truth grid here: the same window
     # colours: one range for the row, NaN pale blue
     pal = palette("gray_r")
@@ -118,7 +119,7 @@ def test_panel_pngs_show_the_rows_range(study, page):
     row = panels.row("abs_error")
     pal = palette("gray_r")
     for p in row.panels[:3]:
-        with Image.open(html_dir / "figures" / "SYN_A" / f"02-abs_error-{p.name}.png") as im:
+        with Image.open(html_dir / "figures" / "SYN_A" / f"02-abs_error-{p.key}.png") as im:
             got = np.asarray(im.convert("RGB"))
         np.testing.assert_array_equal(got, pal[colour_index(p.array, row.lo, row.hi)])
 

@@ -63,7 +63,7 @@ def test_main_table_rows_values_and_spread(runs):
     assert rows["3DGS"]["Train (min)"] == pytest.approx((120 + 150) / 2 / 60)
     assert rows["3DGS"]["Peak RSS (MiB)"] == pytest.approx(9.0)
     assert rows["EOGS"]["Peak RSS (MiB)"] == pytest.approx(3.0)
-    assert any("hlcgs" in n and "runs missing" in n for n in t.notes)
+    assert any("HLC-GS" in n and "runs missing" in n for n in t.notes)
 
 
 def test_main_table_in_every_format(runs):

@@ -142,7 +142,9 @@ def test_block_size_table_rows_against_metrics_paired(runs):
 def test_paired_table_matches_metrics_paired_on_the_same_arrays(runs):
     (t,) = paired_tables(*_sel(runs))
     v = t.values()
-    got = {(r["Candidate"], r["Baseline"], r["AOI"]): r for _, r in v.iterrows()}
+    names = {"HLC-GS": "hlcgs", "EOGS": "eogs", "EOGS (eq. 1)": "eogs-eq1",
+             "HLC-GS (eq. 1)": "hlcgs-eq1", "HLC-GS w/o SLS": "hlcgs-no-sls"}  # display names
+    got = {(names[r["Candidate"]], names[r["Baseline"]], r["AOI"]): r for _, r in v.iterrows()}
     assert {k[:2] for k in got} == {("hlcgs", "eogs"), ("eogs-eq1", "eogs"),
                                     ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"),
                                     ("hlcgs-no-sls", "hlcgs")}
@@ -160,7 +162,7 @@ def test_paired_table_matches_metrics_paired_on_the_same_arrays(runs):
     no_sls = got[("hlcgs-no-sls", "hlcgs", "SYN_A")]
     assert no_sls["Runs"] == 1 and no_sls["ΔMAE (m) sign"] == "1/1"
     assert no_sls["ΔMAE (m) 2.5 %"] > 0
-    assert any("Not run together: hlcgs-no-rm vs hlcgs" in n for n in t.notes)
+    assert any("Not run together: HLC-GS w/o RM vs HLC-GS" in n for n in t.notes)
     assert any("16 x 16-cell blocks (2000 resamples, RNG seed 0;" in n for n in t.notes)
     row = got[("hlcgs", "eogs", "Pooled")]
     assert (row["Scenes"], row["Seeds"], row["Blocks"]) == (2, "3", 18)
@@ -170,13 +172,13 @@ def test_paired_table_matches_metrics_paired_on_the_same_arrays(runs):
 def test_readout_decomposition(runs):
     (t,) = readout_table(*_sel(runs))
     v = t.values().set_index("Change")
-    eogs_readout = v.loc["Readout on EOGS (eq. 1 - blend)"]
+    eogs_readout = v.loc["Readout on EOGS: EOGS (eq. 1) - EOGS"]
     for g in ("SYN_A", "SYN_B", "Pooled"):
         assert eogs_readout[f"{g} Δ"] == pytest.approx(-0.02, abs=1e-6)
         assert eogs_readout[f"{g} 97.5 %"] == pytest.approx(-0.02, abs=1e-6)
     assert eogs_readout["SYN_A sign"] == "3/3" and eogs_readout["Pooled sign"] == "6/6"
-    assert v.loc["HLC terms, blended readout (hlcgs - eogs)", "SYN_B Δ"] == 0.0
-    assert v.loc["Both (hlcgs-eq1 - eogs)", "SYN_A Δ"] == pytest.approx(-0.12, abs=1e-6)
+    assert v.loc["HLC terms, blended readout: HLC-GS - EOGS", "SYN_B Δ"] == 0.0
+    assert v.loc["Both: HLC-GS (eq. 1) - EOGS", "SYN_A Δ"] == pytest.approx(-0.12, abs=1e-6)
     assert eogs_readout["Replicates (pooled)"] == "2 scenes, 3 seeds, 18 blocks"
 
 
@@ -186,7 +188,7 @@ def test_edge_error_table_against_metrics_analyses(runs):
     shares = [edge_error_share(errors("hlcgs", "SYN_A", s), truth("SYN_A"),
                                np.isfinite(errors("hlcgs", "SYN_A", s)), k=2, step_m=2.0)
               for s in SEEDS]
-    row = v.loc[("SYN_A", "hlcgs")]
+    row = v.loc[("SYN_A", "HLC-GS")]
     assert row["Runs"] == 3
     for col, key, scale in (("Share of |error| (%)", "error_share", 100),
                             ("Share of cells (%)", "cell_share", 100),
@@ -226,7 +228,7 @@ def test_sections_are_reachable_as_results_tables(runs):
     (t,) = results.table(df, "claim")
     assert t.label == "claim_check" and len(t.frame) == 3
     (e,) = results.table(df[df["method"] == "eogs"], "edge_error")
-    assert set(e.values()["Method"]) == {"eogs"}
+    assert set(e.values()["Method"]) == {"EOGS"}
 
 
 def test_a_seed_whose_maps_share_no_cell_is_named_not_dropped_silently(tmp_path):
@@ -239,7 +241,7 @@ def test_a_seed_whose_maps_share_no_cell_is_named_not_dropped_silently(tmp_path)
     (t,) = claim_check(*_sel(tmp_path))
     v = t.values()
     assert list(v["AOI"]) == ["SYN_A"] and v.loc[0, "ΔMAE (m) sign"] == "1/1"
-    assert any(n.startswith("Left out: hlcgs vs eogs on SYN_A seed 1") for n in t.notes)
+    assert any(n.startswith("Left out: HLC-GS vs EOGS on SYN_A seed 1") for n in t.notes)
 
 
 def test_a_verdict_needs_three_scenes_and_two_seeds_each(tmp_path):

@@ -97,11 +97,11 @@ def test_table_is_the_reports_table(runs):
     ta = results.table(sel_a, "results")[0]
     assert [g for g, _ in ta.frame.columns][1:] == ["SYN_A"] * 4  # only the rows' runs
     ref = df[(df.aoi == "SYN_A") & (df.method == "hlcgs") & (df.variant == "{}")]
-    row = ta.frame[ta.frame[("", "Method")] == "hlcgs"].iloc[0]
+    row = ta.frame[ta.frame[("", "Method")] == "HLC-GS"].iloc[0]  # the display name
     assert row[("SYN_A", "MAE ↓")] == pytest.approx(ref["mae"].mean())
     assert ta.std.iloc[1][("SYN_A", "MAE ↓")] == pytest.approx(ref["mae"].std(ddof=1))
     rt = results.table(df, "runtime")[0]
-    assert rt.frame.set_index("Method").loc["eogs", "Train (min)"] == pytest.approx(
+    assert rt.frame.set_index("Method").loc["EOGS", "Train (min)"] == pytest.approx(
         df[(df.method == "eogs")]["train_s"].mean() / 60)
     sens = results.table(df, "sensitivity")
     assert sens[0].label == "threshold_sensitivity" and len(sens) == 2

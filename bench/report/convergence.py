@@ -17,6 +17,7 @@ import numpy as np
 
 from bench.report.figures import save
 from bench.report.items import Figure
+from bench.report.method_names import display_name
 from bench.report.runs import Selection
 from bench.report.tables import Col, Table
 
@@ -83,7 +84,7 @@ def convergence_section(sel: Selection) -> list:
         rows = []
         for m, c in methods.items():
             at = dict(zip(c["step"], c["mae"]))
-            rows.append([m, c["seeds"]] + [at.get(s) for s in steps]
+            rows.append([display_name(m), c["seeds"]] + [at.get(s) for s in steps]
                         + [c["bias_building"][-1], c["bias_ground"][-1], c["relief_slope"][-1]])
         t = Table.build(f"Convergence on {aoi} (preset {sel.preset})",
                         f"convergence_{aoi.lower()}", cols, rows)
@@ -112,12 +113,12 @@ def draw_convergence(by_aoi: dict[str, dict[str, dict]], path: Path) -> Path:
         top, bottom = axes[0, j], axes[1, j]
         for k, (m, c) in enumerate(sorted(by_aoi[aoi].items())):
             colour = f"C{k}"
-            top.plot(c["step"], c["mae"], color=colour, label=m)
+            top.plot(c["step"], c["mae"], color=colour, label=display_name(m))
             for cls, ls in styles.items():
                 vals = c[f"bias_{cls}"]
                 if any(math.isfinite(v) for v in vals):
                     bottom.plot(c["step"], vals, color=colour, linestyle=ls,
-                                label=f"{m} {cls}")
+                                label=f"{display_name(m)} {cls}")
         top.set_title(aoi)
         top.set_ylabel("MAE (m)")
         top.grid(alpha=0.3)

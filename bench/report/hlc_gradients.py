@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from bench.report.runs import Run, Selection
+from bench.report.method_names import display_name
 from bench.report.tables import Col, Table
 
 KEY = "hlc_gradients"
@@ -78,7 +79,7 @@ def hlc_gradient_table(sel: Selection) -> list:
             norm = {k: _stats([e["grad_norm"].get(k) for e in es])
                     for k in [k for k, _ in WEIGHTED] + [k for k, _ in UNWEIGHTED]}
             label = _step_label(step, steps, runs[0].config_value("hlc.t_start"))
-            rows.append([m, aoi, label, len(es), share[0]]
+            rows.append([display_name(m), aoi, label, len(es), share[0]]
                         + [norm[k][0] for k, _ in WEIGHTED]
                         + [_ratio(norm[a][0], norm[b][0]) for a, b, _ in RATIOS]
                         + [norm[k][0] for k, _ in UNWEIGHTED])

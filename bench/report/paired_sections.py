@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.report.maps import RasterCache
+from bench.report.method_names import display_name
 from bench.report.runs import Selection
 from bench.report.tables import Col, Table, fmt
 from metrics.paired import DEFAULT_POWER, detectable_change, power_quantiles
@@ -29,12 +30,13 @@ PAIRS = (("hlcgs", "eogs"), ("hlcgs-no-rm", "hlcgs"), ("hlcgs-no-drc", "hlcgs"),
          ("hlcgs-no-sls", "hlcgs"), ("dispersion-reg", "eogs"), ("eogs-replacement", "eogs"),
          ("eogs-eq1", "eogs"), ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"),
          ("hlcgs-replacement", "hlcgs"))
-# rows of the readout decomposition: (label, candidate, baseline)
-READOUT_ROWS = (("Readout on EOGS (eq. 1 - blend)", "eogs-eq1", "eogs"),
-                ("Readout on HLC-GS (eq. 1 - blend)", "hlcgs-eq1", "hlcgs"),
-                ("HLC terms, blended readout (hlcgs - eogs)", "hlcgs", "eogs"),
-                ("HLC terms, eq. 1 readout (hlcgs-eq1 - eogs-eq1)", "hlcgs-eq1", "eogs-eq1"),
-                ("Both (hlcgs-eq1 - eogs)", "hlcgs-eq1", "eogs"))
+# rows of the readout decomposition: (what changes, candidate, baseline); a row's label is
+# "what: candidate - baseline" in display names
+READOUT_ROWS = (("Readout on EOGS", "eogs-eq1", "eogs"),
+                ("Readout on HLC-GS", "hlcgs-eq1", "hlcgs"),
+                ("HLC terms, blended readout", "hlcgs", "eogs"),
+                ("HLC terms, eq. 1 readout", "hlcgs-eq1", "eogs-eq1"),
+                ("Both", "hlcgs-eq1", "eogs"))
 METRICS = (("mae", "ΔMAE (m)", 2), ("rmse", "ΔRMSE (m)", 2),
            ("pag_2.5", "ΔPAG_2.5 (pts)", 1), ("pag_7.5", "ΔPAG_7.5 (pts)", 1))
 EDGE_K, EDGE_STEP_M = 2, 2.0
@@ -58,7 +60,8 @@ def paired_errors(sel: Selection, cache: RasterCache, candidate: str, baseline: 
                 continue
             if eb.shape != ec.shape or not (np.isfinite(eb) & np.isfinite(ec)).any():
                 if left_out is not None:
-                    left_out.append(f"{candidate} vs {baseline} on {aoi} seed {seed} (error maps "
+                    left_out.append(f"{display_name(candidate)} vs {display_name(baseline)} on "
+                                    f"{aoi} seed {seed} (error maps "
                                     f"{eb.shape} / {ec.shape} share no cell)")
                 continue
             pairs.append((eb, ec))
@@ -139,13 +142,14 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
     for cand, base in PAIRS:
         res = compare(sel, cache, cand, base, left_out)
         if res is None:
-            missing.append(f"{cand} vs {base}")
+            missing.append(f"{display_name(cand)} vs {display_name(base)}")
             continue
         last = res
         blocks.append(len(rows))
         for aoi, diffs in comparison_rows(res):
             d = diffs[METRICS[0][0]]
-            rows.append([cand, base, aoi, len(d.runs)] + _replicate_values(d)
+            rows.append([display_name(cand), display_name(base), aoi, len(d.runs)]
+                        + _replicate_values(d)
                         + [v for key, _, _ in METRICS for v in _interval_values(diffs[key])])
     if last is None:
         return ["Paired comparisons: omitted — no compared pair (e.g. hlcgs and eogs) shares an "
@@ -244,7 +248,8 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
     """How much of a difference comes from the readout and how much from the HLC terms."""
     if not (sel.by_aoi("eogs-eq1") or sel.by_aoi("hlcgs-eq1")):
         return ["Readout decomposition: omitted — no runs of eogs-eq1 or hlcgs-eq1"]
-    results = [(lbl, compare(sel, cache, c, b)) for lbl, c, b in READOUT_ROWS]
+    results = [(f"{what}: {display_name(c)} - {display_name(b)}", compare(sel, cache, c, b))
+               for what, c, b in READOUT_ROWS]
     aois = sorted({a for _, r in results if r is not None for a in r.per_aoi})
     if not aois:
         return ["Readout decomposition: omitted — the readout variants share no AOI and seed "
@@ -295,7 +300,7 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
                 if err is None:
                     continue
                 if err.shape != truth.data.shape:
-                    problems.add(f"{aoi}: {m}'s error map {err.shape} is not on the truth grid "
+                    problems.add(f"{aoi}: {display_name(m)}'s error map {err.shape} is not on the truth grid "
                                  f"{truth.data.shape}")
                     continue
                 valid = np.isfinite(err)
@@ -303,7 +308,7 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
                     vals.append(edge_error_share(err, truth.data, valid, EDGE_K, EDGE_STEP_M))
             if vals:
                 mean = {k: float(np.mean([v[k] for v in vals])) for k in vals[0]}
-                block.append([aoi, m, len(vals), 100 * mean["error_share"],
+                block.append([aoi, display_name(m), len(vals), 100 * mean["error_share"],
                               100 * mean["cell_share"], mean["mae_near"], mean["mae_far"]])
         if block:
             blocks.append(len(rows))

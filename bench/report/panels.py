@@ -21,6 +21,7 @@ import numpy as np
 
 from bench.report.inputs import aoi_inputs
 from bench.report.maps import RasterCache
+from bench.report.method_names import display_name
 from bench.report.runs import Run, Selection
 from methods.names import C_DOM, DSM_FILE, ERROR_FILE, R_HLC, R_HLC_PRE
 
@@ -38,9 +39,10 @@ KINDS = {"view": ("input view", None, ""),
 
 @dataclass
 class Panel:
-    name: str  # short label: a method, "truth", "hlcgs R_HLC_pre"
+    name: str  # short label: a method's display name, "truth", "HLC-GS R_HLC_pre"
     array: np.ndarray  # (H, W) values, or (H, W, 3) uint8 for the view
     caption: str  # what it shows and which run
+    key: str = ""  # the PNG's name part when not ``name``: registry names, e.g. "hlcgs R_HLC_pre"
 
 
 @dataclass
@@ -79,8 +81,10 @@ def runs_for(sel: Selection, aoi: str) -> dict[str, Run]:
 
 
 def run_name(run: Run) -> str:
-    """``method, seed N (run AOI/method/folder)``: which run a panel comes from."""
-    return (f"{run.method}, seed {run.seed} (run {run.aoi}/{run.method}/{run.folder.name})")
+    """``Method, seed N (run AOI/method/folder)``: which run a panel comes from (the display
+    name, then the run folder under the registry name)."""
+    return (f"{display_name(run.method)}, seed {run.seed} "
+            f"(run {run.aoi}/{run.method}/{run.folder.name})")
 
 
 def _finite(panels) -> np.ndarray:
@@ -123,15 +127,17 @@ def aoi_panels(sel: Selection, aoi: str, cache: RasterCache, rois: dict | None =
     if ins is not None and ins.truth is not None:
         dsms.append(Panel("truth", ins.truth.data.astype(np.float64),
                           f"{aoi}: ground-truth DSM ({ins.truth_file})"))
-    dsms += [Panel(m, cache.dsm(r), f"{aoi}: DSM of {run_name(r)}")
+    dsms += [Panel(display_name(m), cache.dsm(r), f"{aoi}: DSM of {run_name(r)}", m)
              for m, r in runs.items() if cache.dsm(r) is not None]
-    errs = [Panel(m, np.abs(cache.error(r)),
-                  f"{aoi}: |error| of {run_name(r)}, registered, on the truth grid")
+    errs = [Panel(display_name(m), np.abs(cache.error(r)),
+                  f"{aoi}: |error| of {run_name(r)}, registered, on the truth grid", m)
             for m, r in runs.items() if cache.error(r) is not None]
-    risks = [Panel(f"{m} {name}", cache.diagnostic(r, name), f"{aoi}: {name} of {run_name(r)}")
+    risks = [Panel(f"{display_name(m)} {name}", cache.diagnostic(r, name),
+                   f"{aoi}: {name} of {run_name(r)}", f"{m} {name}")
              for m, r in runs.items() for name in RISK_NAMES
              if cache.diagnostic(r, name) is not None]
-    cdoms = [Panel(m, cache.diagnostic(r, C_DOM), f"{aoi}: {C_DOM} of {run_name(r)}")
+    cdoms = [Panel(display_name(m), cache.diagnostic(r, C_DOM), f"{aoi}: {C_DOM} of {run_name(r)}",
+                   m)
              for m, r in runs.items() if cache.diagnostic(r, C_DOM) is not None]
     for row in (_dsm_row(dsms, "dsm", "DSM"), _error_row(errs, "abs_error")):
         if row is not None:
@@ -168,8 +174,8 @@ def _roi_rows(aoi, window, runs, cache, ins) -> list[PanelRow]:
         err = cache.error(run)
         if err is None:
             continue
-        errs.append(Panel(m, np.abs(_crop(err, window)), f"{aoi} {where}: |error| of "
-                                                         f"{run_name(run)}"))
+        errs.append(Panel(display_name(m), np.abs(_crop(err, window)),
+                          f"{aoi} {where}: |error| of {run_name(run)}", m))
         dsm = cache.dsm(run)
         t_err, t_dsm = cache.transform(run, ERROR_FILE), cache.transform(run, DSM_FILE)
         if dsm is None or t_err is None or t_dsm is None:
@@ -180,7 +186,8 @@ def _roi_rows(aoi, window, runs, cache, ins) -> list[PanelRow]:
         win = (int(c0), int(r0), max(1, round(w * scale)), max(1, round(h * scale)))
         crop = _crop(dsm, win)
         if crop.size and min(win[:2]) >= 0:
-            dsms.append(Panel(m, crop, f"{aoi} {where}: DSM of {run_name(run)}"))
+            dsms.append(Panel(display_name(m), crop, f"{aoi} {where}: DSM of {run_name(run)}",
+                              m))
     rows = [_dsm_row(dsms, "roi_dsm", "DSM crop"), _error_row(errs, "roi_abs_error")]
     for row in rows:
         if row is not None:
@@ -248,7 +255,8 @@ def write_panel_pngs(panels: AOIPanels, out_dir, max_side: int = 512
             img = _display(panel.array, max_side)
             if pal is not None:
                 img = colour_index(img, row.lo, row.hi)
-            path = write_png(base / f"{k:02d}-{row.kind}-{slug(panel.name)}.png", img, pal)
+            path = write_png(base / f"{k:02d}-{row.kind}-{slug(panel.key or panel.name)}.png",
+                             img, pal)
             files.append(PanelFile(panel, path, (img.shape[1], img.shape[0])))
         bar = (write_png(base / f"{k:02d}-{row.kind}-colourbar.png", colour_bar(), pal)
                if pal is not None else None)

@@ -20,14 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.records import STATUS_OK, load_records
+from bench.report.method_names import method_sort_key
 from bench.run_record import RunRecord, fingerprint_of
-
-# Row order of the tables: the paper's (classical stereo, the other Gaussian methods, EOGS and
-# its variants, the HLC-GS family), then any other method alphabetically.
-METHOD_ORDER = ("cars", "3dgs", "2dgs", "sat2dgs", "eogs", "eogs-eq1", "eogs-replacement",
-                "dispersion-reg", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs",
-                "hlcgs-eq1", "hlcgs-replacement")
-
 
 def aoi_group(aoi: str) -> str:
     """The table an AOI belongs to: JAX (DFC2019), IARPA (IARPA2016), SYN (built-in), Other."""
@@ -89,10 +83,6 @@ class Run:
                 return None
             node = node[part]
         return node
-
-
-def method_sort_key(m: str):
-    return (METHOD_ORDER.index(m) if m in METHOD_ORDER else len(METHOD_ORDER), m)
 
 
 class Selection:

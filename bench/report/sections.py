@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from bench.report.maps import RasterCache, common_valid
+from bench.report.method_names import display_name, method_sort_key
 from bench.report.runs import GROUP_ORDER, Selection, aoi_group, metric_stats
 from bench.report.tables import Col, Table, fmt
 from methods.names import C_DOM, R_HLC_PRE
@@ -26,11 +27,12 @@ MAIN_METRICS = (("mae", "MAE ↓", False), ("rmse", "RMSE ↓", False),
                 ("pag_2.5", "PAG_2.5 ↑", True), ("pag_7.5", "PAG_7.5 ↑", True))
 ROI_METRICS = (("mae", "MAE ↓", False), ("rmse", "RMSE ↓", False), ("pag_1", "PAG_1 ↑", True),
                ("pag_2.5", "PAG_2.5 ↑", True), ("pag_7.5", "PAG_7.5 ↑", True))
-ABLATION = (("(a) EOGS", "eogs", (False, False, False)),
-            ("(b) w/o RM", "hlcgs-no-rm", (False, True, True)),
-            ("(c) w/o DRC", "hlcgs-no-drc", (True, False, True)),
-            ("(d) w/o SLS", "hlcgs-no-sls", (True, True, False)),
-            ("(e) HLC-GS", "hlcgs", (True, True, True)))
+# the paper's ablation rows (a)-(e): the letter, the method, which of RM, DRC, SLS it has
+ABLATION = (("a", "eogs", (False, False, False)),
+            ("b", "hlcgs-no-rm", (False, True, True)),
+            ("c", "hlcgs-no-drc", (True, False, True)),
+            ("d", "hlcgs-no-sls", (True, True, False)),
+            ("e", "hlcgs", (True, True, True)))
 BASELINE, CANDIDATE = "eogs", "hlcgs"
 
 
@@ -62,9 +64,6 @@ def aoi_groups(sel: Selection):
 
 
 # ---------------------------------------------------------------------------- main comparison
-# The paper's names of the rows of its main table (tables 1-2), for the methods the suite has
-PAPER_LABELS = {"cars": "CARS", "3dgs": "3DGS", "2dgs": "2DGS", "sat2dgs": "Sat-2DGS",
-                "eogs": "EOGS", "hlcgs": "HLC-GS"}
 
 
 def _per_seed_means(sel: Selection, method: str, aois: list[str], key: str) -> list[float]:
@@ -96,7 +95,7 @@ def main_tables(sel: Selection) -> list:
             if not all(a in sel.by_aoi(m) for a in g_aois):
                 partial.append(m)
                 continue
-            row, sd = [PAPER_LABELS.get(m, m)], [None]
+            row, sd = [display_name(m)], [None]
             n_seeds = None
             for key, _, _ in MAIN_METRICS:
                 vals = _per_seed_means(sel, m, g_aois, key)
@@ -125,7 +124,7 @@ def main_tables(sel: Selection) -> list:
                        "compare only runs of one machine.")
         if partial:
             t.notes.append(f"Not in the table (runs missing on some {group} AOIs): "
-                           f"{', '.join(partial)}.")
+                           f"{', '.join(map(display_name, partial))}.")
         out.append(t)
     return out
 
@@ -144,7 +143,7 @@ def results_tables(sel: Selection) -> list:
         rows, stds = [], []
         for m in methods:
             by = sel.by_aoi(m)
-            row, sd = [m], [None]
+            row, sd = [display_name(m)], [None]
             for a in g_aois:
                 for key, _, _ in MAIN_METRICS:
                     mean, std, _ = metric_stats(by.get(a, []), key)
@@ -164,7 +163,7 @@ def results_tables(sel: Selection) -> list:
         incomplete = [m for m in methods
                       if show_mean and not all(a in sel.by_aoi(m) for a in g_aois)]
         if incomplete:
-            t.notes.append(f"No mean for {', '.join(incomplete)}: runs missing on some "
+            t.notes.append(f"No mean for {', '.join(map(display_name, incomplete))}: runs missing on some "
                            f"{group} AOIs.")
         holes = _reference_shares(sel, methods, g_aois)
         if holes:
@@ -199,9 +198,8 @@ def _plain_text(v) -> str:
 
 
 def summary_table(runs: list) -> Table:
-    """Per (AOI, method variant) mean ± std over seeds: the table ``bench run`` prints."""
-    from bench.report.runs import method_sort_key
-
+    """Per (AOI, method variant) mean ± std over seeds: the table ``bench run`` prints (under
+    the registry names and changed fields a user types to run a variant again)."""
     groups: dict[tuple, list] = {}
     for r in runs:
         groups.setdefault((r.aoi, r.method, variant_label(r)), []).append(r)
@@ -234,9 +232,9 @@ def ablation_table(sel: Selection) -> list:
         return ["Ablation: omitted — the ablation variants share no AOI"]
     cols = ([Col("Variant", digits=None)] + [Col(c, digits=None) for c in ("RM", "DRC", "SLS")]
             + metric_cols())
-    rows = [[f"{lbl} [{m}]"] + ["✓" if c else "×" for c in comp]
+    rows = [[f"({letter}) {display_name(m)}"] + ["✓" if c else "×" for c in comp]
             + [_mean_over_aois(sel, m, aois, key) for key, _, _ in MAIN_METRICS]
-            for lbl, m, comp in present]
+            for letter, m, comp in present]
     ref = next(i for i, (_, m, _) in enumerate(present) if m == CANDIDATE)
     t = Table.build("Ablation of the HLC-GS modules (deltas against the full HLC-GS)",
                     "ablation", cols, rows, delta_ref=ref)
@@ -289,16 +287,15 @@ def replacement_table(sel: Selection, cache: RasterCache) -> list:
     if not used:
         return ["Post-hoc replacement: omitted — eogs and eogs-replacement share no AOI and seed "
                 "with error maps"]
-    labels = {BASELINE: "EOGS", "eogs-replacement": "EOGS + Replacement", CANDIDATE: "HLC-GS"}
     return [_metric_rows_table("Post-hoc dominant-height replacement vs training-time HLC "
-                               "(strict common mask)", "replacement", methods, labels, vals,
+                               "(strict common mask)", "replacement", methods, vals,
                                MAIN_METRICS,
                                f"Strict common mask per AOI and seed; mean over seeds, then over "
                                f"AOIs: {', '.join(used)}.")]
 
 
-def _metric_rows_table(title, label, methods, labels, vals, metrics, note) -> Table:
-    rows = [[labels.get(m, m)] + [vals[m][k] for k, _, _ in metrics] for m in methods]
+def _metric_rows_table(title, label, methods, vals, metrics, note) -> Table:
+    rows = [[display_name(m)] + [vals[m][k] for k, _, _ in metrics] for m in methods]
     t = Table.build(title, label, [Col("Method", digits=None)] + metric_cols(metrics), rows)
     t.notes.append(note)
     return t
@@ -314,9 +311,8 @@ def dispersion_table(sel: Selection) -> list:
                 "eogs / hlcgs"]
     metrics = MAIN_METRICS[:3]
     vals = {m: {k: _mean_over_aois(sel, m, aois, k) for k, _, _ in metrics} for m in methods}
-    labels = {BASELINE: "EOGS", "dispersion-reg": "Height-dispersion reg.", CANDIDATE: "HLC-GS"}
     return [_metric_rows_table("Height-dispersion regularisation under the same backbone",
-                               "dispersion_regularization", methods, labels, vals, metrics,
+                               "dispersion_regularization", methods, vals, metrics,
                                f"Means over AOIs: {', '.join(aois)}.")]
 
 
@@ -344,7 +340,7 @@ def runtime_table(sel: Selection) -> list:
         rss = [x["peak_rss_bytes"] for x in mem if x.get("peak_rss_bytes")]
         gpu = [x["peak_cuda_bytes"] for x in mem if x.get("peak_cuda_bytes")]
         devices = sorted({(r.rec.get("device") or {}).get("kind", "?") for r in runs})
-        rows.append([m, len(runs), int(np.mean(steps)) if steps else None,
+        rows.append([display_name(m), len(runs), int(np.mean(steps)) if steps else None,
                      None if train is None else train / 60.0, per_step, mean("export"),
                      mean("eval"), None if mean("total") is None else mean("total") / 60.0,
                      max(rss) / 2**20 if rss else None, max(gpu) / 2**20 if gpu else None,
@@ -399,14 +395,14 @@ def sensitivity_tables(sel: Selection) -> list:
                     if key == "mae" and x is not None:
                         maes.append(x)
                 rows.append(row)
-            t = Table.build(f"Sensitivity of {m} to {field} ({', '.join(aois)})",
+            t = Table.build(f"Sensitivity of {display_name(m)} to {field} ({', '.join(aois)})",
                             f"sensitivity_{m}_{field}".replace(".", "_").replace("-", "_"),
                             [Col(field, digits=None)] + metric_cols(), rows)
             t.notes.append("Other fields at the reference configuration; means over the AOIs "
                            "every value ran on.")
             details.append(t)
             base = _mean_over_aois(sel, BASELINE, aois, "mae") if m != BASELINE else None
-            summary_rows.append([field, m, ", ".join(_value_text(v) for v in order),
+            summary_rows.append([field, display_name(m), ", ".join(_value_text(v) for v in order),
                                  f"{fmt(min(maes))}–{fmt(max(maes))}" if maes else "–",
                                  ", ".join(aois), base])
     if not details:
@@ -414,7 +410,7 @@ def sensitivity_tables(sel: Selection) -> list:
     summary = Table.build("Sensitivity: MAE range over the tested values", "threshold_sensitivity",
                           [Col(c, digits=None) for c in ("Parameter", "Method", "Tested values",
                                                          "MAE range (m)", "AOIs")]
-                          + [Col("EOGS MAE (m)")], summary_rows)
+                          + [Col(f"{display_name(BASELINE)} MAE (m)")], summary_rows)
     return [summary] + details
 
 
@@ -438,10 +434,11 @@ def confidence_table(sel: Selection, cache: RasterCache) -> list:
         if cs and sum(a.size for a in cs) > 0:
             c, em, ed = (np.concatenate(x) for x in (cs, ems, eds))
             df = confidence_bins(c, em, ed, np.ones(c.shape, bool))
-            cols = [Col("Confidence", digits=None), Col("Coverage (%)"), Col(f"{m} MAE (m)"),
-                    Col("Dominant MAE (m)")]
+            name = display_name(m)
+            cols = [Col("Confidence", digits=None), Col("Coverage (%)"),
+                    Col(f"{name} MAE (m)"), Col("Dominant MAE (m)")]
             rows = df[["confidence", "coverage_pct", "method_mae", "dominant_mae"]]
-            t = Table.build(f"Accuracy of dominant-height hypotheses by C_dom ({m} model)",
+            t = Table.build(f"Accuracy of dominant-height hypotheses by C_dom ({name} model)",
                             "confidence_accuracy", cols, rows.values.tolist())
             t.notes.append(f"Cells pooled over {len(cs)} run(s) on {', '.join(sorted(aois))}; "
                            "C_dom moved by each run's registration shift.")
@@ -563,7 +560,7 @@ def roi_table(sel: Selection, cache: RasterCache, rois: dict) -> list:
             continue
         blocks.append(len(rows))
         for m in methods:
-            rows.append([aoi, m] + [float(np.mean([d[k] for d in acc[m]]))
+            rows.append([aoi, display_name(m)] + [float(np.mean([d[k] for d in acc[m]]))
                                     for k, _, _ in ROI_METRICS])
     if not rows:
         return [f"ROI: omitted — no runs with error maps on {', '.join(missing)}"]
