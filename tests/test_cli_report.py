@@ -84,6 +84,18 @@ def md_tables(text):
     return tables
 
 
+def whole(tables, title, n_key=1):
+    """The rows of a table that the report split into parts ("TITLE (part k of n)",
+    bench.report.tables.Table.parts) joined back side by side, the repeated key columns once;
+    asserts it was split."""
+    parts = [tables[f"{title} (part {k} of {n})"] for n in range(2, 20)
+             for k in range(1, n + 1) if f"{title} (part 1 of {n})" in tables]
+    assert len(parts) >= 2, title
+    assert all([r[:n_key] for r in p] == [r[:n_key] for r in parts[0]] for p in parts)
+    return [parts[0][i] + [c for p in parts[1:] for c in p[i][n_key:]]
+            for i in range(len(parts[0]))]
+
+
 def cell(v):
     return f"{v:.2f}"
 
@@ -106,7 +118,8 @@ def test_markdown_tables_are_well_formed_with_expected_sections(runs_dir):
 
 def test_per_aoi_table_values_bold_and_complete_means(runs_dir):
     tables = md_tables(build_report(load_selection(runs_dir), "markdown"))
-    syn = tables["Quantitative DSM results on the SYN scenes (preset cpu)"]
+    # 2 AOIs and the Mean, 4 metrics each: wider than a page, so in parts
+    syn = whole(tables, "Quantitative DSM results on the SYN scenes (preset cpu)")
     header = syn[0]
     assert header[:5] == ["Method", "SYN_A MAE ↓", "SYN_A RMSE ↓", "SYN_A PAG_2.5 ↑",
                           "SYN_A PAG_7.5 ↑"]

@@ -18,6 +18,13 @@ import pandas as pd
 
 LATEX_PACKAGES = "booktabs, multirow, xcolor, amssymb, graphicx"
 
+# The widest table a page holds (Table.parts), in characters of the neutral cell text: a
+# full-width float of a two-column journal page (table*, about 520 pt) at the tables'
+# \footnotesize (8 pt type, whose digits, points, spaces and ± average about 3.5 pt a
+# character) holds about 150, a column's padding (2 x \tabcolsep = 12 pt) counted as 3.
+PAGE_CHARS = 150
+COLUMN_PAD_CHARS = 3
+
 
 @dataclass(frozen=True)
 class Col:
@@ -143,10 +150,83 @@ class Table:
                 out[f"{h} std"] = self.std.iloc[:, j].to_numpy()
         return pd.DataFrame(out)
 
+    # ------------------------------------------------------------------ page width
+    def column_widths(self) -> list[int]:
+        """Per column, the characters of its widest cell (a delta shown as `` (↑0.28)``) or
+        of its header name."""
+        widths = [len(c.name) for c in self.columns]
+        for row in self.cells():
+            for j, cell in enumerate(row):
+                n = len(cell.text) + (len(cell.delta) + 3 if cell.delta else 0)
+                widths[j] = max(widths[j], n)
+        return widths
+
+    def parts(self, page_chars: int = PAGE_CHARS) -> list["Table"]:
+        """The table as tables no wider than ``page_chars`` (:data:`PAGE_CHARS`): itself when
+        it fits, else several, each repeating the leading ungrouped text columns (the row
+        labels, e.g. Method) and taking the next column groups whole (a group is never cut;
+        an ungrouped column is a group of its own) while they fit; a group wider than a page
+        alone is a part alone. Parts are titled ``(part k of n)``, the first keeps the label,
+        the others get ``_k``; the notes go with the last. The HTML page and the CSV keep the
+        whole table (the page scrolls, and sorts across all columns)."""
+        widths = [w + COLUMN_PAD_CHARS for w in self.column_widths()]
+        if sum(widths) <= page_chars:
+            return [self]
+        n_key = 0
+        while (n_key < len(self.columns) and self.columns[n_key].digits is None
+               and not self.columns[n_key].group):
+            n_key += 1
+        chunks: list[list[int]] = []
+        for j in range(n_key, len(self.columns)):
+            group = self.columns[j].group
+            if chunks and group and self.columns[chunks[-1][-1]].group == group:
+                chunks[-1].append(j)
+            else:
+                chunks.append([j])
+
+        def chunk_width(idx: list[int]) -> int:
+            group = self.columns[idx[0]].group
+            return max(sum(widths[j] for j in idx), len(group) + COLUMN_PAD_CHARS)
+
+        key_width = sum(widths[:n_key])
+        packed: list[list[int]] = []
+        used = page_chars  # forces a new part for the first chunk
+        for idx in chunks:
+            w = chunk_width(idx)
+            if used + w > page_chars:
+                packed.append([])
+                used = key_width
+            packed[-1] += idx
+            used += w
+        if len(packed) == 1:
+            return [self]
+        return [self._part(list(range(n_key)) + idx, k + 1, len(packed))
+                for k, idx in enumerate(packed)]
+
+    def _part(self, idx: list[int], k: int, n: int) -> "Table":
+        columns = [self.columns[j] for j in idx]
+        index = _column_index(columns)
+
+        def cut(df):
+            if df is None:
+                return None
+            out = df.iloc[:, idx].copy()
+            out.columns = index
+            return out
+
+        return Table(f"{self.title} (part {k} of {n})",
+                     self.label if k == 1 else f"{self.label}_{k}", columns, cut(self.frame),
+                     cut(self.std), list(self.blocks), self.delta_ref, cut(self.text),
+                     list(self.notes) if k == n else [], wide=True)
+
     # ------------------------------------------------------------------ renderings
     def to_markdown(self, level: int = 3) -> str:
-        """A pipe table under a ``###`` title. Cells are not padded to a common width (as
-        tabulate would): a row's line changes only when its own cells do."""
+        """Pipe tables under ``###`` titles, one per part (:meth:`parts`). Cells are not
+        padded to a common width (as tabulate would): a row's line changes only when its own
+        cells do."""
+        return "\n".join(t._markdown(level) for t in self.parts())
+
+    def _markdown(self, level: int) -> str:
         align = [":---" if j == 0 or c.digits is None else "---:"
                  for j, c in enumerate(self.columns)]
         lines = [f"{'#' * level} {self.title}", "",
@@ -158,6 +238,11 @@ class Table:
         return "\n".join(lines) + "\n"
 
     def to_latex(self) -> str:
+        """One booktabs float per part (:meth:`parts`): a tabular no page holds becomes
+        several."""
+        return "\n".join(t._latex() for t in self.parts())
+
+    def _latex(self) -> str:
         rows = [[_tex_cell(c) for c in r] for r in self.cells()]
         grouped = isinstance(self.frame.columns, pd.MultiIndex)
         cols = (pd.MultiIndex.from_tuples([(tex_escape(c.group), tex_escape(c.name))
