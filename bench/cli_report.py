@@ -27,6 +27,10 @@ def register(sub) -> None:
                    help="method preset of the records to use (default: the most common)")
     p.add_argument("--roi", action="append", default=[], metavar="AOI=COL,ROW,WIDTH,HEIGHT",
                    help="a region of interest on the truth grid (pixels); repeatable")
+    p.add_argument("--per-scene", action="store_true",
+                   help="per-AOI tables with a column (row) block per scene; by default the "
+                        "scenes of one style (STYLE, STYLE@N) share one block: mean ± sd over "
+                        "the style's scenes and seeds")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2) when a record is unusable instead of skipping it")
     p.set_defaults(func=cmd_report, fmt=None)
@@ -105,7 +109,7 @@ def cmd_report(args) -> int:
 
     cache = RasterCache()
     check_rois(sel, rois, cache)
-    report = build(sel, rois, str(args.runs), cache=cache)
+    report = build(sel, rois, str(args.runs), cache=cache, per_scene=args.per_scene)
     if args.html:
         from bench.report.html import write_html
 

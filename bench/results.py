@@ -131,17 +131,19 @@ def _selection(df: pd.DataFrame, preset: str | None):
 
 
 def table(df: pd.DataFrame, section: str = "results", *, preset: str | None = None,
-          rois: dict | None = None) -> list:
+          rois: dict | None = None, per_scene: bool = False) -> list:
     """The tables (:class:`bench.report.tables.Table`) of report section ``section``
     (``bench.report.document.SECTIONS`` keys: main, results, claim, block_sensitivity, paired,
     readout, edge_error, ablation, hlc_gradients, replacement, dispersion, runtime, sensitivity,
-    confidence, quartiles, risk, roi, ...) built from the runs of the rows of ``df``. Raises
-    ValueError with the section's note when it has no table."""
+    confidence, quartiles, risk, roi, ...) built from the runs of the rows of ``df``;
+    ``per_scene``: a block per scene in the per-AOI tables instead of one per style
+    (``bench report --per-scene``). Raises ValueError with the section's note when it has no
+    table."""
     from bench.report.document import build
     from bench.report.tables import Table
 
     sel = _selection(df, preset)
-    report = build(sel, rois, keys=[section])
+    report = build(sel, rois, keys=[section], per_scene=per_scene)
     items = report.parts[0][1]
     tables = [it for it in items if isinstance(it, Table)]
     if not tables:

@@ -273,15 +273,18 @@ def test_a_verdict_needs_three_scenes_and_two_seeds_each(tmp_path):
 
 
 def test_rows_of_a_comparison_with_styles_of_several_scenes():
-    """STYLE@N scenes get a style row after the scene rows (record names with '@' are another
-    change; the rows are built from metrics.paired's result alone)."""
+    """STYLE@N scenes get one style row, or on request their scene rows and then the style row
+    (the rows are built from metrics.paired's result alone)."""
     pairs = {aoi: [(eogs_error(aoi, s).astype(float),
                     shrink(eogs_error(aoi, s), 0.1).astype(float)) for s in (0, 1)]
              for aoi in ("SYN_C", "SYN_C@1", "SYN_C@2", "JAX_004")}
     res = paired_bootstrap(pairs, metrics=("mae",), n_boot=200)
-    rows = comparison_rows(res)
-    assert [r[0] for r in rows] == ["SYN_C", "SYN_C@1", "SYN_C@2", "JAX_004", "style SYN_C",
-                                    "Pooled"]
+    rows = comparison_rows(res)  # grouped: a style of several scenes is one row
+    assert [r[0] for r in rows] == ["JAX_004", "style SYN_C", "Pooled"]
+    per_scene = comparison_rows(res, per_scene=True)
+    assert [r[0] for r in per_scene] == ["JAX_004", "SYN_C", "SYN_C@1", "SYN_C@2",
+                                         "style SYN_C", "Pooled"]
+    assert dict(per_scene)["SYN_C@1"] is res.per_aoi["SYN_C@1"]
     style = dict(rows)["style SYN_C"]["mae"]
     assert style == res.per_style["SYN_C"]["mae"] and style.replicates.scenes == 3
     assert verdict(style) == "HLC-GS beats EOGS"

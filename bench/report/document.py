@@ -23,7 +23,7 @@ from bench.report.tables import LATEX_PACKAGES, Table, note, tex_escape
 @dataclass(frozen=True)
 class Section:
     """``build(*needs)``: ``needs`` names what it takes of :class:`Inputs` (``sel``, ``cache``,
-    ``rois``)."""
+    ``rois``, ``per_scene``)."""
 
     key: str
     title: str
@@ -33,9 +33,8 @@ class Section:
 
 SECTIONS: list[Section] = [
     Section("main", "Main comparison", sections.main_tables),
-    Section("results", "Per-AOI results", sections.results_tables),
-    *(Section(key, title, fn, ("sel", "cache"))
-      for key, title, fn in paired_sections.PAIRED_SECTIONS),
+    Section("results", "Per-AOI results", sections.results_tables, ("sel", "per_scene")),
+    *(Section(*entry) for entry in paired_sections.PAIRED_SECTIONS),
     Section("ablation", "Ablation", sections.ablation_table),
     Section("hlc_gradients", "HLC gradient diagnostics", hlc_gradients.hlc_gradient_table),
     Section("replacement", "Post-hoc replacement", sections.replacement_table, ("sel", "cache")),
@@ -44,8 +43,10 @@ SECTIONS: list[Section] = [
     Section("sensitivity", "Parameter sensitivity", sections.sensitivity_tables),
     Section("confidence", "Dominant-height confidence", sections.confidence_table,
             ("sel", "cache")),
-    Section("quartiles", "Error quartiles", sections.quartile_tables, ("sel", "cache")),
-    Section("risk", "Pre-HLC risk localisation", sections.risk_table, ("sel", "cache")),
+    Section("quartiles", "Error quartiles", sections.quartile_tables,
+            ("sel", "cache", "per_scene")),
+    Section("risk", "Pre-HLC risk localisation", sections.risk_table,
+            ("sel", "cache", "per_scene")),
     Section("roi", "Local ROI", sections.roi_table, ("sel", "cache", "rois")),
     Section("convergence", "Convergence", convergence.convergence_section),
     Section("figures", "Figures", figure_grids, ("sel", "cache", "rois")),
@@ -54,9 +55,13 @@ SECTIONS: list[Section] = [
 
 @dataclass
 class Inputs:
+    """What the sections are built from; ``per_scene``: per-AOI tables with a block per scene
+    instead of one per style (:mod:`bench.report.scene_groups`)."""
+
     sel: Selection
     cache: RasterCache = field(default_factory=RasterCache)
     rois: dict = field(default_factory=dict)
+    per_scene: bool = False
 
 
 @dataclass
@@ -76,12 +81,14 @@ def section(key: str) -> Section:
 
 
 def build(sel: Selection, rois: dict | None = None, source: str = "",
-          keys: list[str] | None = None, cache: RasterCache | None = None) -> Report:
-    """Every section (or those of ``keys``), in the paper's order. The sections run on a thread
-    pool: the raster analyses spend their time in numpy sorts, which release the GIL."""
+          keys: list[str] | None = None, cache: RasterCache | None = None,
+          per_scene: bool = False) -> Report:
+    """Every section (or those of ``keys``), in the paper's order; ``per_scene``: see
+    :class:`Inputs`. The sections run on a thread pool: the raster analyses spend their time
+    in numpy sorts, which release the GIL."""
     from concurrent.futures import ThreadPoolExecutor
 
-    inputs = Inputs(sel, cache or RasterCache(), dict(rois or {}))
+    inputs = Inputs(sel, cache or RasterCache(), dict(rois or {}), per_scene)
     chosen = SECTIONS if keys is None else [section(k) for k in keys]
     with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
         futures = [(s, pool.submit(s.build, *(getattr(inputs, n) for n in s.needs)))

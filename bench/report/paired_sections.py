@@ -19,6 +19,7 @@ import numpy as np
 from bench.report.maps import RasterCache
 from bench.report.method_names import display_name
 from bench.report.runs import Selection
+from bench.report.scene_groups import groups_note, scene_groups
 from bench.report.tables import Col, Table, fmt
 from metrics.paired import DEFAULT_POWER, detectable_change, power_quantiles
 
@@ -80,6 +81,12 @@ def compare(sel: Selection, cache: RasterCache, candidate: str, baseline: str,
     return paired_bootstrap(pairs, **kw) if pairs else None
 
 
+def _groups_note(t, aois, per_scene: bool) -> None:
+    styled = groups_note(aois, per_scene)
+    if styled:
+        t.notes.append(styled)
+
+
 def _left_out_note(t, left_out: list) -> None:
     if left_out:
         t.notes.append("Left out: " + "; ".join(left_out) + ".")
@@ -110,12 +117,17 @@ def _replicate_values(d) -> list:
     return [r.scenes, seeds, r.blocks]
 
 
-def comparison_rows(res) -> list[tuple[str, dict]]:
-    """(label, metric -> Difference) of a comparison's rows: each scene, each style of more
-    than one scene (``style STYLE``), and Pooled when there is more than one scene."""
-    rows = [(a, res.per_aoi[a]) for a in res.per_aoi]
-    rows += [(f"style {s}", res.per_style[s]) for s, names in res.styles.items()
-             if len(names) > 1]
+def comparison_rows(res, per_scene: bool = False) -> list[tuple[str, dict]]:
+    """(label, metric -> Difference) of a comparison's rows, styles in name order: a style of
+    several scenes one row (``style STYLE``, its scenes' interval), a style of one scene that
+    scene's row (:func:`bench.report.scene_groups.scene_groups`); with ``per_scene`` every
+    scene's row and then each style of several scenes; Pooled last when there is more than one
+    scene."""
+    rows = [(g.label, res.per_style[g.style] if g.is_style else res.per_aoi[g.scenes[0]])
+            for g in scene_groups(res.per_aoi, per_scene)]
+    if per_scene:
+        rows += [(g.label, res.per_style[g.style]) for g in scene_groups(res.per_aoi)
+                 if g.is_style]
     if len(res.per_aoi) > 1:
         rows.append(("Pooled", res.pooled))
     return rows
@@ -133,20 +145,22 @@ def _settings_note(res) -> str:
             "the interval was resampled from.")
 
 
-def paired_tables(sel: Selection, cache: RasterCache) -> list:
-    """One row per compared pair and AOI, and a Pooled row per pair."""
+def paired_tables(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """One row per compared pair and AOI or style (:func:`comparison_rows`), and a Pooled row
+    per pair."""
     cols = ([Col("Candidate", digits=None), Col("Baseline", digits=None), Col("AOI", digits=None),
              Col("Runs", digits=0)] + _replicate_cols()
             + [c for key, label, digits in METRICS for c in _interval_cols(label, digits)])
-    rows, blocks, missing, left_out, last = [], [], [], [], None
+    rows, blocks, missing, left_out, last, aois = [], [], [], [], None, set()
     for cand, base in PAIRS:
         res = compare(sel, cache, cand, base, left_out)
         if res is None:
             missing.append(f"{display_name(cand)} vs {display_name(base)}")
             continue
         last = res
+        aois |= set(res.per_aoi)
         blocks.append(len(rows))
-        for aoi, diffs in comparison_rows(res):
+        for aoi, diffs in comparison_rows(res, per_scene):
             d = diffs[METRICS[0][0]]
             rows.append([display_name(cand), display_name(base), aoi, len(d.runs)]
                         + _replicate_values(d)
@@ -157,6 +171,7 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
     t = Table.build("Paired differences (candidate - baseline)", "paired_differences", cols,
                     rows, blocks=blocks, wide=True)
     t.notes.append(_settings_note(last))
+    _groups_note(t, aois, per_scene)
     if missing:
         t.notes.append(f"Not run together: {', '.join(missing)}.")
     _left_out_note(t, left_out)
@@ -196,14 +211,15 @@ def power_text(d, power: float = DEFAULT_POWER) -> str:
             f"ΔMAE bootstrap replicates ({d.replicates.text()}).")
 
 
-def claim_check(sel: Selection, cache: RasterCache) -> list:
-    """One line per scene, style of several scenes and pooled: does HLC-GS beat EOGS in MAE
+def claim_check(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """One line per style of several scenes, scene of a style of its own (``per_scene``: per
+    scene, then per style; :func:`comparison_rows`) and pooled: does HLC-GS beat EOGS in MAE
     with the interval excluding 0 and enough replicates? The power line is of the last row."""
     left_out = []
     res = compare(sel, cache, "hlcgs", "eogs", left_out)
     if res is None:
         return ["Claim check: omitted — needs hlcgs and eogs runs on the same AOI and seed"]
-    per = [(label, diffs["mae"]) for label, diffs in comparison_rows(res)]
+    per = [(label, diffs["mae"]) for label, diffs in comparison_rows(res, per_scene)]
     cols = ([Col("AOI", digits=None), Col("Verdict", digits=None)] + _replicate_cols()
             + _interval_cols("ΔMAE (m)") + [Col("EOGS MAE (m)"), Col("Relative (%)", digits=1)])
     rows = [[aoi, verdict(d)] + _replicate_values(d) + _interval_values(d)
@@ -215,6 +231,7 @@ def claim_check(sel: Selection, cache: RasterCache) -> list:
                    f"{MIN_SCENES} scenes and {MIN_SEEDS} seeds in every scene; with fewer the "
                    "row says \"not enough replicates\".")
     t.notes.append(power_text(per[-1][1]))
+    _groups_note(t, res.per_aoi, per_scene)
     _left_out_note(t, left_out)
     return [t]
 
@@ -244,8 +261,9 @@ def block_size_table(sel: Selection, cache: RasterCache) -> list:
     return [t]
 
 
-def readout_table(sel: Selection, cache: RasterCache) -> list:
-    """How much of a difference comes from the readout and how much from the HLC terms."""
+def readout_table(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """How much of a difference comes from the readout and how much from the HLC terms: a
+    column block per scene or style (:mod:`bench.report.scene_groups`) and Pooled."""
     if not (sel.by_aoi("eogs-eq1") or sel.by_aoi("hlcgs-eq1")):
         return ["Readout decomposition: omitted — no runs of eogs-eq1 or hlcgs-eq1"]
     results = [(f"{what}: {display_name(c)} - {display_name(b)}", compare(sel, cache, c, b))
@@ -254,17 +272,24 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
     if not aois:
         return ["Readout decomposition: omitted — the readout variants share no AOI and seed "
                 "with error maps with eogs / hlcgs"]
-    groups = aois + (["Pooled"] if len(aois) > 1 else [])
-    cols = ([Col("Change", digits=None)] + [c for g in groups for c in _interval_cols(g)]
+    blocks = scene_groups(aois, per_scene)
+    names = [b.label for b in blocks] + (["Pooled"] if len(aois) > 1 else [])
+    cols = ([Col("Change", digits=None)] + [c for g in names for c in _interval_cols(g)]
             + [Col("Replicates (pooled)", digits=None)])
     rows, last = [], None
     for lbl, res in results:
         row = [lbl]
-        for g in groups:
-            if res is None or (g == "Pooled" and set(res.per_aoi) != set(aois)):
-                d = None
+        for b in blocks + ["Pooled"] * (len(names) > len(blocks)):
+            d = None
+            if res is None:
+                pass
+            elif b == "Pooled":
+                d = res.pooled["mae"] if set(res.per_aoi) == set(aois) else None
+            elif b.is_style:  # only a change run on every scene of the style
+                if tuple(res.styles.get(b.style, ())) == b.scenes:
+                    d = res.per_style[b.style]["mae"]
             else:
-                d = res.pooled["mae"] if g == "Pooled" else res.per_aoi.get(g, {}).get("mae")
+                d = res.per_aoi.get(b.scenes[0], {}).get("mae")
             row += [None, None, None, ""] if d is None else _interval_values(d)
         row.append("" if res is None else res.pooled["mae"].replicates.text())
         last = res or last
@@ -273,26 +298,27 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
                     cols, rows, wide=True)
     t.notes.append(_settings_note(last) + " The blend is EOGS's readout (background altitude "
                    "composited in, no division); eq. 1 divides by the accumulated opacity. "
-                   "Pooled only for changes run on every AOI.")
+                   "Pooled only for changes run on every AOI, a style only for changes run on "
+                   "every scene of it.")
+    _groups_note(t, aois, per_scene)
     return [t]
 
 
-def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
-    """Per AOI and method: the share of |error| within EDGE_K cells of a truth height edge."""
+def edge_error_tables(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """Per AOI or style (:mod:`bench.report.scene_groups`) and method: the share of |error|
+    within EDGE_K cells of a truth height edge."""
     from bench.report.inputs import verified_truth
     from metrics.analyses import edge_error_share
 
-    cols = [Col("AOI", digits=None), Col("Method", digits=None), Col("Runs", digits=0),
-            Col("Share of |error| (%)", digits=1), Col("Share of cells (%)", digits=1),
-            Col("MAE near (m)"), Col("MAE far (m)")]
-    rows, blocks, problems = [], [], set()
+    keys = ("error_share", "cell_share", "mae_near", "mae_far")
+    per_aoi: dict[str, dict[str, tuple[int, dict]]] = {}  # AOI -> method -> (runs, means)
+    problems = set()
     for aoi in sel.aois():
         runs = {m: sel.by_aoi(m).get(aoi, []) for m in sel.methods}
         truth, why = verified_truth(aoi, [r for rs in runs.values() for r in rs])
         if truth is None:
             problems.add(f"{aoi}: {why}")
             continue
-        block = []
         for m, rs in runs.items():
             vals = []
             for r in rs:
@@ -300,16 +326,27 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
                 if err is None:
                     continue
                 if err.shape != truth.data.shape:
-                    problems.add(f"{aoi}: {display_name(m)}'s error map {err.shape} is not on the truth grid "
-                                 f"{truth.data.shape}")
+                    problems.add(f"{aoi}: {display_name(m)}'s error map {err.shape} is not on "
+                                 f"the truth grid {truth.data.shape}")
                     continue
                 valid = np.isfinite(err)
                 if valid.any():
                     vals.append(edge_error_share(err, truth.data, valid, EDGE_K, EDGE_STEP_M))
             if vals:
-                mean = {k: float(np.mean([v[k] for v in vals])) for k in vals[0]}
-                block.append([aoi, display_name(m), len(vals), 100 * mean["error_share"],
-                              100 * mean["cell_share"], mean["mae_near"], mean["mae_far"]])
+                per_aoi.setdefault(aoi, {})[m] = (
+                    len(vals), {k: float(np.mean([v[k] for v in vals])) for k in keys})
+    rows, blocks = [], []
+    groups = scene_groups(per_aoi, per_scene)
+    for g in groups:
+        block = []
+        for m in sel.methods:
+            got = [per_aoi[a][m] for a in g.scenes if m in per_aoi[a]]
+            if not got or len(got) < len(g.scenes):  # a style: only with every scene
+                continue
+            mean = {k: float(np.mean([v[k] for _, v in got])) for k in keys}
+            block.append([g.label, display_name(m), sum(n for n, _ in got),
+                          100 * mean["error_share"], 100 * mean["cell_share"],
+                          mean["mae_near"], mean["mae_far"]])
         if block:
             blocks.append(len(rows))
             rows += block
@@ -317,20 +354,29 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
         why = f" ({'; '.join(sorted(problems))})" if problems else ""
         return [f"Error near height edges: omitted — no run with an error map and its truth "
                 f"DSM{why}"]
+    cols = [Col("AOI", digits=None), Col("Method", digits=None), Col("Runs", digits=0),
+            Col("Share of |error| (%)", digits=1), Col("Share of cells (%)", digits=1),
+            Col("MAE near (m)"), Col("MAE far (m)")]
     t = Table.build(f"Error near height discontinuities (within {EDGE_K} cells of a truth step > "
                     f"{EDGE_STEP_M:g} m)", "edge_error", cols, rows, blocks=blocks)
-    t.notes.append("Evaluated cells of each run (mean over seeds). A truth edge cell differs "
+    t.notes.append("Evaluated cells of each run (mean over seeds; a style: mean over its scenes, "
+                   "for the methods with runs on every one). A truth edge cell differs "
                    f"from a 4-neighbour by more than {EDGE_STEP_M:g} m; near = Chebyshev "
                    f"distance <= {EDGE_K} cells. Where the share of |error| exceeds the share "
                    "of cells, the error concentrates at height discontinuities.")
+    _groups_note(t, per_aoi, per_scene)
     if problems:
         t.notes.append("Left out: " + "; ".join(sorted(problems)) + ".")
     return [t]
 
 
-# (key, title, builder) of the sections this module adds to bench.report.document.SECTIONS
-PAIRED_SECTIONS = (("claim", "Claim check", claim_check),
-                   ("block_sensitivity", "Block-size sensitivity", block_size_table),
-                   ("paired", "Paired comparisons", paired_tables),
-                   ("readout", "Readout decomposition", readout_table),
-                   ("edge_error", "Error near height discontinuities", edge_error_tables))
+# (key, title, builder, what it takes of bench.report.document.Inputs) of the sections this
+# module adds to bench.report.document.SECTIONS
+_GROUPED = ("sel", "cache", "per_scene")
+PAIRED_SECTIONS = (("claim", "Claim check", claim_check, _GROUPED),
+                   ("block_sensitivity", "Block-size sensitivity", block_size_table,
+                    ("sel", "cache")),
+                   ("paired", "Paired comparisons", paired_tables, _GROUPED),
+                   ("readout", "Readout decomposition", readout_table, _GROUPED),
+                   ("edge_error", "Error near height discontinuities", edge_error_tables,
+                    _GROUPED))

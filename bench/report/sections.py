@@ -20,6 +20,7 @@ import numpy as np
 from bench.report.maps import RasterCache, common_valid
 from bench.report.method_names import display_name, method_sort_key
 from bench.report.runs import GROUP_ORDER, Selection, aoi_group, metric_stats
+from bench.report.scene_groups import group_stats, groups_note, scene_groups
 from bench.report.tables import Col, Table, fmt
 from methods.names import C_DOM, R_HLC_PRE
 
@@ -130,23 +131,26 @@ def main_tables(sel: Selection) -> list:
 
 
 # ---------------------------------------------------------------------------- per-AOI tables
-def results_tables(sel: Selection) -> list:
-    """Per-AOI MAE / RMSE / PAG_2.5 / PAG_7.5, one table per AOI group (paper tables 1-2);
-    the Mean columns only for methods with every AOI of the group."""
+def results_tables(sel: Selection, per_scene: bool = False) -> list:
+    """Per-AOI MAE / RMSE / PAG_2.5 / PAG_7.5, one table per AOI group (paper tables 1-2): a
+    column block per scene, or per style where scenes are data seeds of one style
+    (:mod:`bench.report.scene_groups`; ``per_scene``: a block per scene always); the Mean
+    columns (over the group's scenes) only for methods with every AOI of the group."""
     if not sel.aois():
         return ["Per-AOI results: omitted — no run record with metrics"]
     out = []
     for group, g_aois, methods in aoi_groups(sel):
-        show_mean = len(g_aois) > 1
-        blocks = g_aois + (["Mean"] if show_mean else [])
-        cols = [Col("Method", digits=None)] + [c for b in blocks for c in metric_cols(group=b)]
+        blocks = scene_groups(g_aois, per_scene)
+        show_mean = len(blocks) > 1
+        names = [b.label for b in blocks] + (["Mean"] if show_mean else [])
+        cols = [Col("Method", digits=None)] + [c for b in names for c in metric_cols(group=b)]
         rows, stds = [], []
         for m in methods:
             by = sel.by_aoi(m)
             row, sd = [display_name(m)], [None]
-            for a in g_aois:
+            for b in blocks:
                 for key, _, _ in MAIN_METRICS:
-                    mean, std, _ = metric_stats(by.get(a, []), key)
+                    mean, std = group_stats(by, b, key)
                     row.append(mean)
                     sd.append(std)
             if show_mean:
@@ -156,15 +160,24 @@ def results_tables(sel: Selection) -> list:
             rows.append(row)
             stds.append(sd)
         t = Table.build(f"Quantitative DSM results on the {group} scenes (preset {sel.preset})",
-                        f"dsm_results_{group.lower()}", cols, rows, stds, wide=len(blocks) > 2)
+                        f"dsm_results_{group.lower()}", cols, rows, stds, wide=len(names) > 2)
         seeds = sorted({r.seed for m in methods for a in g_aois for r in sel.by_aoi(m).get(a, [])})
-        t.notes.append(f"Mean ± std over seeds {', '.join(map(str, seeds))} where several; best "
-                       "in bold; the Mean columns only for methods with every AOI of the group.")
+        styled = groups_note(g_aois, per_scene)
+        t.notes.append(f"Mean ± std over seeds {', '.join(map(str, seeds))} where several"
+                       + ("; a style: the mean over its scenes of each scene's mean over seeds, "
+                          "± the standard deviation over all its runs (scenes and seeds)"
+                          if styled else "")
+                       + "; best in bold; the Mean columns (over the scenes) only for methods "
+                       "with every AOI of the group.")
+        if styled:
+            t.notes.append(styled)
         incomplete = [m for m in methods
                       if show_mean and not all(a in sel.by_aoi(m) for a in g_aois)]
         if incomplete:
-            t.notes.append(f"No mean for {', '.join(map(display_name, incomplete))}: runs missing on some "
-                           f"{group} AOIs.")
+            t.notes.append(f"No mean for {', '.join(map(display_name, incomplete))}: runs "
+                           f"missing on some {group} AOIs"
+                           + (" (and no style value where runs are missing on some of the "
+                              "style's scenes)." if styled else "."))
         holes = _reference_shares(sel, methods, g_aois)
         if holes:
             t.notes.append("Reference DSM with holes, scored on the cells that have a height: "
@@ -453,7 +466,9 @@ def _pair_errors(sel: Selection, cache: RasterCache, aoi: str):
             yield seed, b, c, eb, ec
 
 
-def quartile_tables(sel: Selection, cache: RasterCache) -> list:
+def quartile_tables(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """EOGS's error quartiles pooled over the AOIs, and per AOI or style
+    (:mod:`bench.report.scene_groups`: a style's row is the mean over its scenes)."""
     from metrics.analyses import error_quartiles
 
     per_aoi = {}
@@ -479,15 +494,24 @@ def quartile_tables(sel: Selection, cache: RasterCache) -> list:
                      Col("ΔMAE (m)")], rows)
     t.notes.append(f"Strict common mask; mean over seeds then AOIs ({', '.join(per_aoi)}); "
                    "positive ΔMAE = HLC-GS better.")
+    per_scene_delta = {aoi: [np.mean([df.iloc[q]["delta_mae"] for df in dfs]) for q in range(4)]
+                       for aoi, dfs in per_aoi.items()}
     t2 = Table.build("Per-AOI MAE change by EOGS error quartile (positive = HLC-GS better)",
                      "error_quartile_aoi",
                      [Col("AOI", digits=None)] + [Col(f"ΔQ{q} (m)") for q in range(1, 5)],
-                     [[aoi] + [np.mean([df.iloc[q]["delta_mae"] for df in dfs]) for q in range(4)]
-                      for aoi, dfs in per_aoi.items()])
+                     [[g.label] + list(np.mean([per_scene_delta[a] for a in g.scenes], axis=0))
+                      for g in scene_groups(per_aoi, per_scene)])
+    styled = groups_note(per_aoi, per_scene)
+    if styled:
+        t2.notes.append("Mean over seeds; a style's row: mean over its scenes. " + styled)
     return [t, t2]
 
 
-def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list:
+def risk_table(sel: Selection, cache: RasterCache, per_scene: bool = False,
+               fractions=(0.1, 0.2)) -> list:
+    """Cells ranked by the HLC-GS run's pre-HLC risk: per AOI or style
+    (:mod:`bench.report.scene_groups`: a style's rows are the means over its scenes), then the
+    mean over the AOIs."""
     from metrics.analyses import risk_localisation
 
     per_aoi = []
@@ -507,15 +531,23 @@ def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list
                 f"seed, the hlcgs run with a {R_HLC_PRE} diagnostic"]
     cols = ("baseline_mae", "candidate_mae", "mae_reduction", "baseline_pag", "candidate_pag",
             "pag_gain")
+    # AOI -> per region (top fraction, its complement, ...): (name, values: mean over seeds)
+    scene_rows = {aoi: [(dfs[0].iloc[k]["region"],
+                         [float(np.mean([df.iloc[k][c] for df in dfs])) for c in cols])
+                        for k in range(len(dfs[0]))] for aoi, dfs in per_aoi}
     rows, blocks, pooled = [], [], {}
-    for aoi, dfs in per_aoi:
-        blocks.append(len(rows))
-        for k in range(len(dfs[0])):
-            vals = [float(np.mean([df.iloc[k][c] for df in dfs])) for c in cols]
-            region = dfs[0].iloc[k]["region"]
-            ratio = (vals[2] / _rest_reduction(dfs, k)) if k % 2 == 0 else None
+    for aoi, regions in scene_rows.items():
+        for region, vals in regions:
             pooled.setdefault(region, []).append(vals)
-            rows.append([aoi, region] + vals + [ratio])
+    for g in scene_groups(scene_rows, per_scene):
+        blocks.append(len(rows))
+        first = scene_rows[g.scenes[0]]
+        means = [np.mean([scene_rows[a][k][1] for a in g.scenes], axis=0).tolist()
+                 for k in range(len(first))]
+        for k, (region, _) in enumerate(first):
+            rest = means[k + 1][2] if k % 2 == 0 else None  # the complement's reduction
+            ratio = (means[k][2] / rest if rest else math.nan) if k % 2 == 0 else None
+            rows.append([g.label, region] + means[k] + [ratio])
     blocks.append(len(rows))
     for region, vs in pooled.items():
         rows.append(["Mean", region] + list(np.mean(vs, axis=0)) + [None])
@@ -525,14 +557,13 @@ def risk_table(sel: Selection, cache: RasterCache, fractions=(0.1, 0.2)) -> list
                     + [Col(c) for c in ("EOGS MAE (m)", "HLC-GS MAE (m)", "MAE reduction (m)",
                                         "EOGS PAG_2.5", "HLC-GS PAG_2.5", "PAG_2.5 gain",
                                         "Ratio top / rest")], rows, blocks=blocks)
-    t.notes.append("Strict common mask per AOI and seed, mean over seeds; ratio = MAE reduction "
-                   "in the top region / in its complement.")
+    t.notes.append("Strict common mask per AOI and seed, mean over seeds (a style: then over "
+                   "its scenes; Mean: over the AOIs); ratio = MAE reduction in the top region / "
+                   "in its complement.")
+    styled = groups_note(scene_rows, per_scene)
+    if styled:
+        t.notes.append(styled)
     return [t]
-
-
-def _rest_reduction(dfs, k) -> float:
-    v = float(np.mean([df.iloc[k + 1]["mae_reduction"] for df in dfs]))
-    return v if v != 0 else math.nan
 
 
 def roi_table(sel: Selection, cache: RasterCache, rois: dict) -> list:
