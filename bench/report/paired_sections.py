@@ -14,6 +14,8 @@ every scene; with fewer the claim check says so instead of naming a winner.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bench.report.maps import RasterCache
@@ -211,6 +213,41 @@ def power_text(d, power: float = DEFAULT_POWER) -> str:
             f"ΔMAE bootstrap replicates ({d.replicates.text()}).")
 
 
+def design_text(res, power: float = DEFAULT_POWER) -> str:
+    """The design line under the claim table: how many scenes (at :data:`MIN_SEEDS` and one
+    more seed per scene) a 5 % and a 10 % MAE difference (of EOGS's pooled MAE) need for
+    ``power`` at the comparison's level, from the scene-level and seed-level variance of the
+    runs' own ΔMAE (:mod:`metrics.power`), and the power of the runs at hand."""
+    from metrics.errors import EvaluationError
+    from metrics.power import designs, power_of, variance_components
+
+    pooled = res.pooled["mae"]
+    try:
+        vc = variance_components({a: diffs["mae"].runs for a, diffs in res.per_aoi.items()})
+    except EvaluationError as exc:
+        return f"Design: not estimable from these runs ({exc})."
+    from metrics.paired import Replicates
+
+    alpha = 1.0 - res.level
+    plans = designs(vc, pooled.baseline, seeds=(MIN_SEEDS, MIN_SEEDS + 1), level=res.level,
+                    power=power)
+    needs = []
+    for r in sorted({p.relative for p in plans}, reverse=True):
+        ps = [p for p in plans if p.relative == r]
+        needs.append(f"a {100 * r:g} % difference ({ps[0].delta:.3g} m) needs "
+                     + " or ".join(f"{p.scenes} scene{'s' * (p.scenes != 1)} at {p.seeds} seeds"
+                                   for p in ps))
+    n, m = vc.scenes, vc.seeds_min
+    have = [f"{100 * power_of(vc, p.delta, n, m, res.level):.0f} % for {100 * p.relative:g} %"
+            for p in plans if p.seeds == MIN_SEEDS]
+    counts = Replicates(vc.scenes, vc.seeds_min, vc.seeds_max, 0).scenes_seeds_text()
+    return (f"Design for {100 * power:g} % power (two-sided {100 * alpha:g} %, metrics/power.py): "
+            f"these runs' ΔMAE varies by sd {math.sqrt(vc.scene_var):.3g} m between scenes and "
+            f"{math.sqrt(vc.seed_var):.3g} m between seeds ({counts}); " + "; ".join(needs)
+            + f"; a verdict also needs at least {MIN_SCENES} scenes of {MIN_SEEDS} seeds. These "
+            f"runs ({n} scenes x {m} seeds) have a power of " + " and ".join(have) + ".")
+
+
 def claim_check(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
     """One line per style of several scenes, scene of a style of its own (``per_scene``: per
     scene, then per style; :func:`comparison_rows`) and pooled: does HLC-GS beat EOGS in MAE
@@ -231,6 +268,7 @@ def claim_check(sel: Selection, cache: RasterCache, per_scene: bool = False) -> 
                    f"{MIN_SCENES} scenes and {MIN_SEEDS} seeds in every scene; with fewer the "
                    "row says \"not enough replicates\".")
     t.notes.append(power_text(per[-1][1]))
+    t.notes.append(design_text(res))
     _groups_note(t, res.per_aoi, per_scene)
     _left_out_note(t, left_out)
     return [t]
