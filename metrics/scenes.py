@@ -30,6 +30,15 @@ def scene_style(aoi: str) -> tuple[str, int]:
     return style, int(seed)
 
 
+def style_of(aoi: str) -> str:
+    """The style of an AOI name (:func:`scene_style`), or the name itself when it is not one
+    (``X@y``): a name that cannot be read as a scene is a style of its own."""
+    try:
+        return scene_style(aoi)[0]
+    except EvaluationError:
+        return str(aoi)
+
+
 def group_by_style(aois: Iterable[str]) -> dict[str, list[str]]:
     """Style -> its AOI names in data-seed order, styles in name order. Two names of one
     scene (``SYN_A`` and ``SYN_A@0``) are an error."""
@@ -46,4 +55,4 @@ def group_by_style(aois: Iterable[str]) -> dict[str, list[str]]:
     return out
 
 
-__all__ = ["SEPARATOR", "scene_style", "group_by_style"]
+__all__ = ["SEPARATOR", "scene_style", "style_of", "group_by_style"]

@@ -154,7 +154,10 @@ def test_shipped_limits_are_failed_by_a_flat_plane(tiny_root):
         for i, entry in enumerate(data["limit"]):
             one = dict(data, limit=[entry], improvement=[])
             groups = {}
-            for c in build_checks(one, data["select"]["aois"], {"eogs", "hlcgs"}):
+            # a derived file (bench/thresholds/derive.py) names styles, not [select] aois:
+            # its bounds are then checked on the built-in AOIs of those styles
+            aois = data["select"].get("aois") or list(BUILTIN_AOIS)
+            for c in build_checks(one, aois, {"eogs", "hlcgs"}):
                 v = plane(preset, c.aoi)[c.metric]
                 passes = v <= c.bound if c.op == "<=" else v >= c.bound
                 groups.setdefault((c.method, c.aoi), []).append(passes)

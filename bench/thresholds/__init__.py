@@ -12,7 +12,8 @@ Thresholds file (TOML; a ``.json`` file with the same structure also works)::
 
     [[limit]]                      # per method and AOI: mean over seeds within bounds
     methods = ["eogs", "hlcgs"]    # or method = "eogs"
-    aois = "all"                   # or a list
+    aois = "all"                   # or a list; or instead styles = ["SYN_SUBURB"]: every
+                                   # checked AOI of those styles (STYLE, STYLE@N)
     mae_max = 4.0                  # <metric>_max / <metric>_min; "pag_2.5_min" or pag_2_5_min
     pag_2_5_min = 30.0
     bias_building_min = -1.5       # per-class bias (bias_ground, bias_building, bias_tree, ...)
@@ -32,6 +33,11 @@ The records used are those a report would use (:mod:`bench.report.runs`): succes
 reference variant of each method. A threshold for which no run exists falls short. A failed run
 of a checked method on a checked AOI (of the selected presets) fails the check too, named,
 unless ``[select] allow_failed = true``.
+
+``styles`` (instead of ``aois``) names scenes by style (:func:`metrics.scenes.style_of`), so one
+file checks the development scenes its bounds were derived on (:mod:`bench.thresholds.derive`)
+and the test scenes of the same styles alike; an entry whose styles match none of the checked
+AOIs is an error (the file is checking another folder's scenes).
 """
 from __future__ import annotations
 
@@ -136,6 +142,8 @@ def _usable(names: list[str], where: str) -> list[str]:
 
 
 def _aois(entry, where, all_aois) -> list[str]:
+    if "styles" in entry:
+        return _styles(entry, where, all_aois)
     val = entry.get("aois", "all")
     if val == "all":
         return list(all_aois)
@@ -144,6 +152,26 @@ def _aois(entry, where, all_aois) -> list[str]:
     if not isinstance(val, list) or not all(isinstance(v, str) for v in val) or not val:
         raise ThresholdError(f"{where}: aois must be \"all\" or a list of AOI names")
     return _usable(val, f"{where}: aois")
+
+
+def _styles(entry, where, all_aois) -> list[str]:
+    """The checked AOIs of the entry's ``styles``, in their order."""
+    from metrics.scenes import style_of
+
+    if "aois" in entry:
+        raise ThresholdError(f"{where}: give aois or styles, not both")
+    val = entry["styles"]
+    if isinstance(val, str):
+        val = [val]
+    if not isinstance(val, list) or not val or not all(isinstance(v, str) for v in val):
+        raise ThresholdError(f"{where}: styles must be a style name or a list of them")
+    _usable(val, f"{where}: styles")
+    out = [a for a in all_aois if style_of(a) in val]
+    missing = [s for s in val if not any(style_of(a) == s for a in all_aois)]
+    if missing:
+        raise ThresholdError(f"{where}: styles: no checked AOI of style(s) {', '.join(missing)} "
+                             f"(checked: {', '.join(all_aois) or 'none'})")
+    return out
 
 
 def _number(v, where: str, key: str) -> float:
@@ -176,7 +204,7 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
         aois = _aois(entry, where, all_aois)
         bounds = []
         for key, v in entry.items():
-            if key in ("method", "methods", "aois"):
+            if key in ("method", "methods", "aois", "styles"):
                 continue
             base, _, side = key.rpartition("_")
             name = metric_name(base) if side in ("max", "min") else None
@@ -197,7 +225,7 @@ def build_checks(data: dict, all_aois: list[str], known_methods: set[str]) -> li
         where = f"{path}: improvement #{i + 1}"
         if not isinstance(entry, dict):
             raise ThresholdError(f"{where}: not a table")
-        extra = set(entry) - {"method", "over", "metric", "min_relative", "aois",
+        extra = set(entry) - {"method", "over", "metric", "min_relative", "aois", "styles",
                               "ci_excludes_zero", "block"}
         if extra:
             raise ThresholdError(f"{where}: unknown key(s) {', '.join(sorted(extra))}")
