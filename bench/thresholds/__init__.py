@@ -338,6 +338,13 @@ def _interval_verdict(c: Check, sel, cache, comparisons: dict) -> tuple[bool, st
     return False, text + (f": favours {c.over}" if d.worsens else ": contains 0")
 
 
+def relative_improvement(metric: str, over: float, value: float) -> float:
+    """How much ``value`` improves on ``over`` relative to it: ``(over - value) / |over|`` for a
+    lower-is-better metric, ``(value - over) / |over|`` otherwise (``[[improvement]]``'s
+    ``min_relative``)."""
+    return (over - value) / abs(over) if metric in LOWER_BETTER else (value - over) / abs(over)
+
+
 def run_checks(checks: list[Check], sel) -> list[tuple[Check, bool, str]]:
     from bench.report.maps import RasterCache
 
@@ -358,7 +365,7 @@ def run_checks(checks: list[Check], sel) -> list[tuple[Check, bool, str]]:
         if b == 0:
             results.append((c, False, f"{c.over}'s {c.metric} is 0: relative change undefined"))
             continue
-        rel = (b - v) / abs(b) if c.metric in LOWER_BETTER else (v - b) / abs(b)
+        rel = relative_improvement(c.metric, b, v)
         ok, msg = rel >= c.bound, f"{c.method} {v:.4g} vs {c.over} {b:.4g}: {rel:+.1%}"
         if c.ci_excludes_zero:
             ci_ok, ci_msg = _interval_verdict(c, sel, cache, comparisons)

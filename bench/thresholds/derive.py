@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.thresholds import LOWER_BETTER, ThresholdError
+from bench.thresholds import ThresholdError, relative_improvement
 
 K_SD = 3.0
 METHODS = ("eogs", "hlcgs")
@@ -179,8 +179,7 @@ def derive(runs: list, preset: str | None = None, rule: Rule = RULE,
                     vb, vc = _metric(b, metric), _metric(c, metric)
                     if vb is None or vc is None or vb == 0:
                         continue
-                    rel.append((vb - vc) / abs(vb) if metric in LOWER_BETTER
-                               else (vc - vb) / abs(vb))
+                    rel.append(relative_improvement(metric, vb, vc))
                     used.add(a)
             if len(used) < rule.min_scenes:
                 raise ThresholdError(
