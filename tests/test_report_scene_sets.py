@@ -16,7 +16,8 @@ from test_cli_fakemethod import fabricate_study
 
 STYLES = ("SYN_A", "SYN_B")
 SCENES = [f"{s}@{n}" for s in STYLES for n in (100, 101, 102)]
-METHODS = {"eogs": 2.0, "hlcgs": 1.0, "hlcgs-no-sls": 1.5, "eogs-replacement": 1.8}
+METHODS = {"eogs": 2.0, "hlcgs": 1.0, "hlcgs-no-sls": 1.5, "eogs-replacement": 1.8,
+           "eogs-eq1": 1.9}
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +98,29 @@ def test_the_paired_sections_group_by_style(runs):
     claim = [t for _, items in per.parts for t in items if isinstance(t, Table)][0].values()
     assert list(claim["AOI"]) == SCENES + ["style SYN_A", "style SYN_B", "Pooled"]
     assert set(claim["Verdict"][:6]) == {"not enough replicates (1 scene, 2 seeds)"}
+
+
+def test_the_readout_table_has_a_block_per_style(runs, tmp_path):
+    from bench.report.maps import RasterCache
+    from bench.report.paired_sections import compare, readout_table
+
+    sel = load_selection(runs)
+    (t,) = readout_table(sel, RasterCache())
+    v = t.values().set_index("Change")
+    assert [g for g, n in t.frame.columns if n == "Δ"] == ["style SYN_A", "style SYN_B",
+                                                           "Pooled"]
+    ref = compare(sel, RasterCache(), "eogs-eq1", "eogs")
+    row = v.loc["Readout on EOGS: EOGS (eq. 1) - EOGS"]
+    assert row["style SYN_A Δ"] == pytest.approx(ref.per_style["SYN_A"]["mae"].estimate)
+    assert row["Pooled 2.5 %"] == pytest.approx(ref.pooled["mae"].lo)
+    assert np.isnan(v.loc["Readout on HLC-GS: HLC-GS (eq. 1) - HLC-GS", "style SYN_A Δ"])
+    # eogs-eq1 missing on one scene of SYN_B: no SYN_B value and no pooled one
+    df = results.load(runs)
+    keep = df[~((df.method == "eogs-eq1") & (df.aoi == "SYN_B@102"))]
+    (t,) = results.table(keep, "readout")
+    row = t.values().set_index("Change").loc["Readout on EOGS: EOGS (eq. 1) - EOGS"]
+    assert np.isnan(row["style SYN_B Δ"]) and np.isnan(row["Pooled Δ"])
+    assert row["style SYN_A Δ"] == pytest.approx(ref.per_style["SYN_A"]["mae"].estimate)
 
 
 def test_the_style_blocks_average_the_scene_rows(runs):

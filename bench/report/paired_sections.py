@@ -299,6 +299,17 @@ def block_size_table(sel: Selection, cache: RasterCache) -> list:
     return [t]
 
 
+def _readout_cell(res, block, aois):
+    """The ΔMAE of one readout change in one column block: Pooled only when the change ran on
+    every AOI, a style only when it ran on every scene of the style."""
+    if block == "Pooled":
+        return res.pooled["mae"] if set(res.per_aoi) == set(aois) else None
+    if block.is_style:
+        ran = tuple(res.styles.get(block.style, ())) == block.scenes
+        return res.per_style[block.style]["mae"] if ran else None
+    return res.per_aoi.get(block.scenes[0], {}).get("mae")
+
+
 def readout_table(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
     """How much of a difference comes from the readout and how much from the HLC terms: a
     column block per scene or style (:mod:`bench.report.scene_groups`) and Pooled."""
@@ -314,20 +325,12 @@ def readout_table(sel: Selection, cache: RasterCache, per_scene: bool = False) -
     names = [b.label for b in blocks] + (["Pooled"] if len(aois) > 1 else [])
     cols = ([Col("Change", digits=None)] + [c for g in names for c in _interval_cols(g)]
             + [Col("Replicates (pooled)", digits=None)])
+    pooled = len(names) > len(blocks)
     rows, last = [], None
     for lbl, res in results:
         row = [lbl]
-        for b in blocks + ["Pooled"] * (len(names) > len(blocks)):
-            d = None
-            if res is None:
-                pass
-            elif b == "Pooled":
-                d = res.pooled["mae"] if set(res.per_aoi) == set(aois) else None
-            elif b.is_style:  # only a change run on every scene of the style
-                if tuple(res.styles.get(b.style, ())) == b.scenes:
-                    d = res.per_style[b.style]["mae"]
-            else:
-                d = res.per_aoi.get(b.scenes[0], {}).get("mae")
+        for b in blocks + ["Pooled"] * pooled:
+            d = None if res is None else _readout_cell(res, b, aois)
             row += [None, None, None, ""] if d is None else _interval_values(d)
         row.append("" if res is None else res.pooled["mae"].replicates.text())
         last = res or last

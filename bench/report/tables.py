@@ -1,7 +1,8 @@
 """The report's table model: a pandas DataFrame of values built once, with its caption and the
 metadata the renderings need (column groups, digits, which direction is best, seed spreads,
 deltas against a reference row, row blocks), rendered to Markdown (pipe tables), LaTeX (pandas'
-Styler, booktabs), HTML (``DataFrame.to_html``) and CSV (``DataFrame.to_csv``) from there.
+Styler, booktabs), HTML (``DataFrame.to_html``) and CSV (``DataFrame.to_csv``) from there. A table
+wider than a page is split for Markdown and LaTeX (:meth:`Table.parts`), never for HTML and CSV.
 
 Text in a :class:`Table` is neutral: plain words plus a few symbols (``↓ ↑ ± Δ ✓ × %``) and
 metric names such as ``PAG_2.5``; each format maps them (e.g. ``PAG$_{2.5}$``, ``$\\pm$``).
