@@ -14,10 +14,14 @@ every scene; with fewer the claim check says so instead of naming a winner.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bench.report.maps import RasterCache
+from bench.report.method_names import display_name
 from bench.report.runs import Selection
+from bench.report.scene_groups import groups_note, scene_groups
 from bench.report.tables import Col, Table, fmt
 from metrics.paired import DEFAULT_POWER, detectable_change, power_quantiles
 
@@ -29,12 +33,13 @@ PAIRS = (("hlcgs", "eogs"), ("hlcgs-no-rm", "hlcgs"), ("hlcgs-no-drc", "hlcgs"),
          ("hlcgs-no-sls", "hlcgs"), ("dispersion-reg", "eogs"), ("eogs-replacement", "eogs"),
          ("eogs-eq1", "eogs"), ("hlcgs-eq1", "hlcgs"), ("hlcgs-eq1", "eogs-eq1"),
          ("hlcgs-replacement", "hlcgs"))
-# rows of the readout decomposition: (label, candidate, baseline)
-READOUT_ROWS = (("Readout on EOGS (eq. 1 - blend)", "eogs-eq1", "eogs"),
-                ("Readout on HLC-GS (eq. 1 - blend)", "hlcgs-eq1", "hlcgs"),
-                ("HLC terms, blended readout (hlcgs - eogs)", "hlcgs", "eogs"),
-                ("HLC terms, eq. 1 readout (hlcgs-eq1 - eogs-eq1)", "hlcgs-eq1", "eogs-eq1"),
-                ("Both (hlcgs-eq1 - eogs)", "hlcgs-eq1", "eogs"))
+# rows of the readout decomposition: (what changes, candidate, baseline); a row's label is
+# "what: candidate - baseline" in display names
+READOUT_ROWS = (("Readout on EOGS", "eogs-eq1", "eogs"),
+                ("Readout on HLC-GS", "hlcgs-eq1", "hlcgs"),
+                ("HLC terms, blended readout", "hlcgs", "eogs"),
+                ("HLC terms, eq. 1 readout", "hlcgs-eq1", "eogs-eq1"),
+                ("Both", "hlcgs-eq1", "eogs"))
 METRICS = (("mae", "ΔMAE (m)", 2), ("rmse", "ΔRMSE (m)", 2),
            ("pag_2.5", "ΔPAG_2.5 (pts)", 1), ("pag_7.5", "ΔPAG_7.5 (pts)", 1))
 EDGE_K, EDGE_STEP_M = 2, 2.0
@@ -58,7 +63,8 @@ def paired_errors(sel: Selection, cache: RasterCache, candidate: str, baseline: 
                 continue
             if eb.shape != ec.shape or not (np.isfinite(eb) & np.isfinite(ec)).any():
                 if left_out is not None:
-                    left_out.append(f"{candidate} vs {baseline} on {aoi} seed {seed} (error maps "
+                    left_out.append(f"{display_name(candidate)} vs {display_name(baseline)} on "
+                                    f"{aoi} seed {seed} (error maps "
                                     f"{eb.shape} / {ec.shape} share no cell)")
                 continue
             pairs.append((eb, ec))
@@ -75,6 +81,12 @@ def compare(sel: Selection, cache: RasterCache, candidate: str, baseline: str,
 
     pairs = paired_errors(sel, cache, candidate, baseline, left_out)
     return paired_bootstrap(pairs, **kw) if pairs else None
+
+
+def _groups_note(t, aois, per_scene: bool) -> None:
+    styled = groups_note(aois, per_scene)
+    if styled:
+        t.notes.append(styled)
 
 
 def _left_out_note(t, left_out: list) -> None:
@@ -107,12 +119,17 @@ def _replicate_values(d) -> list:
     return [r.scenes, seeds, r.blocks]
 
 
-def comparison_rows(res) -> list[tuple[str, dict]]:
-    """(label, metric -> Difference) of a comparison's rows: each scene, each style of more
-    than one scene (``style STYLE``), and Pooled when there is more than one scene."""
-    rows = [(a, res.per_aoi[a]) for a in res.per_aoi]
-    rows += [(f"style {s}", res.per_style[s]) for s, names in res.styles.items()
-             if len(names) > 1]
+def comparison_rows(res, per_scene: bool = False) -> list[tuple[str, dict]]:
+    """(label, metric -> Difference) of a comparison's rows, styles in name order: a style of
+    several scenes one row (``style STYLE``, its scenes' interval), a style of one scene that
+    scene's row (:func:`bench.report.scene_groups.scene_groups`); with ``per_scene`` every
+    scene's row and then each style of several scenes; Pooled last when there is more than one
+    scene."""
+    rows = [(g.label, res.per_style[g.style] if g.is_style else res.per_aoi[g.scenes[0]])
+            for g in scene_groups(res.per_aoi, per_scene)]
+    if per_scene:
+        rows += [(g.label, res.per_style[g.style]) for g in scene_groups(res.per_aoi)
+                 if g.is_style]
     if len(res.per_aoi) > 1:
         rows.append(("Pooled", res.pooled))
     return rows
@@ -130,22 +147,25 @@ def _settings_note(res) -> str:
             "the interval was resampled from.")
 
 
-def paired_tables(sel: Selection, cache: RasterCache) -> list:
-    """One row per compared pair and AOI, and a Pooled row per pair."""
+def paired_tables(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """One row per compared pair and AOI or style (:func:`comparison_rows`), and a Pooled row
+    per pair."""
     cols = ([Col("Candidate", digits=None), Col("Baseline", digits=None), Col("AOI", digits=None),
              Col("Runs", digits=0)] + _replicate_cols()
             + [c for key, label, digits in METRICS for c in _interval_cols(label, digits)])
-    rows, blocks, missing, left_out, last = [], [], [], [], None
+    rows, blocks, missing, left_out, last, aois = [], [], [], [], None, set()
     for cand, base in PAIRS:
         res = compare(sel, cache, cand, base, left_out)
         if res is None:
-            missing.append(f"{cand} vs {base}")
+            missing.append(f"{display_name(cand)} vs {display_name(base)}")
             continue
         last = res
+        aois |= set(res.per_aoi)
         blocks.append(len(rows))
-        for aoi, diffs in comparison_rows(res):
+        for aoi, diffs in comparison_rows(res, per_scene):
             d = diffs[METRICS[0][0]]
-            rows.append([cand, base, aoi, len(d.runs)] + _replicate_values(d)
+            rows.append([display_name(cand), display_name(base), aoi, len(d.runs)]
+                        + _replicate_values(d)
                         + [v for key, _, _ in METRICS for v in _interval_values(diffs[key])])
     if last is None:
         return ["Paired comparisons: omitted — no compared pair (e.g. hlcgs and eogs) shares an "
@@ -153,6 +173,7 @@ def paired_tables(sel: Selection, cache: RasterCache) -> list:
     t = Table.build("Paired differences (candidate - baseline)", "paired_differences", cols,
                     rows, blocks=blocks, wide=True)
     t.notes.append(_settings_note(last))
+    _groups_note(t, aois, per_scene)
     if missing:
         t.notes.append(f"Not run together: {', '.join(missing)}.")
     _left_out_note(t, left_out)
@@ -192,14 +213,50 @@ def power_text(d, power: float = DEFAULT_POWER) -> str:
             f"ΔMAE bootstrap replicates ({d.replicates.text()}).")
 
 
-def claim_check(sel: Selection, cache: RasterCache) -> list:
-    """One line per scene, style of several scenes and pooled: does HLC-GS beat EOGS in MAE
+def design_text(res, power: float = DEFAULT_POWER) -> str:
+    """The design line under the claim table: how many scenes (at :data:`MIN_SEEDS` and one
+    more seed per scene) a 5 % and a 10 % MAE difference (of EOGS's pooled MAE) need for
+    ``power`` at the comparison's level, from the scene-level and seed-level variance of the
+    runs' own ΔMAE (:mod:`metrics.power`), and the power of the runs at hand."""
+    from metrics.errors import EvaluationError
+    from metrics.power import designs, power_of, variance_components
+
+    pooled = res.pooled["mae"]
+    try:
+        vc = variance_components({a: diffs["mae"].runs for a, diffs in res.per_aoi.items()})
+    except EvaluationError as exc:
+        return f"Design: not estimable from these runs ({exc})."
+    from metrics.paired import Replicates
+
+    alpha = 1.0 - res.level
+    plans = designs(vc, pooled.baseline, seeds=(MIN_SEEDS, MIN_SEEDS + 1), level=res.level,
+                    power=power)
+    needs = []
+    for r in sorted({p.relative for p in plans}, reverse=True):
+        ps = [p for p in plans if p.relative == r]
+        needs.append(f"a {100 * r:g} % difference ({ps[0].delta:.3g} m) needs "
+                     + " or ".join(f"{p.scenes} scene{'s' * (p.scenes != 1)} at {p.seeds} seeds"
+                                   for p in ps))
+    n, m = vc.scenes, vc.seeds_min
+    have = [f"{100 * power_of(vc, p.delta, n, m, res.level):.0f} % for {100 * p.relative:g} %"
+            for p in plans if p.seeds == MIN_SEEDS]
+    counts = Replicates(vc.scenes, vc.seeds_min, vc.seeds_max, 0).scenes_seeds_text()
+    return (f"Design for {100 * power:g} % power (two-sided {100 * alpha:g} %, metrics/power.py): "
+            f"these runs' ΔMAE varies by sd {math.sqrt(vc.scene_var):.3g} m between scenes and "
+            f"{math.sqrt(vc.seed_var):.3g} m between seeds ({counts}); " + "; ".join(needs)
+            + f"; a verdict also needs at least {MIN_SCENES} scenes of {MIN_SEEDS} seeds. These "
+            f"runs ({n} scenes x {m} seeds) have a power of " + " and ".join(have) + ".")
+
+
+def claim_check(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """One line per style of several scenes, scene of a style of its own (``per_scene``: per
+    scene, then per style; :func:`comparison_rows`) and pooled: does HLC-GS beat EOGS in MAE
     with the interval excluding 0 and enough replicates? The power line is of the last row."""
     left_out = []
     res = compare(sel, cache, "hlcgs", "eogs", left_out)
     if res is None:
         return ["Claim check: omitted — needs hlcgs and eogs runs on the same AOI and seed"]
-    per = [(label, diffs["mae"]) for label, diffs in comparison_rows(res)]
+    per = [(label, diffs["mae"]) for label, diffs in comparison_rows(res, per_scene)]
     cols = ([Col("AOI", digits=None), Col("Verdict", digits=None)] + _replicate_cols()
             + _interval_cols("ΔMAE (m)") + [Col("EOGS MAE (m)"), Col("Relative (%)", digits=1)])
     rows = [[aoi, verdict(d)] + _replicate_values(d) + _interval_values(d)
@@ -211,6 +268,8 @@ def claim_check(sel: Selection, cache: RasterCache) -> list:
                    f"{MIN_SCENES} scenes and {MIN_SEEDS} seeds in every scene; with fewer the "
                    "row says \"not enough replicates\".")
     t.notes.append(power_text(per[-1][1]))
+    t.notes.append(design_text(res))
+    _groups_note(t, res.per_aoi, per_scene)
     _left_out_note(t, left_out)
     return [t]
 
@@ -240,26 +299,38 @@ def block_size_table(sel: Selection, cache: RasterCache) -> list:
     return [t]
 
 
-def readout_table(sel: Selection, cache: RasterCache) -> list:
-    """How much of a difference comes from the readout and how much from the HLC terms."""
+def _readout_cell(res, block, aois):
+    """The ΔMAE of one readout change in one column block: Pooled only when the change ran on
+    every AOI, a style only when it ran on every scene of the style."""
+    if block == "Pooled":
+        return res.pooled["mae"] if set(res.per_aoi) == set(aois) else None
+    if block.is_style:
+        ran = tuple(res.styles.get(block.style, ())) == block.scenes
+        return res.per_style[block.style]["mae"] if ran else None
+    return res.per_aoi.get(block.scenes[0], {}).get("mae")
+
+
+def readout_table(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """How much of a difference comes from the readout and how much from the HLC terms: a
+    column block per scene or style (:mod:`bench.report.scene_groups`) and Pooled."""
     if not (sel.by_aoi("eogs-eq1") or sel.by_aoi("hlcgs-eq1")):
         return ["Readout decomposition: omitted — no runs of eogs-eq1 or hlcgs-eq1"]
-    results = [(lbl, compare(sel, cache, c, b)) for lbl, c, b in READOUT_ROWS]
+    results = [(f"{what}: {display_name(c)} - {display_name(b)}", compare(sel, cache, c, b))
+               for what, c, b in READOUT_ROWS]
     aois = sorted({a for _, r in results if r is not None for a in r.per_aoi})
     if not aois:
         return ["Readout decomposition: omitted — the readout variants share no AOI and seed "
                 "with error maps with eogs / hlcgs"]
-    groups = aois + (["Pooled"] if len(aois) > 1 else [])
-    cols = ([Col("Change", digits=None)] + [c for g in groups for c in _interval_cols(g)]
+    blocks = scene_groups(aois, per_scene)
+    names = [b.label for b in blocks] + (["Pooled"] if len(aois) > 1 else [])
+    cols = ([Col("Change", digits=None)] + [c for g in names for c in _interval_cols(g)]
             + [Col("Replicates (pooled)", digits=None)])
+    pooled = len(names) > len(blocks)
     rows, last = [], None
     for lbl, res in results:
         row = [lbl]
-        for g in groups:
-            if res is None or (g == "Pooled" and set(res.per_aoi) != set(aois)):
-                d = None
-            else:
-                d = res.pooled["mae"] if g == "Pooled" else res.per_aoi.get(g, {}).get("mae")
+        for b in blocks + ["Pooled"] * pooled:
+            d = None if res is None else _readout_cell(res, b, aois)
             row += [None, None, None, ""] if d is None else _interval_values(d)
         row.append("" if res is None else res.pooled["mae"].replicates.text())
         last = res or last
@@ -268,26 +339,27 @@ def readout_table(sel: Selection, cache: RasterCache) -> list:
                     cols, rows, wide=True)
     t.notes.append(_settings_note(last) + " The blend is EOGS's readout (background altitude "
                    "composited in, no division); eq. 1 divides by the accumulated opacity. "
-                   "Pooled only for changes run on every AOI.")
+                   "Pooled only for changes run on every AOI, a style only for changes run on "
+                   "every scene of it.")
+    _groups_note(t, aois, per_scene)
     return [t]
 
 
-def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
-    """Per AOI and method: the share of |error| within EDGE_K cells of a truth height edge."""
+def edge_error_tables(sel: Selection, cache: RasterCache, per_scene: bool = False) -> list:
+    """Per AOI or style (:mod:`bench.report.scene_groups`) and method: the share of |error|
+    within EDGE_K cells of a truth height edge."""
     from bench.report.inputs import verified_truth
     from metrics.analyses import edge_error_share
 
-    cols = [Col("AOI", digits=None), Col("Method", digits=None), Col("Runs", digits=0),
-            Col("Share of |error| (%)", digits=1), Col("Share of cells (%)", digits=1),
-            Col("MAE near (m)"), Col("MAE far (m)")]
-    rows, blocks, problems = [], [], set()
+    keys = ("error_share", "cell_share", "mae_near", "mae_far")
+    per_aoi: dict[str, dict[str, tuple[int, dict]]] = {}  # AOI -> method -> (runs, means)
+    problems = set()
     for aoi in sel.aois():
         runs = {m: sel.by_aoi(m).get(aoi, []) for m in sel.methods}
         truth, why = verified_truth(aoi, [r for rs in runs.values() for r in rs])
         if truth is None:
             problems.add(f"{aoi}: {why}")
             continue
-        block = []
         for m, rs in runs.items():
             vals = []
             for r in rs:
@@ -295,16 +367,27 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
                 if err is None:
                     continue
                 if err.shape != truth.data.shape:
-                    problems.add(f"{aoi}: {m}'s error map {err.shape} is not on the truth grid "
-                                 f"{truth.data.shape}")
+                    problems.add(f"{aoi}: {display_name(m)}'s error map {err.shape} is not on "
+                                 f"the truth grid {truth.data.shape}")
                     continue
                 valid = np.isfinite(err)
                 if valid.any():
                     vals.append(edge_error_share(err, truth.data, valid, EDGE_K, EDGE_STEP_M))
             if vals:
-                mean = {k: float(np.mean([v[k] for v in vals])) for k in vals[0]}
-                block.append([aoi, m, len(vals), 100 * mean["error_share"],
-                              100 * mean["cell_share"], mean["mae_near"], mean["mae_far"]])
+                per_aoi.setdefault(aoi, {})[m] = (
+                    len(vals), {k: float(np.mean([v[k] for v in vals])) for k in keys})
+    rows, blocks = [], []
+    groups = scene_groups(per_aoi, per_scene)
+    for g in groups:
+        block = []
+        for m in sel.methods:
+            got = [per_aoi[a][m] for a in g.scenes if m in per_aoi[a]]
+            if not got or len(got) < len(g.scenes):  # a style: only with every scene
+                continue
+            mean = {k: float(np.mean([v[k] for _, v in got])) for k in keys}
+            block.append([g.label, display_name(m), sum(n for n, _ in got),
+                          100 * mean["error_share"], 100 * mean["cell_share"],
+                          mean["mae_near"], mean["mae_far"]])
         if block:
             blocks.append(len(rows))
             rows += block
@@ -312,20 +395,29 @@ def edge_error_tables(sel: Selection, cache: RasterCache) -> list:
         why = f" ({'; '.join(sorted(problems))})" if problems else ""
         return [f"Error near height edges: omitted — no run with an error map and its truth "
                 f"DSM{why}"]
+    cols = [Col("AOI", digits=None), Col("Method", digits=None), Col("Runs", digits=0),
+            Col("Share of |error| (%)", digits=1), Col("Share of cells (%)", digits=1),
+            Col("MAE near (m)"), Col("MAE far (m)")]
     t = Table.build(f"Error near height discontinuities (within {EDGE_K} cells of a truth step > "
                     f"{EDGE_STEP_M:g} m)", "edge_error", cols, rows, blocks=blocks)
-    t.notes.append("Evaluated cells of each run (mean over seeds). A truth edge cell differs "
+    t.notes.append("Evaluated cells of each run (mean over seeds; a style: mean over its scenes, "
+                   "for the methods with runs on every one). A truth edge cell differs "
                    f"from a 4-neighbour by more than {EDGE_STEP_M:g} m; near = Chebyshev "
                    f"distance <= {EDGE_K} cells. Where the share of |error| exceeds the share "
                    "of cells, the error concentrates at height discontinuities.")
+    _groups_note(t, per_aoi, per_scene)
     if problems:
         t.notes.append("Left out: " + "; ".join(sorted(problems)) + ".")
     return [t]
 
 
-# (key, title, builder) of the sections this module adds to bench.report.document.SECTIONS
-PAIRED_SECTIONS = (("claim", "Claim check", claim_check),
-                   ("block_sensitivity", "Block-size sensitivity", block_size_table),
-                   ("paired", "Paired comparisons", paired_tables),
-                   ("readout", "Readout decomposition", readout_table),
-                   ("edge_error", "Error near height discontinuities", edge_error_tables))
+# (key, title, builder, what it takes of bench.report.document.Inputs) of the sections this
+# module adds to bench.report.document.SECTIONS
+_GROUPED = ("sel", "cache", "per_scene")
+PAIRED_SECTIONS = (("claim", "Claim check", claim_check, _GROUPED),
+                   ("block_sensitivity", "Block-size sensitivity", block_size_table,
+                    ("sel", "cache")),
+                   ("paired", "Paired comparisons", paired_tables, _GROUPED),
+                   ("readout", "Readout decomposition", readout_table, _GROUPED),
+                   ("edge_error", "Error near height discontinuities", edge_error_tables,
+                    _GROUPED))
