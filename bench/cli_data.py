@@ -123,6 +123,8 @@ def cmd_verify(args) -> int:
         print(f"{aoi}: {status}")
         for prob in rep.problems:
             print(f"  - {prob}")
+        for line in rep.notes:
+            print(f"  note: {line}")
         if rep.reference_share is not None and rep.reference_share < 1.0:
             print(f"  truth: {100 * rep.reference_share:.1f} % of the grid has a reference "
                   "height (the rest are holes, left out of every evaluation)")

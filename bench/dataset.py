@@ -27,6 +27,10 @@ from metrics.truth import Truth, TruthError, read_truth
 REQUIRED_FIELDS = ("img", "width", "height", "sun_elevation", "sun_azimuth", "acquisition_date",
                    "min_alt", "max_alt", "rpc")
 FIT_WARN_PX = 0.5
+# The image of a View read without its pixels (read_aoi(pixels=False)): the geometry of a tiled
+# run, whose tiles read their windows. Never trained on: a tile replaces it by its window.
+NO_PIXELS = np.zeros((0, 0, 3), np.float32)
+NO_PIXELS.setflags(write=False)
 
 
 class DatasetError(ValueError):
@@ -125,19 +129,82 @@ def _json_problems(meta: dict) -> list[str]:
     return out
 
 
-def read_image(path: Path) -> np.ndarray:
-    """An image GeoTIFF as float32 (H, W, 3) in [0, 1] (uint8 / 255 as EOGS; uint16 / 65535)."""
+# Bytes of one image as the float32 (H, W, 3) array that reading it makes, beyond which it is
+# not read whole (a user's uncropped full-scene GeoTIFF, a header claiming 200,000 x 200,000
+# px): a tiled run reads only the windows its tiles need (docs/tiles.md, "Large images").
+IMAGE_READ_LIMIT_ENV = "HLCBENCH_MAX_IMAGE_GIB"
+DEFAULT_IMAGE_READ_LIMIT_GIB = 4.0
+
+
+def image_read_limit() -> int:
+    """The read limit in bytes: ``$HLCBENCH_MAX_IMAGE_GIB`` GiB when set, else 4 GiB."""
+    import os
+
+    text = os.environ.get(IMAGE_READ_LIMIT_ENV, "").strip()
+    if not text:
+        return int(DEFAULT_IMAGE_READ_LIMIT_GIB * 2**30)
+    try:
+        gib = float(text)
+    except ValueError:
+        gib = float("nan")
+    if not gib > 0 or not np.isfinite(gib):
+        raise DatasetError(f"{IMAGE_READ_LIMIT_ENV}={text!r}: expected a number of GiB > 0")
+    return int(gib * 2**30)
+
+
+@dataclass(frozen=True)
+class ImageHeader:
+    """What an image file's header says, read without its pixels."""
+
+    width: int
+    height: int
+    bands: int
+
+
+def image_header(path: Path) -> ImageHeader:
+    """The size and band count of an image GeoTIFF, from its header only."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             with rasterio.open(path) as ds:
-                arr = ds.read()
+                return ImageHeader(int(ds.width), int(ds.height), int(ds.count))
+    except rasterio.errors.RasterioError as exc:
+        raise DatasetError(f"{path}: not a readable image ({rasterio_message(exc)})") from None
+
+
+def read_bytes(width: int, height: int) -> int:
+    """Bytes of a ``width x height`` image read as float32 RGB."""
+    return int(width) * int(height) * 3 * 4
+
+
+def read_image(path: Path, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """An image GeoTIFF (or its ``window`` ``(x0, y0, width, height)`` in pixels) as float32
+    (H, W, 3) in [0, 1] (uint8 / 255 as EOGS; uint16 / 65535). Its size is read from the header
+    first: a read over :func:`image_read_limit` is refused with one line before any pixel is
+    read."""
+    from rasterio.windows import Window
+
+    head = image_header(path)
+    if head.bands == 2 or head.bands < 1:
+        raise DatasetError(f"{path}: {head.bands} bands, expected 1 or 3")
+    w, h = (head.width, head.height) if window is None else window[2:]
+    limit = image_read_limit()
+    if read_bytes(w, h) > limit:
+        what = f"{w}x{h} px" + ("" if window is None else f" (a window of {head.width}x"
+                                                           f"{head.height})")
+        raise DatasetError(f"{path}: {what} would take {read_bytes(w, h) / 2**30:.1f} GiB as "
+                           f"float32, over the read limit of {limit / 2**30:g} GiB "
+                           f"({IMAGE_READ_LIMIT_ENV}); a tiled run (bench run --tile-size) "
+                           "reads only the windows its tiles need")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                arr = ds.read(window=None if window is None else Window(*window))
     except rasterio.errors.RasterioError as exc:
         raise DatasetError(f"{path}: not a readable image ({rasterio_message(exc)})") from None
     if arr.shape[0] == 1:
         arr = np.repeat(arr, 3, axis=0)
-    elif arr.shape[0] < 3:
-        raise DatasetError(f"{path}: {arr.shape[0]} bands, expected 1 or 3")
     elif arr.shape[0] > 3:
         warnings.warn(f"{path}: {arr.shape[0]} bands; the first 3 are used as RGB",
                       stacklevel=2)
@@ -167,12 +234,11 @@ def _grid_from_views(views: list[View], frame, crs: CRS, gsd: float | None = Non
     corners, gsds = [], []
     for v in views:
         cam = v.camera
-        M = cam.A[:2, :2]
-        # ground (h = 0) footprint of the image: solve (u, v) = M x + b[:2] at the 4 corners
-        uv = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype=np.float64)
-        xw = np.linalg.solve(M, (uv - cam.b[:2]).T).T
-        corners.append(frame.to_utm(np.concatenate([xw, np.zeros((4, 1))], axis=1))[:, :2])
-        px = np.linalg.inv(M) @ np.array([2.0 / cam.width, 0.0])
+        # ground (h = 0) footprint of the image: its 4 corners localised at altitude 0
+        xy = np.array([[0, 0], [cam.width, 0], [0, cam.height], [cam.width, cam.height]],
+                      dtype=np.float64)
+        corners.append(rpcmod.affine_localize(cam, frame, xy, 0.0)[:, :2])
+        px = np.linalg.inv(cam.A[:2, :2]) @ np.array([2.0 / cam.width, 0.0])
         gsds.append(np.linalg.norm(px) * frame.scale)
     if bounds is not None:
         pts = np.stack(rpcmod.lonlat_to_utm(crs, *bounds.edge_points()), axis=1)
@@ -205,7 +271,12 @@ def _truth_grid_usable(truth: Truth, crs: CRS, cams, lon0: float, lat0: float,
 
 
 def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
-          grid_gsd: float | None = None) -> Scene | None:
+          grid_gsd: float | None = None, pixels: bool = True,
+          notes: list[str] | None = None) -> Scene | None:
+    """The AOI's Scene, its problems added to ``problems``. Without ``pixels`` the views carry
+    :data:`NO_PIXELS` (the images' sizes are checked from their headers; a tile reads its
+    windows, :mod:`bench.tile_scene`); with ``notes``, an image over the read limit is checked
+    from its header only and named there instead of being a problem."""
     paths = AOIPaths(data_root, aoi)
     rdir, idir, tdir = paths.rpcs, paths.images, paths.truth
     if not rdir.is_dir():
@@ -247,7 +318,7 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
         except TruthError as exc:
             problems.add(str(exc))
 
-    cams, images, names = [], [], []
+    cams, images, image_files = [], [], {}
     for stem, (p, meta) in metas.items():
         img_path = idir / meta["img"]
         if Path(meta["img"]).stem != stem:
@@ -255,15 +326,24 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
         if not img_path.exists():
             problems.add(f"{img_path}: image named by {p.name} not found")
             continue
-        try:
-            img = read_image(img_path)
+        try:  # the header first: a size that disagrees or is too large reads no pixel
+            head = image_header(img_path)
+            if (head.height, head.width) != (meta["height"], meta["width"]):
+                problems.add(f"{img_path}: size {head.width}x{head.height} differs from "
+                             f"{p.name}'s width x height {meta['width']}x{meta['height']}")
+                continue
+            img = NO_PIXELS
+            if pixels and notes is not None and \
+                    read_bytes(head.width, head.height) > image_read_limit():
+                notes.append(f"{img_path}: checked from its header only ({head.width}x"
+                             f"{head.height} px, over the read limit of a whole image, "
+                             f"{IMAGE_READ_LIMIT_ENV}); a tiled run reads windows of it")
+            elif pixels:
+                img = read_image(img_path)
         except DatasetError as exc:
             problems.add(str(exc))
             continue
-        if img.shape[:2] != (meta["height"], meta["width"]):
-            problems.add(f"{img_path}: size {img.shape[1]}x{img.shape[0]} differs from "
-                         f"{p.name}'s width x height {meta['width']}x{meta['height']}")
-            continue
+        image_files[stem] = str(img_path)
         split = "train" if train and stem in train else "test" if test and stem in test else None
         if split is None and train is not None and test is not None:
             problems.add(f"{p}: image {stem} is in neither train.txt nor test.txt")
@@ -311,17 +391,21 @@ def _load(data_root, aoi: str, masks_dir, with_truth: bool, problems: Problems,
     return Scene(name=aoi, views=tuple(views), frame=frame, min_alt=min_alt, max_alt=max_alt,
                  grid=grid, truth=truth, source=str(paths.root),
                  info={"crs": crs.to_string(), "fit_max_px": max(v.fit_residual_px for v in views),
-                       "grid_extent": extent})
+                       "grid_extent": extent, "image_files": image_files})
 
 
 def read_aoi(data_root, aoi: str, masks_dir=None, with_truth: bool = True,
-             grid_gsd: float | None = None, name: str | None = None) -> Scene:
+             grid_gsd: float | None = None, name: str | None = None,
+             pixels: bool = True) -> Scene:
     """Read the AOI in folder ``aoi`` as a :class:`Scene`; raises :class:`DatasetError` on the
     first problem. ``grid_gsd`` (metres) sets the DSM grid's cell size of an AOI without truth
     (an AOI with truth is always on the truth grid). ``name``: the Scene's name when it is not
-    the folder's (a synthetic scene ``STYLE@N`` lives in folder ``STYLE``, :mod:`bench.scenes`)."""
+    the folder's (a synthetic scene ``STYLE@N`` lives in folder ``STYLE``, :mod:`bench.scenes`).
+    ``pixels`` False: the geometry only, every image checked from its header, the views'
+    ``image`` :data:`NO_PIXELS` and the files in ``scene.info["image_files"]`` (what a tiled
+    run cuts its tiles from)."""
     problems = Problems()
-    scene = _load(data_root, aoi, masks_dir, with_truth, problems, grid_gsd)
+    scene = _load(data_root, aoi, masks_dir, with_truth, problems, grid_gsd, pixels)
     if problems.items:
         more = f" (+{len(problems.items) - 1} more problems; run 'bench data verify')" \
             if len(problems.items) > 1 else ""
@@ -337,17 +421,18 @@ class Verification:
     problems: list[str]
     residuals_px: dict[str, float]
     reference_share: float | None = None  # share of the truth grid with a height; None: no truth
+    notes: list[str] = field(default_factory=list)  # e.g. images checked from the header only
 
 
 def verify_aoi(data_root, aoi: str, masks_dir=None) -> Verification:
     """Every problem of one AOI, and each view's RPC-to-affine fit residual (RMS, pixels)."""
-    problems = Problems()
+    problems, notes = Problems(), []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        scene = _load(data_root, aoi, masks_dir, True, problems)
+        scene = _load(data_root, aoi, masks_dir, True, problems, notes=notes)
     for w in caught:
         problems.add(str(w.message))
     residuals = {v.name: v.fit_residual_px for v in scene.views} if scene else {}
     share = scene.truth.reference_share if scene and scene.truth is not None else None
     return Verification(aoi=aoi, problems=problems.items, residuals_px=residuals,
-                        reference_share=share)
+                        reference_share=share, notes=notes)

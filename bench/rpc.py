@@ -153,14 +153,31 @@ def corner_vertices(cam: CameraGeometry, crs: CRS, altitudes) -> np.ndarray:
 
 
 def scene_frame(cams: list[CameraGeometry], crs: CRS) -> SceneFrame:
-    """EOGS normalisation (docs/eogs.md 2.1): c = mean of the ground (h = 0) corner vertices, z = 0;
-    s = max distance of any min/max-altitude corner vertex from c."""
+    """EOGS normalisation (docs/eogs.md 2.1) of images with RPCs: :func:`frame_enclosing` of
+    their corner vertices localised through the RPCs."""
     ground = np.concatenate([corner_vertices(c, crs, [0.0]) for c in cams])
-    center = ground.mean(axis=0)
-    center[2] = 0.0
     verts = np.concatenate([corner_vertices(c, crs, [c.min_alt, c.max_alt]) for c in cams])
-    scale = float(np.max(np.linalg.norm(verts - center, axis=1)))
+    return frame_enclosing(ground, verts)
+
+
+def frame_enclosing(ground: np.ndarray, vertices: np.ndarray) -> SceneFrame:
+    """The EOGS normalisation rule (docs/eogs.md 2.1): c = mean of the ground (h = 0) corner
+    vertices ``ground`` (N, 3) with z = 0; s = max distance of any min/max-altitude corner vertex
+    of ``vertices`` (M, 3) from c."""
+    center = np.asarray(ground, dtype=np.float64).mean(axis=0)
+    center[2] = 0.0
+    scale = float(np.max(np.linalg.norm(np.asarray(vertices, dtype=np.float64) - center, axis=1)))
     return SceneFrame(center=center, scale=scale)
+
+
+def affine_localize(camera: AffineCamera, frame: SceneFrame, xy, h) -> np.ndarray:
+    """UTM (E, N, h) of continuous pixel coordinates ``xy`` (..., 2) at altitude(s) ``h``: the
+    inverse of ``camera.project`` (view coordinates (u, v, a = h) back to the world)."""
+    uv = camera.from_pixels(xy)
+    a = np.broadcast_to(np.asarray(h, dtype=np.float64), uv.shape[:-1])
+    uva = np.concatenate([uv, a[..., None]], axis=-1)
+    xw = np.linalg.solve(camera.A, (uva - camera.b).reshape(-1, 3).T).T.reshape(uva.shape)
+    return frame.to_utm(xw)
 
 
 @dataclass

@@ -45,8 +45,14 @@ def footprint(rpc: RPC, width: int, height: int, bounds: Bounds, min_alt: float,
         x, y = rpcmod.project(rpc, lon, lat, np.full_like(lon, h))
         xs.append(x)
         ys.append(y)
-    x, y = np.concatenate(xs), np.concatenate(ys)
-    box = (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
+    return pixel_window(np.concatenate(xs), np.concatenate(ys), width, height, pad)
+
+
+def pixel_window(x: np.ndarray, y: np.ndarray, width: int, height: int, pad: int) -> Footprint:
+    """The footprint of points projected to continuous pixel coordinates ``(x, y)`` in an
+    image of ``width x height``: their bounding box, the share of the box inside the image and
+    the box's pixels grown by ``pad`` and clipped to the image (None when the box misses it)."""
+    box = (float(np.min(x)), float(np.min(y)), float(np.max(x)), float(np.max(y)))
     ix = max(0.0, min(box[2], width) - max(box[0], 0.0))
     iy = max(0.0, min(box[3], height) - max(box[1], 0.0))
     area = (box[2] - box[0]) * (box[3] - box[1])
@@ -62,10 +68,14 @@ def footprint(rpc: RPC, width: int, height: int, bounds: Bounds, min_alt: float,
 
 def shifted_rpc(rpc: RPC, x0: int, y0: int) -> RPC:
     """The RPC of the crop whose first pixel is the image's ``(x0, y0)``."""
-    d = rpcmod.rpc_to_dict(rpc)
-    d["col_offset"] -= x0
-    d["row_offset"] -= y0
-    return rpcmod.rpc_from_dict(d)
+    return rpcmod.rpc_from_dict(shifted_rpc_dict(rpcmod.rpc_to_dict(rpc), x0, y0))
+
+
+def shifted_rpc_dict(rpc: dict, x0: int, y0: int) -> dict:
+    """:func:`shifted_rpc` in the rpcm dict form (``View.rpc``): ``col_offset - x0``,
+    ``row_offset - y0``, every other field as it is."""
+    return dict(rpc, col_offset=float(rpc["col_offset"]) - x0,
+                row_offset=float(rpc["row_offset"]) - y0)
 
 
 def off_nadir_deg(rpc: RPC, bounds: Bounds, min_alt: float, max_alt: float) -> float:
