@@ -16,7 +16,7 @@ from pathlib import Path
 from bench import records
 from bench.hashing import fingerprint
 from bench.run_record import fingerprint_of
-from bench.jobs import Job
+from bench.jobs import TILES_SUFFIX, Job
 from methods.names import CHECKPOINT_FILE
 
 
@@ -77,7 +77,10 @@ def find_checkpoint(out, job: Job, cls) -> Path | None:
         return None
     fp = fingerprint(job.inputs)
     best, best_time = None, ""
-    for folder in sorted(base.iterdir()):
+    # the job of a tile reuses the source run's same tile (same window on the AOI grid)
+    candidates = (base.glob(f"*{TILES_SUFFIX}/{job.tile.name}") if job.tile is not None
+                  else base.iterdir())
+    for folder in sorted(candidates):
         if folder.name.startswith(".") or not (folder / CHECKPOINT_FILE).is_file():
             continue
         try:
@@ -86,6 +89,9 @@ def find_checkpoint(out, job: Job, cls) -> Path | None:
             continue
         if (rec is None or rec.get("status") != records.STATUS_OK or rec.get("seed") != job.seed
                 or fingerprint_of(rec) != fp):
+            continue
+        window = (rec.get("tile") or {}).get("window")
+        if window != (list(job.tile.window) if job.tile is not None else None):
             continue
         finished = rec.get("finished", "")
         if cls.accepts_checkpoint(rec["config"], job.config) and finished >= best_time:

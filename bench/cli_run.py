@@ -68,6 +68,16 @@ def register(sub) -> None:
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="write a resume point every N steps (and at every curve point), so that "
                         "an interrupted job continues from there; the result is the same")
+    p.add_argument("--tile-size", type=float, default=None, metavar="METRES",
+                   help="cut each AOI's DSM grid into square tiles of this side, each trained "
+                        "as a job of its own (a Dask task) on the views cropped to it, and merge "
+                        "them into one seamless mosaic that is evaluated once (docs/tiles.md; "
+                        "default: the preset's tiling, none yet: whole AOIs)")
+    p.add_argument("--tile-overlap", type=float, default=None, metavar="METRES",
+                   help="overlap of neighbouring tiles, across which the mosaic blends them "
+                        "(default: an eighth of --tile-size)")
+    p.add_argument("--whole-aoi", action="store_true",
+                   help="train every AOI whole, also where the preset would tile it")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
     p.set_defaults(func=cmd_run)
@@ -93,11 +103,15 @@ def apply_suite(args) -> None:
 
 def plan(args):
     """Validate everything and expand the jobs; raises UsageError before any work."""
+    from bench.dataset import DatasetError
     from bench.output_folder import check_output_folder
     from bench.selection import data_source, select_names
     from bench.errors import JobError, UsageError
     from bench.jobs import expand_jobs, method_configs, parse_seeds
     from bench.provenance import resolve_device
+    from bench.tile_jobs import aoi_layouts, expand_tiles
+    from bench.tile_scene import TileError
+    from bench.tiling import TilingError, requested_tiling
     from methods.registry import available
 
     apply_suite(args)
@@ -116,6 +130,16 @@ def plan(args):
                          "--scheduler)")
     if args.workers is not None and args.workers < 1 or args.threads < 0:
         raise UsageError("--workers must be >= 1 and --threads >= 0")
+    try:
+        tiling, asked = requested_tiling(args.tile_size, args.tile_overlap, args.whole_aoi,
+                                         args.preset)
+    except TilingError as exc:
+        raise UsageError(str(exc)) from None
+    if tiling is not None and args.curve_every:
+        if asked:
+            raise UsageError("--curve-every with --tile-size: a tiled run is scored once, on "
+                             "its mosaic (drop one of them)")
+        tiling = None  # an accuracy curve needs the whole AOI: the preset's tiling yields
     check_output_folder(args.out, "--out", create=not args.dry_run)
     if root is None:  # each scene in the cache folder of its data seed, generated on first use
         from bench.synthetic import ensure_scene
@@ -124,13 +148,21 @@ def plan(args):
     else:
         locations = {aoi: (root, aoi) for aoi in aois}
     _check_grid_gsd(args.grid_gsd, locations)
+    layouts = {}
+    if tiling is not None:
+        try:
+            layouts = aoi_layouts(tiling, asked, locations, args.grid_gsd)
+        except (TilingError, TileError, DatasetError) as exc:
+            raise UsageError(str(exc)) from None
     try:
-        return expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
+        jobs = expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
                            device, grid_gsd=args.grid_gsd, threads=args.threads,
                            curve_every=args.curve_every, locations=locations,
-                           checkpoint_every=args.checkpoint_every)
+                           checkpoint_every=args.checkpoint_every,
+                           tilings={aoi: tiling for aoi in layouts})
     except JobError as exc:
         raise UsageError(str(exc)) from None
+    return expand_tiles(jobs, layouts)
 
 
 def _check_grid_gsd(gsd, locations: dict) -> None:
@@ -154,13 +186,15 @@ def _check_grid_gsd(gsd, locations: dict) -> None:
 def check_data(jobs) -> None:
     """Every AOI the jobs read loads (:func:`bench.dataset.read_aoi`): a bad data root is
     refused with its first problem, one line and exit 2, before any job runs (instead of one
-    failed record per job)."""
+    failed record per job). A tiled run's AOI was read when its tiles were planned (the
+    geometry; its tiles read only their windows)."""
     import warnings
 
     from bench.dataset import DatasetError, read_aoi
     from bench.errors import UsageError
 
-    for root, aoi, gsd in dict.fromkeys((j.data_root, j.folder, j.grid_gsd) for j in jobs):
+    whole = [j for j in jobs if j.tiling is None]
+    for root, aoi, gsd in dict.fromkeys((j.data_root, j.folder, j.grid_gsd) for j in whole):
         try:
             with warnings.catch_warnings():  # the jobs' own reads warn
                 warnings.simplefilter("ignore")
@@ -189,8 +223,11 @@ def cmd_run(args) -> int:
             executor = make_executor(args.executor, args.scheduler, args.workers)
         except (ValueError, ConnectionError) as exc:
             raise UsageError(str(exc)) from None
-    log.info(f"{len(jobs)} job(s): {len(todo)} to run, {len(jobs) - len(todo)} already finished "
-             f"(skipped); output in {out}")
+    n_tiles = sum(j.tile is not None for j in jobs)
+    tiles = (f" ({n_tiles} of them tiles of {sum(j.is_mosaic for j in jobs)} tiled run(s))"
+             if n_tiles else "")
+    log.info(f"{len(jobs)} job(s){tiles}: {len(todo)} to run, {len(jobs) - len(todo)} already "
+             f"finished (skipped); output in {out}")
     if args.dry_run:
         for j in jobs:
             state = "run" if args.force or id(j) not in finished else "done"
@@ -216,7 +253,7 @@ def cmd_run(args) -> int:
         finally:
             executor.close()
         log.info(f"ran {len(todo)} job(s) in {time.perf_counter() - t0:.1f} s")
-    table = summary_markdown(jobs, out, log.warning)
+    table = summary_markdown([j for j in jobs if j.tile is None], out, log.warning)
     if table is not None:
         print(table)
     if failed:

@@ -1,7 +1,8 @@
 """Where jobs run: one after another in this process, or as tasks on a Dask cluster.
 
 Both executors call the same :func:`bench.harness.run_job` and yield ``(job, record)`` as each
-job ends, so they write the same records. With Dask, every worker must import this source tree
+job ends, so they write the same records; a tiled run's tiles are jobs of their own (one Dask
+task each), its mosaic job comes after them. With Dask, every worker must import this source tree
 and see the data root and the output folder at the same paths (a shared file system); a job on
 CUDA asks for the worker resource ``{"GPU": 1}``, so start GPU workers with
 ``dask worker ADDRESS --resources GPU=1``.
@@ -19,8 +20,8 @@ from bench.run_record import RunRecord
 
 def _run_after(job: Job, out, force: bool, _after: list) -> dict:
     """:func:`run_job` as a task that Dask starts once the ``_after`` tasks are done (their
-    results, the source runs' records, are not needed: the checkpoint is on disk). A job on
-    ``cuda`` (no index) runs on its worker's own GPU (:func:`worker_gpu`)."""
+    results, the source runs' or the tiles' records, are not needed: what it reads is on
+    disk). A job on ``cuda`` (no index) runs on its worker's own GPU (:func:`worker_gpu`)."""
     if job.device == "cuda":
         index = worker_gpu()
         if index is not None:
@@ -76,18 +77,33 @@ def same_imports_plugin(paths: list[str], modules: list[str]):
 
 def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     """id(job) -> the jobs of this batch whose checkpoint it can reuse (same AOI, seed and
-    inputs; method = its class's ``checkpoint_source``; agreeing configs)."""
+    inputs, and the same tile of the same tiling; method = its class's
+    ``checkpoint_source``; agreeing configs). A tiled run's mosaic job reuses nothing."""
     from methods.registry import get
 
     out: dict[int, list[Job]] = {}
     for job in jobs:
         cls = get(job.method)
         source = cls.checkpoint_source
-        if not source:
+        if not source or job.is_mosaic:
             continue
         out[id(job)] = [j for j in jobs if j.method == source and j.aoi == job.aoi
                         and j.seed == job.seed and j.inputs == job.inputs
+                        and j.tiling == job.tiling and j.tile == job.tile
                         and cls.accepts_checkpoint(j.config_dict, job.config)]
+    return out
+
+
+def dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
+    """id(job) -> the jobs of this batch that must finish before it starts: the runs whose
+    checkpoint it reuses (:func:`reuse_dependencies`) and, for a tiled run's mosaic job, its
+    tiles' jobs."""
+    from bench.tile_jobs import tile_jobs_of
+
+    out = reuse_dependencies(jobs)
+    for job in jobs:
+        if job.is_mosaic:
+            out[id(job)] = out.get(id(job), []) + tile_jobs_of(job, jobs)
     return out
 
 
@@ -170,8 +186,10 @@ class DaskExecutor:
 
         # progress lines go to each worker's stderr (a stream does not travel to a worker)
         futures, by_job = {}, {}
-        deps = reuse_dependencies(jobs)
-        for job in jobs:  # sources come before the jobs that reuse them (expand_jobs' order)
+        deps = dependencies(jobs)
+        # sources come before the jobs that reuse them, tiles before their mosaic (the order
+        # of expand_jobs and expand_tiles)
+        for job in jobs:
             resources = {"GPU": 1} if job.device.startswith("cuda") else None
             after = [by_job[id(d)] for d in deps.get(id(job), []) if id(d) in by_job]
             fut = self.client.submit(_run_after, job, str(out), force, after, pure=False,

@@ -10,6 +10,11 @@ A failing job (any exception) commits a record with ``status: "failed"`` and its
 other jobs go on and the next run retries it; an interrupt (Ctrl-C, SIGKILL) leaves only a
 staging folder, removed by the next attempt.
 
+The job of one tile of a tiled run trains on that tile's Scene (:mod:`bench.job_scene`,
+:mod:`bench.tile_scene`) with the tile's seed and is not scored; the job that merges the
+tiles (``job.is_mosaic``) trains nothing: :func:`bench.mosaic_run.execute_mosaic` writes and
+scores the mosaic, and its record is committed here like any other.
+
 The parts: the record header (:mod:`bench.provenance`), the progress line
 (:mod:`bench.progress`), starting from another run's checkpoint instead of training
 (:mod:`bench.checkpoints`), the run folder's files (:mod:`bench.run_files`: rasters, error
@@ -17,7 +22,6 @@ maps, checkpoint, digests) and the evaluation (:mod:`metrics.run_evaluation`).
 """
 from __future__ import annotations
 
-import functools
 import random
 import time
 from pathlib import Path
@@ -26,14 +30,15 @@ import numpy as np
 
 from bench import records, resume
 from bench.checkpoints import find_checkpoint, load_checkpoint
-from bench.hashing import fingerprint, to_plain
+from bench.hashing import to_plain
 from bench.jobs import Job
 from bench.progress import Progress
 from bench.provenance import record_header
 from bench.run_record import STATUS_FAILED, STATUS_OK, RunRecord, new_record
-from bench.run_files import (coverage_file, dominant_file, output_digests, raster_tags,
-                             save_checkpoint, write_error_maps, write_outputs)
-from methods.names import CHECKPOINT_FILE, COVERAGE_FILE, DSM_FILE, OPACITY
+from bench.job_scene import job_scene
+from bench.run_files import (evaluate_into, output_digests, raster_tags, save_checkpoint,
+                             write_outputs)
+from methods.names import CHECKPOINT_FILE, OPACITY
 
 HISTORY_POINTS = 50
 
@@ -49,21 +54,6 @@ def seed_everything(seed: int) -> None:
 
 def _utc() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-
-
-def _evaluate(folder: Path, truth, job: Job, diagnostics: list[str]) -> dict:
-    """The run's evaluation (:func:`metrics.run_evaluation.evaluate_run`), its error maps
-    written into ``folder``; returns the record's fields."""
-    from metrics.run_evaluation import evaluate_run
-
-    coverage = coverage_file(folder)
-    dominant = dominant_file(folder, diagnostics)
-    ev = evaluate_run(folder / DSM_FILE, truth, job.protocol, coverage=coverage,
-                      dominant=dominant)
-    if coverage is not None:  # the run folder's file, not the staging path it was read from
-        ev.masked.masks["coverage"] = COVERAGE_FILE
-    write_error_maps(folder, ev, raster_tags(job))
-    return ev.record_fields(dominant_scored=dominant is not None)
 
 
 def curve_point(method, scene, job: Job, step: int, train_s: float) -> dict:
@@ -175,17 +165,6 @@ def _train_resumable(method, job: Job, scene, progress: Progress, history: list,
     return losses, {"train": before_s + train_s, "aside": curve_before_s + aside_s}
 
 
-@functools.lru_cache(maxsize=2)
-def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: float | None = None,
-               folder: str | None = None):
-    """The AOI's Scene, read from ``folder`` (default: the AOI's name) under ``data_root`` and
-    cached by input fingerprint (jobs run AOI by AOI, so consecutive jobs on one AOI read it
-    once); methods receive ``scene.for_training()`` and must not modify it."""
-    from bench.dataset import read_aoi
-
-    return read_aoi(data_root, folder or aoi, grid_gsd=grid_gsd, name=aoi)
-
-
 def execute(job: Job, folder: Path, out, stream=None) -> dict:
     """Run ``job`` writing its files into ``folder``; returns the record (without status)."""
     from methods.registry import get
@@ -198,18 +177,21 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
         reset_peak_cuda(job.device)
     timer = PhaseTimer(cuda_sync=None)
     with timer("load"):
-        scene = load_scene(job.data_root, job.aoi, fingerprint(job.inputs), job.grid_gsd,
-                           job.folder)
+        scene = job_scene(job)
     g = scene.grid
     rec["dsm_grid"] = {"crs": g.crs, "transform": list(g.transform), "shape": list(g.shape),
                        "gsd": g.gsd, "extent": scene.info.get("grid_extent")}
+    if job.tile is not None:
+        from bench.tile_scene import tile_summary
+
+        rec["tile"] = tile_summary(scene, job.tile, job.seed)
     cls = get(job.method)
     method = cls()
-    seed_everything(job.seed)
+    seed_everything(job.training_seed)
     history: list = []
     rec["loss_history"] = history
     with timer("setup"):
-        method.setup(scene.for_training(), job.config, job.seed)
+        method.setup(scene.for_training(), job.config, job.training_seed)
     source = find_checkpoint(out, job, cls)
     losses: dict = {}
     if source is not None:
@@ -237,8 +219,11 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     rec["method_info"] = to_plain(method.info())
     if scene.truth is not None:
         with timer("eval"):
-            rec.update(_evaluate(folder, scene.truth, job, rec["diagnostics"]))
+            rec.update(evaluate_into(folder, scene.truth, job, rec["diagnostics"])[0])
         rec["metrics_note"] = None
+    elif job.tile is not None:
+        rec.update(metrics=None, evaluation=None, dominant=None, protocol=None,
+                   metrics_note=f"tile {job.tile.name} of a tiled run: scored on the mosaic")
     else:
         rec.update(metrics=None, evaluation=None, dominant=None, protocol=None,
                    metrics_note=f"no ground truth for {job.aoi}: DSM exported, no metrics computed")
@@ -292,7 +277,13 @@ def run_job(job: Job, out, force: bool = False, stream=None) -> dict:
     except OSError as exc:
         return _not_committed(job, header, output_error(exc), stream)
     try:
-        rec = new_record(header, STATUS_OK, execute(job, stage.path, out, stream))
+        if job.is_mosaic:
+            from bench.mosaic_run import execute_mosaic
+
+            body = execute_mosaic(job, stage.path, out)
+        else:
+            body = execute(job, stage.path, out, stream)
+        rec = new_record(header, STATUS_OK, body)
     except Exception as exc:  # noqa: BLE001 -- recorded, the other jobs go on
         rec = new_record(header, STATUS_FAILED, error=exc)
         Progress(job.label, 0, stream).note(f"FAILED: {rec['error']['type']}: "

@@ -30,7 +30,10 @@ from bench.errors import JobError
 from bench.hashing import (canonical_json, config_hash, fingerprint, input_digests, sha256_text,
                            to_plain)
 from bench.overrides import close_keys, method_overrides, parse_sets
+from bench.tiling import Tile, Tiling
 from methods.config_tree import hash_neutral_defaults
+
+TILES_SUFFIX = ".tiles"  # <run>.tiles/<tile>/: the run folders of a tiled run's tiles
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +60,10 @@ class Job:
     # the AOI's folder under data_root when it is not named like the AOI: a synthetic scene
     # STYLE@N lives in folder STYLE of its data seed's root (bench/scenes.py)
     data_aoi: str | None = None
+    # a tiled run (docs/tiles.md): its tiling, in the run hash; the job of one of its tiles
+    # also has that tile (bench/tile_jobs.py), the job without one merges the tiles' mosaic
+    tiling: Tiling | None = None
+    tile: Tile | None = None
 
     @property
     def folder(self) -> str:
@@ -68,13 +75,27 @@ class Job:
         return (self.method, self.aoi, self.seed, self.config_hash)
 
     @property
+    def is_mosaic(self) -> bool:
+        """The job that merges a tiled run's tiles (its record is the AOI's)."""
+        return self.tiling is not None and self.tile is None
+
+    @property
     def dirname(self) -> str:
-        return f"{self.seed}-{self.run_hash[:8]}"
+        """The run folder under ``<out>/<AOI>/<method>/``; a tile's is in the folder
+        ``<run>.tiles/`` beside its run's."""
+        run = f"{self.seed}-{self.run_hash[:8]}"
+        return run if self.tile is None else f"{run}{TILES_SUFFIX}/{self.tile.name}"
+
+    @property
+    def training_seed(self) -> int:
+        """The seed the method trains with: the job's, or the one its tile derives from it."""
+        return self.seed if self.tile is None else self.tile.seed(self.seed)
 
     @property
     def label(self) -> str:
         extra = "".join(f" {k.rsplit('.', 1)[-1]}={v}" for k, v in self.diff.items())
-        return f"{self.method} {self.aoi} seed {self.seed}{extra}"
+        where = "" if self.tile is None else f" tile {self.tile.name}"
+        return f"{self.method} {self.aoi}{where} seed {self.seed}{extra}"
 
 
 def base_configs(methods: list[str], preset: str) -> dict[str, Any]:
@@ -142,7 +163,7 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 device: str = "cpu", protocol: str = "eogs",
                 grid_gsd: float | None = None, threads: int = 0,
                 curve_every: int = 0, locations: dict | None = None,
-                checkpoint_every: int = 0) -> list[Job]:
+                checkpoint_every: int = 0, tilings: dict | None = None) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
     by seed; duplicates removed.
@@ -156,7 +177,9 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
     with a curve is another run folder than one without), but not the config hash: the curve is
     reporting only and never changes what the method computes. ``checkpoint_every`` > 0 writes
     a resume point every that many steps (:mod:`bench.resume`); it enters no hash, since a
-    resumed job computes what an uninterrupted one does."""
+    resumed job computes what an uninterrupted one does. ``tilings``: AOI -> the
+    :class:`~bench.tiling.Tiling` its jobs are tiled with (an AOI not in it runs whole); it
+    enters the run hash (:mod:`bench.tile_jobs` then adds the tiles' jobs)."""
     if curve_every < 0:
         raise JobError(f"--curve-every {curve_every}: must be >= 0")
     if checkpoint_every < 0:
@@ -177,6 +200,9 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 identity["grid_gsd"] = grid_gsd
             if curve_every:
                 identity["curve_every"] = int(curve_every)
+            tiling = (tilings or {}).get(aoi)
+            if tiling is not None:
+                identity["tiling"] = tiling.identity()
             rhash = sha256_text(canonical_json(identity))
             for seed in seeds:
                 job = Job(method=m, aoi=aoi, seed=int(seed), preset=preset, config=cfg,
@@ -185,7 +211,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                           inputs=inputs[aoi], device=device, protocol=protocol,
                           grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every),
                           checkpoint_every=int(checkpoint_every),
-                          data_aoi=None if where[aoi][1] == aoi else where[aoi][1])
+                          data_aoi=None if where[aoi][1] == aoi else where[aoi][1],
+                          tiling=tiling)
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)

@@ -19,15 +19,16 @@ from pathlib import Path
 
 import pandas as pd
 
-from bench.run_record import RunRecord, fingerprint_of
+from bench.run_record import RunRecord, fingerprint_of, run_diff, tiling_text
 
 # Identity and provenance columns, in order; then the metrics (every key of the record's
 # ``metrics``), ``class_bias.<class>`` / ``class_mae.<class>`` / ``class_cells.<class>``,
-# ``dominant.<metric>``, ``shift_dx`` ..., ``<phase>_s`` times, memory, ``info.<key>`` and one
-# ``set.<field>`` per config field a run changed (sweeps).
-COLUMNS = ("method", "aoi", "seed", "preset", "status", "variant", "config_hash", "run_hash",
-           "protocol", "protocol_version", "steps", "device", "device_name", "data_preset",
-           "fingerprint", "started", "finished", "error", "folder")
+# ``dominant.<metric>``, ``seam.<field>`` (a tiled run's seam metric), ``shift_dx`` ...,
+# ``<phase>_s`` times, memory, ``info.<key>`` and one ``set.<field>`` per config field a run
+# changed (sweeps).
+COLUMNS = ("method", "aoi", "seed", "preset", "status", "variant", "tiling", "config_hash",
+           "run_hash", "protocol", "protocol_version", "steps", "device", "device_name",
+           "data_preset", "fingerprint", "started", "finished", "error", "folder")
 TAIL = ("host", "git", "data_root")
 
 
@@ -44,7 +45,8 @@ def _row(rec: RunRecord, folder: Path) -> dict:
     row = {"method": rec.get("method"), "aoi": rec.get("aoi"),
            "seed": None if rec.get("seed") is None else int(rec["seed"]),
            "preset": rec.get("preset"), "status": rec.get("status"),
-           "variant": json.dumps(rec.get("config_diff") or {}, sort_keys=True),
+           "variant": json.dumps(run_diff(rec), sort_keys=True),
+           "tiling": tiling_text(rec),
            "config_hash": rec.get("config_hash"), "run_hash": rec.get("run_hash"),
            "protocol": proto.get("id"), "protocol_version": proto.get("version"),
            "steps": rec.get("steps"), "device": dev.get("kind"), "device_name": dev.get("name"),
@@ -62,6 +64,8 @@ def _row(rec: RunRecord, folder: Path) -> dict:
         row[f"class_cells.{name}"] = c.get("cells")
     for k, v in ((rec.get("dominant") or {}).get("metrics") or {}).items():
         row[f"dominant.{k}"] = _scalar(v)
+    for k, v in (rec.get("seam") or {}).items():
+        row[f"seam.{k}"] = v
     for k in ("dx", "dy", "dz", "ncc"):
         if k in shift:
             row[f"shift_{k}"] = shift[k]

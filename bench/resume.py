@@ -56,8 +56,11 @@ class ResumePoint:
 
 
 def _identity(job: Job) -> dict:
-    return {"run_hash": job.run_hash, "seed": int(job.seed), "method": job.method,
-            "aoi": job.aoi}
+    out = {"run_hash": job.run_hash, "seed": int(job.seed), "method": job.method,
+           "aoi": job.aoi}
+    if job.tile is not None:  # the tiles of a tiled run share its run hash
+        out["tile"] = job.tile.name
+    return out
 
 
 def save(final: Path, job: Job, point: ResumePoint) -> None:

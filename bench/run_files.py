@@ -74,6 +74,22 @@ def write_error_maps(folder: Path, run_eval, tags: dict) -> None:
                      units="metre")
 
 
+def evaluate_into(folder: Path, truth, job, diagnostics: list[str]) -> tuple[dict, object]:
+    """The run's evaluation (:func:`metrics.run_evaluation.evaluate_run`) of the rasters in
+    ``folder``, its error maps written there; returns the record's fields and the
+    :class:`~metrics.run_evaluation.RunEvaluation`."""
+    from metrics.run_evaluation import evaluate_run
+
+    coverage = coverage_file(folder)
+    dominant = dominant_file(folder, diagnostics)
+    ev = evaluate_run(folder / DSM_FILE, truth, job.protocol, coverage=coverage,
+                      dominant=dominant)
+    if coverage is not None:  # the run folder's file, not the staging path it was read from
+        ev.masked.masks["coverage"] = COVERAGE_FILE
+    write_error_maps(folder, ev, raster_tags(job))
+    return ev.record_fields(dominant_scored=dominant is not None), ev
+
+
 def save_checkpoint(state: dict, path: Path) -> None:
     """``torch.save``, with a full disk or an unwritable folder said in one line (torch's zip
     writer reports them as "unexpected pos")."""

@@ -124,6 +124,11 @@ class RunRecord(RequiredFields, total=False):
     times_s: Seconds | None
     memory: dict | None
     outputs: Digests | None
+    # a tiled run (docs/tiles.md): the record of one of its tiles has `tile` (and no metrics:
+    # it is scored on the mosaic); the mosaic's record, the AOI's, has `tiling` and `seam`
+    tile: dict | None
+    tiling: dict | None
+    seam: Metrics | None
     # a failed record
     error: ErrorEntry | None
     superseded: str | None
@@ -243,7 +248,7 @@ def record_problems(rec: dict) -> list[str]:
 def _metrics_missing(rec: dict) -> list[str]:
     """A successful record without metrics, or with null metrics though its inputs hold the
     AOI's truth DSM (a report would show it as a run on an AOI without truth)."""
-    if rec.get("status") != STATUS_OK:
+    if rec.get("status") != STATUS_OK or rec.get("tile") is not None:
         return []
     if "metrics" not in rec:
         return ["missing field 'metrics' (null for an AOI without truth)"]
@@ -267,6 +272,26 @@ def aoi_folder(rec: dict) -> str:
 
     data = rec.get("data") if isinstance(rec.get("data"), dict) else {}
     return scene_folder(rec["aoi"], data.get("synthetic_preset") is not None)
+
+
+def tiling_text(rec: dict) -> str | None:
+    """A tiled run's tiling in words (``"16 m / 4 m"``: tile size / overlap), None for a
+    whole-AOI run."""
+    t = rec.get("tiling") if isinstance(rec.get("tiling"), dict) else None
+    if t is None:
+        return None
+    return f"{t.get('size_m', 0):g} m / {t.get('overlap_m', 0):g} m"
+
+
+def run_diff(rec: dict) -> dict:
+    """What sets a run apart from its method's preset defaults: its ``config_diff`` and, for a
+    tiled run, ``tiling`` (:func:`tiling_text`). The reports' variants and ``bench.results``'s
+    ``variant`` are this, so tiled and whole runs of one config never mix as seeds."""
+    out = dict(rec.get("config_diff") or {})
+    text = tiling_text(rec)
+    if text is not None:
+        out["tiling"] = text
+    return out
 
 
 def fingerprint_of(rec: dict) -> str:

@@ -233,9 +233,15 @@ def edge_error_share(error, truth_dsm, valid, k: int = 2, step_m: float = 2.0) -
     near = height_edges(truth_dsm, step_m)
     if k > 0 and near.any():
         near = ndimage.binary_dilation(near, structure=np.ones((3, 3), bool), iterations=int(k))
+    return _near_and_far(error, near, valid, "edge_error_share")
+
+
+def _near_and_far(error: np.ndarray, near: np.ndarray, valid: np.ndarray, what: str) -> dict:
+    """The error near (``near`` True) and far from something, over the ``valid`` cells with a
+    finite error (the fields of :func:`edge_error_share`)."""
     sel = valid & np.isfinite(error)
     if not sel.any():
-        raise EvaluationError("edge_error_share: no valid cell with a finite error")
+        raise EvaluationError(f"{what}: no valid cell with a finite error")
     a = np.abs(error[sel])
     nr = near[sel]
     total = float(a.sum())
@@ -244,8 +250,25 @@ def edge_error_share(error, truth_dsm, valid, k: int = 2, step_m: float = 2.0) -
             "n_near": int(nr.sum()), "n": int(a.size)}
 
 
+def seam_scores(error, band) -> dict:
+    """The seam metric of a tiled run's mosaic: MAE over the cells of ``band`` (those near an
+    interior tile edge) against MAE elsewhere, over the cells where the error map is finite.
+    ``mae_band``, ``mae_elsewhere``, their ``ratio`` (NaN when a side is empty or the
+    elsewhere MAE is 0), ``n_band`` and ``n``."""
+    error = np.asarray(error, dtype=np.float64)
+    band = np.asarray(band)
+    if band.dtype != bool or band.shape != error.shape:
+        raise EvaluationError(f"seam_scores: band must be a boolean array of the error's shape "
+                              f"{error.shape}, got {band.dtype} {band.shape}")
+    got = _near_and_far(error, band, np.ones(error.shape, bool), "seam_scores")
+    near, far = got["mae_near"], got["mae_far"]
+    ratio = near / far if np.isfinite(near) and np.isfinite(far) and far > 0 else float("nan")
+    return {"mae_band": near, "mae_elsewhere": far, "ratio": ratio, "n_band": got["n_near"],
+            "n": got["n"]}
+
+
 __all__ = ["confidence_bins", "error_quartiles", "risk_localisation", "roi_metrics",
-           "edge_error_share", "height_edges"]
+           "edge_error_share", "height_edges", "seam_scores"]
 
 
 CLASS_NAMES = {2: "ground", 6: "building", 5: "tree", 9: "water"}

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.records import STATUS_OK, load_records
-from bench.run_record import RunRecord, fingerprint_of
+from bench.run_record import RunRecord, fingerprint_of, run_diff, tiling_text
 
 # Row order of the tables: the paper's (classical stereo, the other Gaussian methods, EOGS and
 # its variants, the HLC-GS family), then any other method alphabetically.
@@ -66,11 +66,13 @@ class Run:
 
     @property
     def variant(self) -> str:
-        return json.dumps(self.rec.get("config_diff") or {}, sort_keys=True)
+        return json.dumps(self.diff, sort_keys=True)
 
     @property
     def diff(self) -> dict:
-        return self.rec.get("config_diff") or {}
+        """The config fields the run changed, and its tiling (:func:`bench.run_record.
+        run_diff`)."""
+        return run_diff(self.rec)
 
     @property
     def fingerprint(self) -> str:
@@ -83,6 +85,8 @@ class Run:
         return name in (self.rec.get("outputs") or {}) and (self.folder / name).is_file()
 
     def config_value(self, path: str):
+        if path == "tiling":  # not a config field: the run's tiling, None for a whole AOI
+            return tiling_text(self.rec)
         node = self.rec.get("config") or {}
         for part in path.split("."):
             if not isinstance(node, dict) or part not in node:
