@@ -140,7 +140,6 @@ def plan(args):
             raise UsageError("--curve-every with --tile-size: a tiled run is scored once, on "
                              "its mosaic (drop one of them)")
         tiling = None  # an accuracy curve needs the whole AOI: the preset's tiling yields
-    check_output_folder(args.out, "--out", create=not args.dry_run)
     if root is None:  # each scene in the cache folder of its data seed, generated on first use
         from bench.synthetic import ensure_scene
 
@@ -154,6 +153,7 @@ def plan(args):
             layouts = aoi_layouts(tiling, asked, locations, args.grid_gsd)
         except (TilingError, TileError, DatasetError) as exc:
             raise UsageError(str(exc)) from None
+    check_output_folder(args.out, "--out", create=not args.dry_run)
     try:
         jobs = expand_jobs(methods, aois, seeds, args.preset, args.sets, root, data_preset,
                            device, grid_gsd=args.grid_gsd, threads=args.threads,
