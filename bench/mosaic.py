@@ -1,5 +1,5 @@
 """Merging a tiled run's tile rasters into one raster on the AOI's grid (docs/tiles.md, "One
-mosaic"), and the cells near the tiles' interior edges that the seam metric scores.
+mosaic"), and the seam metric: the error near the tiles' interior edges against elsewhere.
 
 A tile's weight is the product of one ramp per axis: 1 in the tile, falling linearly to 0 at
 each edge it shares with a neighbour, across the overlap (a cell ``j`` cells from that edge has
@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from bench.tiling import Tile, TileLayout
+
+SEAM_BAND_CELLS = 3  # the seam metric's band: cells within this of an interior tile edge
 
 
 def _ramp(length: int, overlap: int, before: bool, after: bool) -> np.ndarray:
@@ -63,22 +65,24 @@ class Blend:
         return out.astype(np.float32)
 
 
-def interior_edges(layout: TileLayout) -> tuple[list[int], list[int]]:
-    """The grid lines (cell boundaries) where a tile ends inside the AOI: rows, columns."""
+def interior_edges(row_spans, col_spans) -> tuple[list[int], list[int]]:
+    """The grid lines (cell boundaries) where a tile ends inside the AOI, from a layout's
+    ``(start, length)`` spans: rows, columns."""
     def lines(spans):
         if len(spans) < 2:
             return []
         edges = {s for s, _ in spans[1:]} | {s + n for s, n in spans[:-1]}
         return sorted(edges)
 
-    return lines(layout.row_spans), lines(layout.col_spans)
+    return lines(row_spans), lines(col_spans)
 
 
-def seam_band(layout: TileLayout, cells: int) -> np.ndarray:
-    """Bool (rows, cols): the cells whose centre is within ``cells`` cells of an interior tile
-    edge (:func:`interior_edges`)."""
-    rows, cols = interior_edges(layout)
-    h, w = layout.shape
+def seam_band(shape: tuple[int, int], row_spans, col_spans, cells: int) -> np.ndarray:
+    """Bool ``shape``: the cells whose centre is within ``cells`` cells of an interior tile
+    edge (:func:`interior_edges`) of the layout with these spans (a record's ``tiling`` has
+    them)."""
+    rows, cols = interior_edges(row_spans, col_spans)
+    h, w = shape
 
     def near(n, lines):
         centres = np.arange(n) + 0.5
@@ -88,3 +92,20 @@ def seam_band(layout: TileLayout, cells: int) -> np.ndarray:
         return out
 
     return near(h, rows)[:, None] | near(w, cols)[None, :]
+
+
+def seam_metric(error, shift: dict, row_spans, col_spans) -> dict:
+    """The seam metric (:func:`metrics.analyses.seam_scores`) of an error map over the band of
+    :data:`SEAM_BAND_CELLS` cells around the interior edges of a layout's tiles, the band moved
+    with the run's registration ``shift`` (the error map's cell ``(j, i)`` is the DSM's
+    ``(j + dy, i + dx)``): a tiled run's ``seam``, and the report's score of a whole-AOI run on
+    the same band."""
+    from metrics.analyses import seam_scores
+    from metrics.registration import Registration
+
+    band = seam_band(np.shape(error), row_spans, col_spans, SEAM_BAND_CELLS)
+    moved = Registration(dx=float(shift.get("dx") or 0.0), dy=float(shift.get("dy") or 0.0),
+                         dz=0.0, ncc=None).apply(band.astype(np.float64))
+    with np.errstate(invalid="ignore"):
+        in_band = moved >= 0.5
+    return {"band_cells": SEAM_BAND_CELLS, **seam_scores(error, in_band)}

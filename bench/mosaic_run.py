@@ -11,13 +11,12 @@ from pathlib import Path
 from bench import records
 from bench.jobs import Job
 from bench.job_scene import aoi_scene
-from bench.mosaic import Blend, seam_band
+from bench.mosaic import Blend, seam_metric
 from bench.run_files import evaluate_into, output_digests, raster_tags, write_outputs
 from bench.run_record import STATUS_OK
 from bench.tiling import Tile, TileLayout, cut
 from methods.names import DSM_FILE, diagnostic_file
 
-SEAM_BAND_CELLS = 3  # the seam metric's band: cells within this of an interior tile edge
 PHASES = ("load", "setup", "train", "export", "eval")
 
 
@@ -72,25 +71,6 @@ def merge_tiles(layout: TileLayout, folders: dict[str, Path], diagnostics: list[
                      diagnostics={n: blends[diagnostic_file(n)].result() for n in diagnostics})
 
 
-def seam_metric(layout: TileLayout, ev) -> dict:
-    """The record's ``seam``: :func:`metrics.analyses.seam_scores` of the mosaic's error map
-    over the band of :data:`SEAM_BAND_CELLS` cells around the interior tile edges, the band
-    moved with the evaluation's registration (the error map's cell ``(j, i)`` is the mosaic's
-    ``(j + dy, i + dx)``)."""
-    import numpy as np
-
-    from metrics.analyses import seam_scores
-    from metrics.registration import Registration
-
-    band = seam_band(layout, SEAM_BAND_CELLS).astype(np.float64)
-    shift = ev.masked.shift
-    moved = Registration(dx=float(shift.get("dx") or 0.0), dy=float(shift.get("dy") or 0.0),
-                         dz=0.0, ncc=None).apply(band)
-    with np.errstate(invalid="ignore"):
-        in_band = moved >= 0.5
-    return {"band_cells": SEAM_BAND_CELLS, **seam_scores(ev.masked.error, in_band)}
-
-
 def _sum_times(entries: list[dict]) -> dict:
     return {k: sum(float((e["times_s"] or {}).get(k) or 0.0) for e in entries)
             for k in PHASES + ("total",)}
@@ -134,7 +114,8 @@ def execute_mosaic(job: Job, folder: Path, out) -> dict:
         with timer("eval"):
             fields, ev = evaluate_into(folder, scene.truth, job, rec["diagnostics"])
             rec.update(fields)
-            rec["seam"] = seam_metric(layout, ev)
+            rec["seam"] = seam_metric(ev.masked.error, ev.masked.shift, layout.row_spans,
+                                      layout.col_spans)
         rec["metrics_note"] = None
     else:
         rec.update(metrics=None, evaluation=None, dominant=None, protocol=None,

@@ -161,6 +161,51 @@ def test_whole_and_tiled_runs_are_different_runs(tiny_root, tmp_path, capsys):
     assert sel.reference_variant["test-plane"] == "{}"  # the whole AOI, fewest changes
 
 
+def test_report_shows_the_tiling_and_the_seam_metric(tiny_root, tmp_path, capsys):
+    from bench.mosaic import seam_metric
+
+    runs = tmp_path / "runs"
+    common = ["--methods", "test-noisy", "--aois", AOI, "--data-root", tiny_root, "--out", runs]
+    assert run(capsys, *common)[0] == 0
+    assert run(capsys, *common, *TILES)[0] == 0
+    recs = {bool(r.record.get("tiling")): r for r in records.load_records(runs)}
+    tiled, whole = recs[True], recs[False]
+    figures = tmp_path / "figures"
+    assert main(["report", "--runs", str(runs), "--figures", str(figures)]) == 0
+    text = capsys.readouterr().out
+    section = text.split("\n## Tiled runs\n")[1].split("\n## ")[0]
+    row = next(ln for ln in section.splitlines() if ln.startswith(f"| {AOI} |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    seam = tiled.record["seam"]
+    t = tiled.record["tiling"]
+    w = whole.record
+    band = seam_metric(read_raster(whole.folder / "error.tif").data,
+                       w["evaluation"]["shift"], t["row_spans"], t["col_spans"])["mae_band"]
+    want = ["test-noisy tiling=16 m / 4 m", "3 x 3", f"{tiled.record['metrics']['mae']:.2f}",
+            f"{seam['mae_band']:.2f}", f"{seam['mae_elsewhere']:.2f}", f"{seam['ratio']:.3f}",
+            f"{w['metrics']['mae']:.2f}", f"{band:.2f}"]
+    assert [c.replace("**", "") for c in cells[1:9]] == want
+    assert abs(band - seam["mae_band"]) > 1e-3  # the two runs' errors on the band differ
+    (png,) = [p for p in figures.iterdir() if p.name.startswith("tiles_")]
+    assert png.stat().st_size > 5000 and png.name in text
+
+
+def test_real_eogs_trains_on_tiles(tiny_root, tmp_path, capsys):
+    """The EOGS backbone on the tiles' cropped views and own frames, through the harness."""
+    code, _, err = run(capsys, "--methods", "eogs", "--aois", "SYN_SUBURB", "--data-root",
+                       tiny_root, "--preset", "tiny", "--set", "iterations=3", "--threads", "1",
+                       "--tile-size", "24", "--tile-overlap", "4", "--out", tmp_path)
+    assert code == 0, err
+    (r,) = records.load_records(tmp_path)
+    rec = r.record
+    assert rec["tiling"]["rows"] == rec["tiling"]["cols"] == 2
+    counts = [e["gaussians"] for e in rec["tiling"]["tiles"]]
+    assert all(n > 0 for n in counts) and rec["method_info"]["gaussians"] == sum(counts)
+    assert 0 < rec["metrics"]["mae"] < 50 and rec["metrics"]["completeness"] > 0.5
+    assert {"dsm.tif", "diag_opacity.tif", "diag_sigma_h.tif", "coverage.tif"} <= \
+        set(rec["outputs"])
+
+
 def test_killed_tiled_run_redoes_only_unfinished_tiles(tiny_root, tmp_path, capsys):
     out = tmp_path / "runs"
     script = ("import sys; sys.path[:0] = [{repo!r}, {tests!r}]; import test_cli_fakemethod; "

@@ -243,9 +243,10 @@ def test_blend_skips_nan_and_agreeing_tiles_give_their_value_exactly(layout):
 
 
 def test_seam_band_and_metric(layout):
-    rows, cols = interior_edges(layout)
+    rows, cols = interior_edges(layout.row_spans, layout.col_spans)
     assert rows == cols == [19, 27, 38, 46]
-    band = seam_band(layout, 3)  # cell centres within 3 cells of 19, 27, 38 or 46
+    # cell centres within 3 cells of 19, 27, 38 or 46
+    band = seam_band(layout.shape, layout.row_spans, layout.col_spans, 3)
     assert band[:, 16:22].all() and band[:, 24:30].all() and band[:, 35:41].all()
     assert not band[0, 15] and not band[0, 22] and not band[0, 23] and not band[0, 30]
     assert band[16].all() and not band[10, 10] and not band[0, 0]

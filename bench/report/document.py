@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bench.report import convergence, hlc_gradients, paired_sections, sections
+from bench.report import convergence, hlc_gradients, paired_sections, sections, tiles
 from bench.report.items import Figure, FigureGrids, figure_grids
 from bench.report.maps import RasterCache
 from bench.report.runs import Selection
@@ -41,6 +41,7 @@ SECTIONS: list[Section] = [
     Section("replacement", "Post-hoc replacement", sections.replacement_table, ("sel", "cache")),
     Section("dispersion", "Height-dispersion regularisation", sections.dispersion_table),
     Section("runtime", "Runtime", sections.runtime_table),
+    Section("tiling", "Tiled runs", tiles.tiling_section, ("sel", "cache")),
     Section("sensitivity", "Parameter sensitivity", sections.sensitivity_tables),
     Section("confidence", "Dominant-height confidence", sections.confidence_table,
             ("sel", "cache")),

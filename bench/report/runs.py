@@ -85,8 +85,8 @@ class Run:
         return name in (self.rec.get("outputs") or {}) and (self.folder / name).is_file()
 
     def config_value(self, path: str):
-        if path == "tiling":  # not a config field: the run's tiling, None for a whole AOI
-            return tiling_text(self.rec)
+        if path == "tiling":  # not a config field: the run's tiling (a sweep's value)
+            return tiling_text(self.rec) or "whole AOI"
         node = self.rec.get("config") or {}
         for part in path.split("."):
             if not isinstance(node, dict) or part not in node:
