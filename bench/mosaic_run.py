@@ -58,17 +58,19 @@ def _tile_entry(rec: dict, folder: Path, tile: Tile) -> dict:
 
 def merge_tiles(layout: TileLayout, folders: dict[str, Path], diagnostics: list[str]):
     """The mosaic of the tiles' ``dsm.tif`` and of each diagnostic (``folders``: tile name ->
-    its run folder), as a :class:`methods.base.DSMResult` on the AOI's grid."""
+    its run folder), as a :class:`methods.base.DSMResult` on the AOI's grid; one layer at a
+    time, so that only one layer's sums are held in float64."""
     from methods.base import DSMResult
     from metrics.raster_io import read_raster
 
-    layers = [DSM_FILE] + [diagnostic_file(n) for n in diagnostics]
-    blends = {f: Blend(layout) for f in layers}
-    for tile in layout.tiles:
-        for f, blend in blends.items():
-            blend.add(tile, read_raster(folders[tile.name] / f).data)
-    return DSMResult(elevation=blends[DSM_FILE].result(),
-                     diagnostics={n: blends[diagnostic_file(n)].result() for n in diagnostics})
+    def layer(name: str):
+        blend = Blend(layout)
+        for tile in layout.tiles:
+            blend.add(tile, read_raster(folders[tile.name] / name).data)
+        return blend.result()
+
+    return DSMResult(elevation=layer(DSM_FILE),
+                     diagnostics={n: layer(diagnostic_file(n)) for n in diagnostics})
 
 
 def _sum_times(entries: list[dict]) -> dict:

@@ -413,3 +413,54 @@ def test_a_tiled_run_reads_only_the_windows_it_needs(tiny_root, tmp_path, capsys
     monkeypatch.setenv(IMAGE_READ_LIMIT_ENV, "lots")
     code, _, err = run(capsys, *common, "--force")
     assert code == 2 and f"{IMAGE_READ_LIMIT_ENV}='lots': expected a number of GiB > 0" in err
+
+
+def test_a_presets_default_tiling_tiles_larger_aois_only(tiny_root, tmp_path, capsys,
+                                                          monkeypatch):
+    """The mechanism of the presets' defaults (bench.tiling.PRESET_TILING): a preset's tiling
+    tiles the AOIs larger than one tile without --tile-size, an AOI that fits in one tile
+    runs whole (no error, unlike an explicit --tile-size), --whole-aoi trains whole, and a
+    preset without an entry trains whole."""
+    from bench import tiling
+
+    monkeypatch.setitem(tiling.PRESET_TILING, "tiny", tiling.Tiling(16.0, 4.0))
+    common = ["--methods", "test-plane", "--aois", "SYN_SUBURB", "--data-root", tiny_root,
+              "--dry-run"]
+    code, out, err = run(capsys, *common, "--preset", "tiny", "--out", tmp_path / "a")
+    assert code == 0 and "10 job(s) (9 of them tiles of 1 tiled run(s))" in err
+    assert out.count(".tiles/r0") == 9
+    code, out, err = run(capsys, *common, "--preset", "tiny", "--whole-aoi", "--out",
+                         tmp_path / "b")
+    assert code == 0 and "1 job(s): 1 to run" in err and ".tiles/" not in out
+    code, out, err = run(capsys, *common, "--preset", "cpu", "--out", tmp_path / "c")
+    assert code == 0 and "1 job(s): 1 to run" in err
+    monkeypatch.setitem(tiling.PRESET_TILING, "tiny", tiling.Tiling(40.0, 4.0))
+    code, out, err = run(capsys, *common, "--preset", "tiny", "--out", tmp_path / "d")
+    assert code == 0 and "1 job(s): 1 to run" in err and ".tiles/" not in out
+    # and a preset's tiling yields to an accuracy curve, which needs the whole AOI
+    monkeypatch.setitem(tiling.PRESET_TILING, "tiny", tiling.Tiling(16.0, 4.0))
+    code, out, err = run(capsys, *common, "--preset", "tiny", "--curve-every", "2", "--out",
+                         tmp_path / "e")
+    assert code == 0 and "1 job(s): 1 to run" in err
+
+
+def test_a_tile_reuses_the_same_tile_of_its_source_run(tiny_root, tmp_path, capsys):
+    common = ["--aois", AOI, "--data-root", tiny_root, "--out", tmp_path, *TILES]
+    assert run(capsys, "--methods", "test-plane", *common)[0] == 0
+    assert run(capsys, "--methods", "test-reuse", *common)[0] == 0
+    by_method = {r.record["method"]: r for r in records.load_records(tmp_path)}
+    src, reuse = by_method["test-plane"], by_method["test-reuse"]
+    src_tiles, reuse_tiles = tile_records(src.folder), tile_records(reuse.folder)
+    assert list(src_tiles) == list(reuse_tiles)
+    for name, rec in reuse_tiles.items():
+        used = Path(rec["reused_checkpoint"]["run"])
+        assert used == (src.folder.parent / f"{src.folder.name}.tiles" / name).resolve()
+        assert rec["steps"] == 0 and rec["tile"]["window"] == src_tiles[name]["tile"]["window"]
+    np.testing.assert_array_equal(read_raster(reuse.folder / "dsm.tif").data,
+                                  read_raster(src.folder / "dsm.tif").data)
+    # a whole-AOI reuse run finds no whole source run: the tiles are not it
+    assert run(capsys, "--methods", "test-reuse", "--aois", AOI, "--data-root", tiny_root,
+               "--out", tmp_path)[0] == 0
+    whole = [r for r in records.load_records(tmp_path)
+             if r.record["method"] == "test-reuse" and not r.record.get("tiling")]
+    assert whole[0].record["reused_checkpoint"] is None and whole[0].record["steps"] == 6
