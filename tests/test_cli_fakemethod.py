@@ -135,6 +135,19 @@ class FakeReuse(_FakeBase):
     checkpoint_source = "test-plane"
 
 
+def bench_process(args: list[str], cwd, **popen):
+    """``python -m bench ARGS`` in a child process with the fake methods registered (for the
+    tests that kill a run); a :class:`subprocess.Popen`."""
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    script = ("import sys; sys.path[:0] = [{repo!r}, {tests!r}]; import test_cli_fakemethod; "
+              "from bench.cli import main; sys.exit(main(sys.argv[1:]))").format(
+        repo=str(repo), tests=str(repo / "tests"))
+    return subprocess.Popen([sys.executable, "-c", script, *args], cwd=cwd, **popen)
+
+
 # ---------------------------------------------------------------------------- record fabricator
 def fabricate(out, method, aoi, seed, error, diag=None, diff=None, preset="cpu", times=None,
               transform=(0.5, 0.0, 1000.0, 0.0, -0.5, 2000.0), crs="EPSG:32617",

@@ -7,7 +7,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,11 +15,11 @@ import pytest
 
 import test_cli_fakemethod  # noqa: F401  (registers the fake methods)
 from bench import records
+from test_cli_fakemethod import bench_process
 from bench.cli import main
 from metrics.raster_io import read_raster
 from metrics.truth import file_digest
 
-REPO = Path(__file__).resolve().parents[1]
 AOI = "SYN_SUBURB"
 
 
@@ -166,13 +165,10 @@ def test_failing_job_records_its_error_others_go_on_and_retry(tiny_root, tmp_pat
 
 def test_killed_run_leaves_no_record_and_resumes(tiny_root, tmp_path, capsys):
     out = tmp_path / "runs"
-    script = ("import sys; sys.path[:0] = [{repo!r}, {tests!r}]; import test_cli_fakemethod; "
-              "from bench.cli import main; sys.exit(main(sys.argv[1:]))").format(
-        repo=str(REPO), tests=str(REPO / "tests"))
     args = ["run", "--methods", "test-plane", "--aois", AOI, "--data-root", str(tiny_root),
             "--out", str(out), "--set", "iterations=30", "--set", "sleep=0.1"]
-    proc = subprocess.Popen([sys.executable, "-c", script, *args], cwd=tmp_path,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = bench_process(args, tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         text=True)
     method_dir = out / AOI / "test-plane"
     deadline = time.time() + 60
     try:

@@ -8,7 +8,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +18,11 @@ import pytest
 import test_cli_fakemethod  # noqa: F401  (registers the fake methods)
 from bench import records
 from bench.cli import main
+from test_cli_fakemethod import bench_process
 from methods.base import DSMResult, Method
 from methods.registry import available, register
 from metrics.raster_io import read_raster
 
-REPO = Path(__file__).resolve().parents[1]
 AOI = "SYN_HILLSIDE"
 TILES = ["--tile-size", "16", "--tile-overlap", "4"]  # 3 x 3 tiles on the 32 m tiny AOIs
 
@@ -208,13 +207,9 @@ def test_real_eogs_trains_on_tiles(tiny_root, tmp_path, capsys):
 
 def test_killed_tiled_run_redoes_only_unfinished_tiles(tiny_root, tmp_path, capsys):
     out = tmp_path / "runs"
-    script = ("import sys; sys.path[:0] = [{repo!r}, {tests!r}]; import test_cli_fakemethod; "
-              "from bench.cli import main; sys.exit(main(sys.argv[1:]))").format(
-        repo=str(REPO), tests=str(REPO / "tests"))
     args = ["run", "--methods", "test-plane", "--aois", AOI, "--data-root", str(tiny_root),
             "--out", str(out), "--set", "iterations=8", "--set", "sleep=0.1", *TILES]
-    proc = subprocess.Popen([sys.executable, "-c", script, *args], cwd=tmp_path,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = bench_process(args, tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     method_dir = out / AOI / "test-plane"
     deadline = time.time() + 120
     try:

@@ -6,7 +6,6 @@ interior tile edges, and the seam metric scores the band around those edges."""
 import numpy as np
 import pytest
 
-from bench import rpc as rpcmod
 from bench.dataset import read_aoi
 from bench.mosaic import Blend, interior_edges, seam_band, tile_weights
 from bench.tile_scene import (MIN_VIEW_SHARE, TileError, check_tile, tile_scene, view_crops)
