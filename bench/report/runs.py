@@ -21,7 +21,7 @@ import numpy as np
 
 from bench.records import STATUS_OK, load_records
 from bench.report.method_names import method_sort_key
-from bench.run_record import RunRecord, fingerprint_of
+from bench.run_record import RunRecord, fingerprint_of, run_diff, tiling_text
 
 def aoi_group(aoi: str) -> str:
     """The table an AOI belongs to: JAX (DFC2019), IARPA (IARPA2016), SYN (built-in), Other."""
@@ -60,11 +60,13 @@ class Run:
 
     @property
     def variant(self) -> str:
-        return json.dumps(self.rec.get("config_diff") or {}, sort_keys=True)
+        return json.dumps(self.diff, sort_keys=True)
 
     @property
     def diff(self) -> dict:
-        return self.rec.get("config_diff") or {}
+        """The config fields the run changed, and its tiling (:func:`bench.run_record.
+        run_diff`)."""
+        return run_diff(self.rec)
 
     @property
     def fingerprint(self) -> str:
@@ -77,6 +79,8 @@ class Run:
         return name in (self.rec.get("outputs") or {}) and (self.folder / name).is_file()
 
     def config_value(self, path: str):
+        if path == "tiling":  # not a config field: the run's tiling (a sweep's value)
+            return tiling_text(self.rec) or "whole AOI"
         node = self.rec.get("config") or {}
         for part in path.split("."):
             if not isinstance(node, dict) or part not in node:
