@@ -43,7 +43,8 @@ def summary_markdown(jobs, out, warn) -> str | None:
             continue
         if rec is not None and rec.get("status") == STATUS_OK:
             runs.append(Run(rec, folder))
-    return summary_table(runs).to_markdown() if runs else None
+    # printed to a terminal or a log, not a page: never split into parts
+    return summary_table(runs).to_markdown(split=False) if runs else None
 
 
 def failure_lines(failed, out) -> str:

@@ -107,20 +107,24 @@ def test_config_hash_ignores_device_but_not_values():
 
 
 def test_a_field_added_later_keeps_the_earlier_hashes_at_its_default(tiny_root):
-    """hlc.q_foot came after records existed: at its default ("mean") the config hashes as it did
-    without the field (what an earlier record's config is); "sum" is another config."""
+    """hlc.q_foot (like optim.frame_scale_m and schedule.opacity_reset_every) came after records
+    existed: at its default ("mean") the config hashes as it did without the fields (what an
+    earlier record's config is); "sum" is another config."""
     from methods.config_tree import hash_neutral_defaults
     from methods.registry import get
 
+    later = {"hlc": "q_foot", "optim": "frame_scale_m", "schedule": "opacity_reset_every"}
     jobs = expand_jobs(["hlcgs"], ["SYN_SUBURB"], [0], "tiny", ["q_foot=mean,sum"], tiny_root)
     by = {j.config_dict["hlc"]["q_foot"]: j for j in jobs}
     assert set(by) == {"mean", "sum"} and by["sum"].diff == {"hlc.q_foot": "sum"}
     earlier = dict(by["mean"].config_dict)
-    earlier["hlc"] = {k: v for k, v in earlier["hlc"].items() if k != "q_foot"}
+    for section, name in later.items():
+        earlier[section] = {k: v for k, v in earlier[section].items() if k != name}
     assert by["mean"].config_hash == config_hash(earlier)
     assert by["sum"].config_hash != by["mean"].config_hash
     cfg = get("hlcgs").default_config("tiny")
-    assert hash_neutral_defaults(cfg) == {"hlc.q_foot": "mean"}
+    assert hash_neutral_defaults(cfg) == {"hlc.q_foot": "mean", "optim.frame_scale_m": 0.0,
+                                          "schedule.opacity_reset_every": 0}
     # only the default is left out, and only where it is: nothing else changes the hash
     plain = to_plain(cfg)
     assert config_hash(plain, {"hlc.q_foot": "sum"}) == config_hash(plain)

@@ -221,11 +221,11 @@ class Table:
                      list(self.notes) if k == n else [], wide=True)
 
     # ------------------------------------------------------------------ renderings
-    def to_markdown(self, level: int = 3) -> str:
-        """Pipe tables under ``###`` titles, one per part (:meth:`parts`). Cells are not
-        padded to a common width (as tabulate would): a row's line changes only when its own
-        cells do."""
-        return "\n".join(t._markdown(level) for t in self.parts())
+    def to_markdown(self, level: int = 3, split: bool = True) -> str:
+        """Pipe tables under ``###`` titles, one per part (:meth:`parts`; ``split=False``: the
+        whole table, for a terminal rather than a page). Cells are not padded to a common width
+        (as tabulate would): a row's line changes only when its own cells do."""
+        return "\n".join(t._markdown(level) for t in (self.parts() if split else [self]))
 
     def _markdown(self, level: int) -> str:
         align = [":---" if j == 0 or c.digits is None else "---:"
