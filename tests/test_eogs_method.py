@@ -140,9 +140,9 @@ def test_budget_caps_on_the_initial_count_and_the_position_step(scene):
 
 def test_rates_in_a_reference_frame_move_the_same_metres_on_any_scene(scene):
     """optim.frame_scale_m = F: the position rate is lr_xyz * R in a frame of F metres (lr_xyz *
-    R * F metres per step whatever the scene's own frame scale) and the random-view shear is
-    scaled by F / s the same way; 0 (the default, EOGS's rule) leaves both in the scene's frame
-    and stays out of the config hash, so earlier records keep theirs."""
+    R * F metres per step whatever the scene's own frame scale); 0 (the default, EOGS's rule)
+    leaves it in the scene's frame and stays out of the config hash, so earlier records keep
+    theirs."""
     from methods.config_tree import hash_neutral_defaults
 
     cfg = small_config()
@@ -150,7 +150,6 @@ def test_rates_in_a_reference_frame_move_the_same_metres_on_any_scene(scene):
     own.setup(scene.for_training(), cfg, seed=0)
     s = scene.frame.scale
     assert own.model.lrs["means"] == pytest.approx(cfg.optim.lr_xyz * own.spatial_lr_scale)
-    assert own.random_shear == cfg.views.random_shear
     for frame in (s / 2, 3 * s):
         ref = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, frame_scale_m=frame))
         m = EOGSMethod()
@@ -158,7 +157,6 @@ def test_rates_in_a_reference_frame_move_the_same_metres_on_any_scene(scene):
         assert m.model.lrs["means"] * s == pytest.approx(
             cfg.optim.lr_xyz * m.spatial_lr_scale * frame, rel=1e-12)
         assert m.info()["position_step_m"] == pytest.approx(m.model.lrs["means"] * s)
-        assert m.random_shear == pytest.approx(cfg.views.random_shear * frame / s)
     assert hash_neutral_defaults(cfg)["optim.frame_scale_m"] == 0.0
     with pytest.raises(ValueError, match="frame_scale_m"):
         EOGSMethod.validate_config(dataclasses.replace(

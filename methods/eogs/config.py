@@ -123,12 +123,11 @@ class OptimConfig:
     # the scene's normalised frame, so the same rate moves Gaussians 2.4-3x more metres on a
     # 256 m tile than on a 72 m one (docs/real-scale.md); set by the short-run presets.
     max_xyz_step_m: float = 0.0
-    # the frame scale (metres) in which EOGS's geometric rates hold: the position rate lr_xyz * R
-    # and the random-view shear are in units of a frame of this scale instead of the scene's
-    # own (EOGS normalises each scene by its own frame scale, so its rates move Gaussians and
-    # tilt virtual views by more metres on a larger AOI). 0 = the scene's own frame, EOGS's
-    # code; set, a Gaussian moves lr_xyz * R * frame_scale_m metres per step on any AOI
-    # (docs/backbone.md, "One rule for every AOI size").
+    # the frame scale (metres) in which the position rate holds: lr_xyz * R is in units of a
+    # frame of this scale instead of the scene's own (EOGS normalises each scene by its own
+    # frame scale, so the same rate moves Gaussians by more metres on a larger AOI). 0 = the
+    # scene's own frame, EOGS's code; set, a Gaussian moves lr_xyz * R * frame_scale_m metres per
+    # step on any AOI (docs/backbone.md, "One rule for every AOI size").
     frame_scale_m: float = field(default=0.0, metadata={HASH_NEUTRAL: True})
 
 

@@ -75,9 +75,6 @@ class EOGSMethod(Method):
         scene, views = self._begin_setup(scene, config, seed, EOGSConfig)
         vc = config.views
         self.pivot = 0.5 * (scene.min_alt + scene.max_alt) if vc.shear_about_mid_altitude else 0.0
-        # the random view's shear is per metre of altitude in the image's (u, v) units, which
-        # span the image: it tilts by more metres per metre on a larger one (spec 2.4)
-        self.random_shear = vc.random_shear * self._frame_factor(config.optim)
         self.linspace_grid = vc.eogs_linspace_grid  # pixel centres of resampling and export
 
         self.cameras, self.images, self.sun_maps, self.sun_cameras, self.uv, self.gsd = \
@@ -283,7 +280,7 @@ class EOGSMethod(Method):
 
         if consistency_on:
             with self._timed("random_view"):
-                delta = sample_shear(self._generator, self.random_shear).to(cam.A)
+                delta = sample_shear(self._generator, vc.random_shear).to(cam.A)
                 Lr, tr = shear_map(delta, self.pivot)
                 rres, _, _ = self._render(cam.mapped(Lr, tr), colours, 1, bg)
                 alt_r_map = self._altitude(rres.features[..., 3], rres.opacity,
@@ -440,4 +437,4 @@ class EOGSMethod(Method):
                 "parameters": n * 14 + sum(p.numel() for p in self.radiometry.parameters()),
                 "step": self.step, "spatial_lr_scale": self.spatial_lr_scale,
                 "position_step_m": self.model.lrs["means"] * float(self.scene.frame.scale),
-                "random_shear": self.random_shear, "timings_s": dict(self.timings)}
+                "timings_s": dict(self.timings)}
