@@ -10,7 +10,8 @@ import torch
 
 from methods import registry
 from methods.eogs.cameras import scene_box
-from methods.eogs.config import EOGSConfig, apply_preset, scale_schedule, short_run_schedule
+from methods.eogs.config import (EOGS_FRAME_SCALE_M, EOGSConfig, apply_preset, scale_schedule,
+                                 short_run_schedule)
 from methods.eogs.hooks import MainRender
 from methods.eogs.lr_schedule import is_constant, rate_factors
 from methods.eogs.method import EOGSMethod
@@ -26,9 +27,11 @@ def scene():
 
 
 def small_config(iterations=12, density=0.04, **fixes):
-    """Paper schedule scaled to ``iterations`` (stages after 10 %), fewer Gaussians."""
+    """Paper schedule scaled to ``iterations`` (stages after 10 %), fewer Gaussians, the position
+    rate in the scene's own frame (EOGS's code)."""
     cfg = EOGSMethod.default_config("paper")
     return dataclasses.replace(cfg, device="cpu",
+                               optim=dataclasses.replace(cfg.optim, frame_scale_m=0.0),
                                schedule=scale_schedule(cfg.schedule, iterations),
                                init=dataclasses.replace(cfg.init, density=density),
                                fixes=dataclasses.replace(cfg.fixes, **fixes))
@@ -54,10 +57,12 @@ def test_registry_and_presets():
     assert cpu.sparsity_start == -1  # "always" is not a schedule point
     tiny = EOGSMethod.default_config("tiny").schedule
     assert 20 <= tiny.iterations <= 100
-    # a preset changes only the budget: the schedule and, for the short runs, the rates
+    # a preset changes only the budget: the schedule and the rates (the long runs: only the
+    # frame the position rate is quoted in)
     for preset in ("spec", "paper"):
         cfg = EOGSMethod.default_config(preset)
-        assert dataclasses.replace(cfg, schedule=spec.schedule) == EOGSConfig()
+        assert cfg.optim.frame_scale_m == EOGS_FRAME_SCALE_M
+        assert dataclasses.replace(cfg, schedule=spec.schedule, optim=spec.optim) == EOGSConfig()
     for preset in ("cpu", "tiny"):
         cfg = EOGSMethod.default_config(preset)
         assert dataclasses.replace(cfg, schedule=spec.schedule, optim=spec.optim) == EOGSConfig()
@@ -83,9 +88,10 @@ def test_short_run_presets_scale_every_rate_after_a_warm_up_from_eogs_rates():
         assert (o.lr_warmup_steps, o.lr_warmup_from, o.xyz_decay_to) == (steps // 4, 0.125, 0.125)
         assert o.max_xyz_step_m == 0.3 and base.max_xyz_step_m == 0.0
         assert (o.eps, o.prune_logit) == (base.eps, base.prune_logit)
-    for preset in ("spec", "paper"):  # EOGS's constant rates
+    for preset in ("spec", "paper"):  # EOGS's constant rates, in EOGS's frame
         assert is_constant(EOGSMethod.default_config(preset).optim)
-        assert EOGSMethod.default_config(preset).optim == base
+        assert EOGSMethod.default_config(preset).optim == dataclasses.replace(
+            base, frame_scale_m=EOGS_FRAME_SCALE_M)
 
 
 def test_rate_factors_by_hand():

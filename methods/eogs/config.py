@@ -28,6 +28,12 @@ SHORT_RUN_WARMUP = 0.25  # ... reached after a linear warm-up over the first qua
 # small AOIs (0.24-0.29 m), which it leaves unchanged; on 256 m tiles x 8 is 0.78-0.81 m per step,
 # and the model collapses into opaque sheets above the scene (docs/real-scale.md)
 SHORT_RUN_MAX_XYZ_STEP_M = 0.3
+# EOGS's rates were set on the 256 m DFC2019 / IARPA AOIs, whose frame (spec 2.1: the largest
+# distance from the scene's ground centre to an image corner) is about this many metres: the
+# `full` synthetic scenes' frames are 224-251 m, JAX_068's first image alone gives 204 m. The
+# long presets quote the position rate in this frame, so it moves a Gaussian as many metres per
+# step on any AOI as EOGS's does on those (docs/backbone.md, "One rule for every AOI size").
+EOGS_FRAME_SCALE_M = 240.0
 
 
 @dataclass
@@ -226,17 +232,18 @@ def apply_preset(config: EOGSConfig, preset: str) -> EOGSConfig:
     """``config`` (already holding the paper's schedule points) with a preset's budget.
 
     ``spec``: EOGS's own 5000 iterations, stages after 1000. ``paper``: 10,000 iterations (HLC-GS
-    paper), stages after 1000. Both keep EOGS's constant rates. ``cpu`` / ``tiny``: 600 / 40
-    steps through :func:`short_run_schedule`. A preset changes the budget (schedule, rates),
-    never the method's model or losses.
+    paper), stages after 1000. Both keep EOGS's constant rates, the position rate in EOGS's
+    frame (:data:`EOGS_FRAME_SCALE_M`; ``--set optim.frame_scale_m=0`` gives EOGS's code's rule,
+    the scene's own frame). ``cpu`` / ``tiny``: 600 / 40 steps through
+    :func:`short_run_schedule`. A preset changes the budget (schedule, rates), never the
+    method's model or losses.
     """
     if preset not in METHOD_PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of "
                          f"{', '.join(METHOD_PRESETS)}")
-    if preset == "spec":
-        return dataclasses.replace(config, schedule=dataclasses.replace(config.schedule,
-                                                                        iterations=5000))
-    if preset == "paper":
-        return dataclasses.replace(config, schedule=dataclasses.replace(
-            config.schedule, iterations=PAPER_ITERATIONS))
+    if preset in ("spec", "paper"):
+        iterations = 5000 if preset == "spec" else PAPER_ITERATIONS
+        return dataclasses.replace(
+            config, schedule=dataclasses.replace(config.schedule, iterations=iterations),
+            optim=dataclasses.replace(config.optim, frame_scale_m=EOGS_FRAME_SCALE_M))
     return short_run_schedule(config, CPU_ITERATIONS if preset == "cpu" else TINY_ITERATIONS)
