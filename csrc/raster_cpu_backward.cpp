@@ -61,6 +61,18 @@ void backward_tile(int t, int tw, const BackwardArgs& a, int KGP, BwdState& st, 
   const float* gwt = LISTED ? a.g_omega + static_cast<int64_t>(t) * K * TP : nullptr;
   const float* ght = LISTED ? a.g_h + static_cast<int64_t>(t) * K * TP : nullptr;
   const int k0 = a.off[t], k1 = a.off[t + 1];
+  if constexpr (LISTED) {
+    // The listed gradients' rows in use, fetched into the cache in address order: the lookups
+    // below jump between entry rows lane by lane, a pattern the hardware prefetchers do not
+    // follow.
+    int kl = 0;
+    for (int k = k0; k < k1; ++k) kl += a.rp.kept[k] > 0 ? 1 : 0;  // (bounds the slots in use)
+    kl = std::min(kl, K);
+    for (int i = 0; i < kl * TP; i += L) {
+      __builtin_prefetch(gwt + i);
+      __builtin_prefetch(ght + i);
+    }
+  }
   int64_t mm = a.rp.mask_off[t + 1];               // row masks, walked back
   int64_t mp = LISTED ? a.rp.pair_off[t + 1] : 0;  // kept pairs' slots, walked back
   float* lanes = st.lanes.data();
