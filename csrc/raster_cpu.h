@@ -127,6 +127,8 @@ struct Ranking {
   std::vector<int64_t> hist;         // [chunks, tiles] (tile, rank) pairs, then their slots
   std::vector<uint32_t> key2;        // the radix sort's second buffers
   std::vector<int32_t> val2;
+  std::vector<int32_t> tiles_by_id;  // [N] tiles each Gaussian's box touches (0: none)
+  std::vector<int64_t> rank_base;    // [M] each rank's first entry slot
   int64_t M = 0;
   int chunks = 1;
 };
@@ -145,8 +147,8 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
                       int32_t* order, float* feats, int32_t* off, int64_t* gauss_off);
 // 4. Each tile's list of ranks, in rank order, into ids [pairs], and each entry's slot (its
 //    Gaussian's slots in tile order) into entry_slot [pairs].
-void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, const int64_t* gauss_off,
-                        int32_t* ids, int32_t* entry_slot);
+void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, int32_t* ids,
+                        int32_t* entry_slot);
 
 // ---- the kept pairs (written by the forward, replayed by the backward). A tile-list entry's
 // "piece" is its Gaussian's pixels in that tile. Per entry: how many pairs the forward kept

@@ -73,6 +73,8 @@ int gaussian_records(const GaussianInputs& in, int W, int H, int nth, Ranking& r
   rk.rec_by_id.reserve(N > 0 ? N : 1);
   rk.valid.assign(N, 0);
   rk.key_all.assign(N, 0);
+  rk.tiles_by_id.assign(N, 0);
+  int32_t* tiles_by_id = rk.tiles_by_id.data();
   Rec* rec_by_id = rk.rec_by_id.data();
   uint8_t* valid = rk.valid.data();
   uint32_t* key_all = rk.key_all.data();
@@ -96,6 +98,7 @@ int gaussian_records(const GaussianInputs& in, int W, int H, int nth, Ranking& r
       gm::pixel_range(my, ry, H, &y0, &y1);
     }
     valid[g] = x0 <= x1 && y0 <= y1;
+    tiles_by_id[g] = valid[g] ? (y1 / TILE - y0 / TILE + 1) * (x1 / TILE - x0 / TILE + 1) : 0;
     Rec R{mx, my, a, b, c, o, x0, x1, y0, y1, 1e30f, 0.0f, 1.0f, {0, 0, 0}};
     if (valid[g]) {
       // The float32 offsets dx = (x + 0.5) - mx round to half an ulp of at most |x| + |mx|.
@@ -146,6 +149,12 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
   std::vector<int64_t>& hist = rk.hist;
   const std::vector<int32_t>& order = rk.order;
   const Rec* rec_by_id = rk.rec_by_id.data();
+  // each Gaussian's first entry slot, in id order (a sequential prefix over the tile counts)
+  const int64_t N = static_cast<int64_t>(rk.valid.size());
+  gauss_off[0] = 0;
+  for (int64_t g = 0; g < N; ++g) gauss_off[g + 1] = gauss_off[g] + rk.tiles_by_id[g];
+  rk.rank_base.resize(M);
+  int64_t* rank_base = rk.rank_base.data();
   constexpr int64_t kAhead = 16;
 #pragma omp parallel for num_threads(chunks) schedule(static, 1)
   for (int c = 0; c < chunks; ++c) {
@@ -156,21 +165,18 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
         const int64_t ga = order[r + kAhead];
         __builtin_prefetch(&rec_by_id[ga]);
         __builtin_prefetch(f + ga * C);
+        __builtin_prefetch(gauss_off + ga);
       }
       const int64_t g = order[r];
       const Rec& R = rec_by_id[g];
       for (int ty = R.y0 / TILE; ty <= R.y1 / TILE; ++ty)
         for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx) ++h[ty * tw + tx];
-      gauss_off[g + 1] = static_cast<int64_t>(R.y1 / TILE - R.y0 / TILE + 1) *
-                         (R.x1 / TILE - R.x0 / TILE + 1);
+      rank_base[r] = gauss_off[g];
       recs[r] = R;
       ord[r] = static_cast<int32_t>(g);
       std::memcpy(fs + r * C, f + g * C, sizeof(float) * C);
     }
   }
-  gauss_off[0] = 0;
-  const int64_t N = static_cast<int64_t>(rk.valid.size());
-  for (int64_t g = 0; g < N; ++g) gauss_off[g + 1] = gauss_off[g] + (rk.valid[g] ? gauss_off[g + 1] : 0);
   int64_t run = 0;
   for (int t = 0; t < nt; ++t) {
     off[t] = static_cast<int32_t>(run);
@@ -183,8 +189,8 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
   return run;
 }
 
-void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, const int64_t* gauss_off,
-                        int32_t* ids, int32_t* entry_slot) {
+void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, int32_t* ids,
+                        int32_t* entry_slot) {
   const int64_t M = rk.M;
   const int chunks = rk.chunks;
   const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
@@ -194,7 +200,7 @@ void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, const int64_
     int64_t* h = hist.data() + static_cast<int64_t>(nt) * c;
     for (int64_t r = chunk_begin(M, chunks, c); r < chunk_begin(M, chunks, c + 1); ++r) {
       const Rec& R = recs[r];
-      int32_t e = static_cast<int32_t>(gauss_off[rk.order[r]]);
+      int32_t e = static_cast<int32_t>(rk.rank_base[r]);
       for (int ty = R.y0 / TILE; ty <= R.y1 / TILE; ++ty)
         for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx) {
           const int64_t at = h[ty * tw + tx]++;

@@ -83,7 +83,7 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
   off[nt] = static_cast<int32_t>(run);
   out.ids = at::empty({run}, at::kInt);
   out.entry_slot = at::empty({run}, at::kInt);
-  scatter_tile_lists(rk, W, H, recs, gauss_off, out.ids.data_ptr<int32_t>(),
+  scatter_tile_lists(rk, W, H, recs, out.ids.data_ptr<int32_t>(),
                      out.entry_slot.data_ptr<int32_t>());
   return out;
 }
