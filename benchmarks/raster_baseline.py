@@ -10,6 +10,7 @@ revision); :func:`render_step` runs its forward and backward on the inputs of
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 from pathlib import Path
@@ -76,3 +77,62 @@ def render_step(means2d, conics, opacities, features, altitude, width, height, b
     grads = ops.backward(recs, order, feats_sorted, offsets, ids, T_final, last, grad_features,
                          grad_opacity, background, ntaken, empty, empty, means2d.shape[0])
     return (feat, opacity, contrib, stats[0]), grads[:4]
+
+
+class _RasterizeRowKernels(torch.autograd.Function):
+    """The earlier commit's CPU rasterisation as an autograd function (its op signatures), with
+    the returns of today's ``raster_ops._RasterizeCPU``: what :func:`use_row_kernels` swaps in."""
+
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
+                num_contributors, contributor_ids):
+        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_omega, l_h, l_count, ntaken,
+         stats, recs, order, feats_sorted, offsets, ids) = torch.ops.hlc_raster_base.forward(
+            means2d, conics, opacities, features, altitude, background, width, height,
+            num_contributors, contributor_ids)
+        ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background,
+                              ntaken)
+        ctx.num_gaussians = means2d.shape[0]
+        ctx.shapes = (out.shape, l_omega.shape)
+        ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, l_count, stats)
+        ctx.set_materialize_grads(False)
+        return out, opacity, contrib, ncontrib, stats[0], l_alpha, l_omega, l_h, l_count
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, g_omega, g_h, _lc):
+        recs, order, feats_sorted, offsets, ids, T_final, last, background, ntaken = \
+            ctx.saved_tensors
+        out_shape, listed_shape = ctx.shapes
+
+        def grad(g, shape):
+            return torch.zeros(shape) if g is None else g.to(torch.float32).contiguous()
+
+        g_out, g_opacity = grad(g_out, out_shape), grad(g_opacity, T_final.shape)
+        listed = (g_omega is not None or g_h is not None) and listed_shape.numel() > 0
+        empty = g_out.new_zeros(0)
+        g_omega = grad(g_omega, listed_shape) if listed else empty
+        g_h = grad(g_h, listed_shape) if listed else empty
+        grads = list(torch.ops.hlc_raster_base.backward(
+            recs, order, feats_sorted, offsets, ids, T_final, last, g_out, g_opacity, background,
+            ntaken, g_omega, g_h, ctx.num_gaussians))
+        grads = [g if need else None
+                 for g, need in zip(grads, ctx.needs_input_grad[:4] + ctx.needs_input_grad[5:6])]
+        if not listed:
+            grads[4] = None
+        g_bg = (T_final.unsqueeze(-1) * g_out).sum((0, 1)) if ctx.needs_input_grad[4] else None
+        return (*grads[:4], g_bg, grads[4], None, None, None, None)
+
+
+@contextlib.contextmanager
+def use_row_kernels():
+    """Inside, every native CPU render (``methods.native.raster_ops.rasterize_cpu``) runs the
+    earlier commit's kernels (:func:`load` first)."""
+    from methods.native import raster_ops
+
+    saved = raster_ops._RasterizeCPU
+    raster_ops._RasterizeCPU = _RasterizeRowKernels
+    try:
+        yield
+    finally:
+        raster_ops._RasterizeCPU = saved
