@@ -113,13 +113,14 @@ def test_a_field_added_later_keeps_the_earlier_hashes_at_its_default(tiny_root):
     from methods.config_tree import hash_neutral_defaults
     from methods.registry import get
 
-    later = {"hlc": "q_foot", "optim": "frame_scale_m", "schedule": "opacity_reset_every"}
     jobs = expand_jobs(["hlcgs"], ["SYN_SUBURB"], [0], "tiny", ["q_foot=mean,sum"], tiny_root)
     by = {j.config_dict["hlc"]["q_foot"]: j for j in jobs}
     assert set(by) == {"mean", "sum"} and by["sum"].diff == {"hlc.q_foot": "sum"}
-    earlier = dict(by["mean"].config_dict)
-    for section, name in later.items():
-        earlier[section] = {k: v for k, v in earlier[section].items() if k != name}
+    earlier = {k: dict(v) if isinstance(v, dict) else v for k, v in by["mean"].config_dict.items()}
+    for path, default in hash_neutral_defaults(get("hlcgs").default_config("tiny")).items():
+        section, name = path.split(".")
+        if earlier[section][name] == default:  # an earlier record had no such field
+            del earlier[section][name]
     assert by["mean"].config_hash == config_hash(earlier)
     assert by["sum"].config_hash != by["mean"].config_hash
     cfg = get("hlcgs").default_config("tiny")

@@ -79,14 +79,17 @@ def test_eogs_is_faithful_every_named_fix_off():
 
 def test_short_run_presets_scale_every_rate_after_a_warm_up_from_eogs_rates():
     """cpu / tiny: every rate x 8, reached after a linear warm-up from EOGS's own rates over the
-    first quarter of the steps; the position rate decays back to EOGS's by the last step."""
+    first quarter of the steps; the position rate x 3 in EOGS's frame, decaying to 1/8 of that
+    by the last step; no cap."""
     base = EOGSConfig().optim
     for preset, steps in (("cpu", 600), ("tiny", 40)):
         o = EOGSMethod.default_config(preset).optim
-        for name in ("lr_xyz", "lr_f_dc", "lr_opacity", "lr_scaling", "lr_rotation", "lr_camera"):
+        for name in ("lr_f_dc", "lr_opacity", "lr_scaling", "lr_rotation", "lr_camera"):
             assert getattr(o, name) == pytest.approx(8 * getattr(base, name)), name
+        assert o.lr_xyz == pytest.approx(3 * base.lr_xyz)
+        assert o.frame_scale_m == EOGS_FRAME_SCALE_M and base.frame_scale_m == 0.0
         assert (o.lr_warmup_steps, o.lr_warmup_from, o.xyz_decay_to) == (steps // 4, 0.125, 0.125)
-        assert o.max_xyz_step_m == 0.3 and base.max_xyz_step_m == 0.0
+        assert o.max_xyz_step_m == 0.0 == base.max_xyz_step_m
         assert (o.eps, o.prune_logit) == (base.eps, base.prune_logit)
     for preset in ("spec", "paper"):  # EOGS's constant rates, in EOGS's frame
         assert is_constant(EOGSMethod.default_config(preset).optim)

@@ -22,18 +22,19 @@ from methods.config_tree import HASH_NEUTRAL
 PAPER_ITERATIONS = 10_000  # HLC-GS paper, section 4.2 ("optimized with Adam for 10,000 iterations")
 CPU_ITERATIONS = 600
 TINY_ITERATIONS = 40
-SHORT_RUN_LR_SCALE = 8.0  # short-run presets: every learning rate x 8 (about 5000 / 600 steps)
-SHORT_RUN_WARMUP = 0.25  # ... reached after a linear warm-up over the first quarter of the steps
-# ... and the position rate capped at 0.3 m per step: the largest rate x 8 gives on the built-in
-# small AOIs (0.24-0.29 m), which it leaves unchanged; on 256 m tiles x 8 is 0.78-0.81 m per step,
-# and the model collapses into opaque sheets above the scene (docs/real-scale.md)
-SHORT_RUN_MAX_XYZ_STEP_M = 0.3
 # EOGS's rates were set on the 256 m DFC2019 / IARPA AOIs, whose frame (spec 2.1: the largest
 # distance from the scene's ground centre to an image corner) is about this many metres: the
 # `full` synthetic scenes' frames are 224-251 m, JAX_068's first image alone gives 204 m. The
 # long presets quote the position rate in this frame, so it moves a Gaussian as many metres per
 # step on any AOI as EOGS's does on those (docs/backbone.md, "One rule for every AOI size").
 EOGS_FRAME_SCALE_M = 240.0
+SHORT_RUN_LR_SCALE = 8.0  # short-run presets: every learning rate x 8 (about 5000 / 600 steps)
+SHORT_RUN_WARMUP = 0.25  # ... reached after a linear warm-up over the first quarter of the steps
+# ... but the position rate x 3 in EOGS's frame (EOGS_FRAME_SCALE_M): what x 8 in the frames of
+# the built-in small AOIs it was tuned on (80-102 m) is there (x 2.7-3.4), in metres per step
+# on every AOI size. It replaces the cap of 0.3 m per step, which it reproduces on 256 m tiles
+# (0.29-0.31 m) where x 8 in their own frame collapsed them (docs/real-scale.md)
+SHORT_RUN_XYZ_SCALE = 3.0
 
 
 @dataclass
@@ -211,19 +212,19 @@ def short_run_schedule(config: EOGSConfig, iterations: int) -> EOGSConfig:
     leaves its start: the relief stays compressed. Rates about 5000 / 600 times higher restore
     the travel; starting at EOGS's rates keeps the first steps, decided on a still
     undifferentiated fog, from pruning most Gaussians at once (which left holes for some
-    seeds); the decaying position rate lets the surfaces settle. The position rate lives in the
-    scene's normalised frame, so x 8 moves Gaussians further in metres on a larger scene: it is
-    capped at :data:`SHORT_RUN_MAX_XYZ_STEP_M` metres per step (docs/real-scale.md), which only
-    binds on scenes larger than the built-in ``small`` ones.
+    seeds); the decaying position rate lets the surfaces settle. The position rate is quoted in
+    EOGS's frame (:data:`EOGS_FRAME_SCALE_M`) at :data:`SHORT_RUN_XYZ_SCALE` times EOGS's, so
+    it moves a Gaussian as many metres per step on any AOI (docs/backbone.md, "One rule for
+    every AOI size").
     """
     optim = config.optim
     k = SHORT_RUN_LR_SCALE
     optim = dataclasses.replace(
-        optim, lr_xyz=optim.lr_xyz * k, lr_f_dc=optim.lr_f_dc * k,
+        optim, lr_xyz=optim.lr_xyz * SHORT_RUN_XYZ_SCALE, lr_f_dc=optim.lr_f_dc * k,
         lr_opacity=optim.lr_opacity * k, lr_scaling=optim.lr_scaling * k,
         lr_rotation=optim.lr_rotation * k, lr_camera=optim.lr_camera * k,
         lr_warmup_steps=max(1, int(round(SHORT_RUN_WARMUP * iterations))),
-        lr_warmup_from=1.0 / k, xyz_decay_to=1.0 / k, max_xyz_step_m=SHORT_RUN_MAX_XYZ_STEP_M)
+        lr_warmup_from=1.0 / k, xyz_decay_to=1.0 / k, frame_scale_m=EOGS_FRAME_SCALE_M)
     return dataclasses.replace(config, schedule=scale_schedule(config.schedule, iterations),
                                optim=optim)
 

@@ -17,7 +17,8 @@ from methods.builtin import METHOD_PRESETS
 from methods.config_tree import HASH_NEUTRAL
 from methods.eogs.density import DensityConfig
 from methods.eogs.config import (CPU_ITERATIONS, PAPER_ITERATIONS, SHORT_RUN_LR_SCALE,
-                                 SHORT_RUN_MAX_XYZ_STEP_M, SHORT_RUN_WARMUP, TINY_ITERATIONS,
+                                 EOGS_FRAME_SCALE_M, SHORT_RUN_WARMUP, SHORT_RUN_XYZ_SCALE,
+                                 TINY_ITERATIONS,
                                  ExportConfig, InitConfig, scale_schedule)
 
 GS3D_ITERATIONS = 30_000  # 3DGS's OptimizationParams.iterations: the reference of every schedule
@@ -104,8 +105,8 @@ def apply_preset(config: GS3DConfig, preset: str) -> GS3DConfig:
     """``config`` with a preset's budget: ``spec`` 3DGS's 30,000 steps and rates; ``paper`` the
     HLC-GS paper's 10,000 steps; ``cpu`` / ``tiny`` 600 / 40 steps with the short-run recipe every
     method's presets use (rates x 8 after a warm-up from the method's own rates, the position
-    step capped in metres; :func:`methods.eogs.config.short_run_schedule`), the position rate
-    decaying to 3DGS's own final rate. The schedule points scale with the step count."""
+    rate x 3 in EOGS's frame; :func:`methods.eogs.config.short_run_schedule`), the position rate
+    decaying as 3DGS's does, to a hundredth. The schedule points scale with the step count."""
     if preset not in METHOD_PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of "
                          f"{', '.join(METHOD_PRESETS)}")
@@ -116,9 +117,10 @@ def apply_preset(config: GS3DConfig, preset: str) -> GS3DConfig:
         return config
     k, o = SHORT_RUN_LR_SCALE, config.optim
     optim = dataclasses.replace(
-        o, lr_xyz=o.lr_xyz * k, lr_f_dc=o.lr_f_dc * k, lr_f_rest=o.lr_f_rest * k,
+        o, lr_xyz=o.lr_xyz * SHORT_RUN_XYZ_SCALE, lr_f_dc=o.lr_f_dc * k,
+        lr_f_rest=o.lr_f_rest * k,
         lr_opacity=o.lr_opacity * k, lr_scaling=o.lr_scaling * k, lr_rotation=o.lr_rotation * k,
         lr_warmup_steps=max(1, int(round(SHORT_RUN_WARMUP * iterations))),
         lr_warmup_from=1.0 / k, xyz_decay_to=o.xyz_decay_to / k,
-        max_xyz_step_m=SHORT_RUN_MAX_XYZ_STEP_M)
+        frame_scale_m=EOGS_FRAME_SCALE_M)
     return dataclasses.replace(config, optim=optim)
