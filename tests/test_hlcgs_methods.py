@@ -318,13 +318,13 @@ def test_hlcgs_replacement_reuses_the_hlcgs_run_and_only_re_exports(tiny_root, t
     from metrics.raster_io import read_raster
 
     code = main(["run", "--methods", "hlcgs-replacement,hlcgs", "--aois", "SYN_SUBURB",
-                 "--data-root", str(tiny_root), "--preset", "tiny", "--set", "iterations=4",
-                 "--set", "tau_c=0.25", "--set", "tau_g=0.0",  # some cells replaced after 4 steps
+                 "--data-root", str(tiny_root), "--preset", "tiny", "--set", "iterations=8",
+                 "--set", "tau_c=0.25", "--set", "tau_g=0.0",  # ~7 % of cells kept, ~24 % replaced
                  "--out", str(tmp_path)])
     assert code == 0, capsys.readouterr().err
     got = {r.record["method"]: r for r in records.load_records(tmp_path)}
     src, rep = got["hlcgs"], got["hlcgs-replacement"]
-    assert src.record["steps"] == 4 and rep.record["steps"] == 0  # the source ran first
+    assert src.record["steps"] == 8 and rep.record["steps"] == 0  # the source ran first
     assert rep.record["reused_checkpoint"]["run"] == str(src.folder.resolve())
     a, b = (read_raster(r.folder / "dsm.tif").data for r in (src, rep))
     replaced = read_raster(rep.folder / "diag_replaced.tif").data
