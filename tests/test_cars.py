@@ -162,15 +162,6 @@ def test_pairs_are_training_views_by_angle(scene):
         cp.choose_pairs(scene.train_views, replace(cfg, min_angle_deg=80.0, max_angle_deg=90.0))
 
 
-def test_view_direction_of_a_synthetic_view(tiny_root, scene):
-    """The affine camera's ray direction has the generator's off-nadir angle."""
-    v = scene.train_views[0]
-    meta = json.loads((tiny_root / "rpcs" / AOI / f"{v.name}.json").read_text())
-    d = cp.view_direction(v.camera)
-    off_nadir = np.degrees(np.arccos(d[2]))
-    assert off_nadir == pytest.approx(meta["synthetic"]["off_nadir_deg"], abs=0.5)
-
-
 # ---------------------------------------------------------------------------- the config
 def test_config_for_a_scene(scene):
     cfg = CARSConfig(max_pairs=2, roi_margin_m=10.0, elevation_margin_m=10.0)

@@ -4,7 +4,6 @@ scene's DSM grid. Plain functions of plain inputs, so each is tested alone (test
 """
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import shutil
@@ -12,6 +11,8 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from methods.view_geometry import convergence_angles
 
 ENV_VAR = "HLCBENCH_CARS"
 CARS_VERSION = "1.3.0"  # the version the method was written and measured with
@@ -53,25 +54,6 @@ def find_cars() -> str:
 
 
 # ---------------------------------------------------------------------------------- pairs
-def view_direction(camera) -> np.ndarray:
-    """Unit direction of a view's rays in world axes (E, N, Up), pointing up: the direction
-    along which the affine camera's (u, v) stay constant."""
-    A = np.asarray(camera.A, dtype=np.float64)
-    d = np.cross(A[0], A[1])
-    d = d / np.linalg.norm(d)
-    return -d if d[2] < 0 else d
-
-
-def convergence_angles(views) -> dict[tuple[str, str], float]:
-    """The angle between the rays of every two views, degrees."""
-    dirs = {v.name: view_direction(v.camera) for v in views}
-    out = {}
-    for a, b in itertools.combinations(sorted(dirs), 2):
-        cos = float(np.clip(abs(dirs[a] @ dirs[b]), -1.0, 1.0))
-        out[(a, b)] = float(np.degrees(np.arccos(cos)))
-    return out
-
-
 def choose_pairs(views, config) -> list[tuple[str, str, float]]:
     """Up to ``max_pairs`` pairs (left, right, angle) of the views whose convergence angle is in
     [min_angle_deg, max_angle_deg], nearest ``target_angle_deg`` first (ties by name)."""
