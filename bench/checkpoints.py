@@ -8,6 +8,11 @@ A checkpoint is loaded only when its sha256 is the one its run record lists unde
 and only with ``torch.load(..., weights_only=True)`` (tensors, plain values and numeric numpy
 arrays): a replaced or crafted file is refused with one line (:class:`CheckpointError`) before
 any of it is unpickled, so it cannot run code.
+
+The same two steps serve any file of a finished run that another job reads: the finished runs
+of a method on the job's inputs (:func:`finished_runs`) and a file of one checked against its
+record (:func:`verified_file`); the stereo start reads a ``cars`` run's DSM so
+(:mod:`bench.stereo_prior`).
 """
 from __future__ import annotations
 
@@ -20,7 +25,12 @@ from bench.jobs import TILES_SUFFIX, Job
 from methods.names import CHECKPOINT_FILE
 
 
-class CheckpointError(ValueError):
+class RunFileError(ValueError):
+    """A file of a finished run that is not read (replaced since its record); one line
+    naming the file."""
+
+
+class CheckpointError(RunFileError):
     """A checkpoint that is not loaded; one line naming the file."""
 
 
@@ -37,6 +47,22 @@ def _numpy_globals() -> list:
     return [np.ndarray, np.dtype, _reconstruct] + [type(np.dtype(c)) for c in "?bBhHiIlLqQefd"]
 
 
+def verified_file(folder, name: str, error: type = RunFileError) -> tuple[Path, str]:
+    """The path of file ``name`` of run folder ``folder`` and its sha256, which must be the one
+    the folder's record lists under ``outputs``; else ``error`` (one line)."""
+    from metrics.truth import file_digest
+
+    path = Path(folder) / name
+    rec = records.read_record(folder) or {}
+    listed = (rec.get("outputs") or {}).get(name)
+    digest = file_digest(path) if path.is_file() else None
+    if digest is None or digest != listed:
+        what = "is missing" if digest is None else f"has sha256 {digest[:16]}..."
+        raise error(f"{path}: {what}, not the {str(listed)[:16]}... its record lists (file "
+                    "replaced?); not loaded")
+    return path, digest
+
+
 def load_checkpoint(folder, device: str) -> tuple[dict, str]:
     """The state dict in run folder ``folder``'s checkpoint and its sha256, which must be the
     one the folder's record lists; else :class:`CheckpointError`."""
@@ -44,15 +70,7 @@ def load_checkpoint(folder, device: str) -> tuple[dict, str]:
 
     import torch
 
-    from metrics.truth import file_digest
-
-    path = Path(folder) / CHECKPOINT_FILE
-    rec = records.read_record(folder) or {}
-    listed = (rec.get("outputs") or {}).get(CHECKPOINT_FILE)
-    digest = file_digest(path)
-    if digest != listed:
-        raise CheckpointError(f"{path}: sha256 {digest[:16]}... is not the {str(listed)[:16]}... "
-                              "its record lists (file replaced?); not loaded")
+    path, digest = verified_file(folder, CHECKPOINT_FILE, CheckpointError)
     try:
         with torch.serialization.safe_globals(_numpy_globals()):
             state = torch.load(path, map_location=device, weights_only=True)
@@ -67,33 +85,41 @@ def load_checkpoint(folder, device: str) -> tuple[dict, str]:
     return state, digest
 
 
-def find_checkpoint(out, job: Job, cls) -> Path | None:
-    """The run folder of a finished ``cls.checkpoint_source`` run this job can start from."""
-    source = cls.checkpoint_source
-    if not source:
-        return None
-    base = Path(out) / job.aoi / source
+def finished_runs(out, job: Job, method: str, needed: str, tile=None):
+    """``(folder, record)`` of every finished ok run of ``method`` on the job's AOI and inputs
+    whose folder holds file ``needed``, in folder order: of the whole AOI when ``tile`` is None,
+    else of that tile (the same window on the AOI grid) of a tiled run."""
+    base = Path(out) / job.aoi / method
     if not base.is_dir():
-        return None
+        return
     fp = fingerprint(job.inputs)
-    best, best_time = None, ""
-    # the job of a tile reuses the source run's same tile (same window on the AOI grid)
-    candidates = (base.glob(f"*{TILES_SUFFIX}/{job.tile.name}") if job.tile is not None
+    candidates = (base.glob(f"*{TILES_SUFFIX}/{tile.name}") if tile is not None
                   else base.iterdir())
     for folder in sorted(candidates):
-        if folder.name.startswith(".") or not (folder / CHECKPOINT_FILE).is_file():
+        if folder.name.startswith(".") or not (folder / needed).is_file():
             continue
         try:
             rec = records.read_record(folder)
         except records.RecordError:
             continue
-        if (rec is None or rec.get("status") != records.STATUS_OK or rec.get("seed") != job.seed
-                or fingerprint_of(rec) != fp):
+        if rec is None or rec.get("status") != records.STATUS_OK or fingerprint_of(rec) != fp:
             continue
         window = (rec.get("tile") or {}).get("window")
-        if window != (list(job.tile.window) if job.tile is not None else None):
+        if window != (list(tile.window) if tile is not None else None):
             continue
+        yield folder, rec
+
+
+def find_checkpoint(out, job: Job, cls) -> Path | None:
+    """The run folder of a finished ``cls.checkpoint_source`` run this job can start from."""
+    source = cls.checkpoint_source
+    if not source:
+        return None
+    best, best_time = None, ""
+    # the job of a tile reuses the source run's same tile (same window on the AOI grid)
+    for folder, rec in finished_runs(out, job, source, CHECKPOINT_FILE, job.tile):
         finished = rec.get("finished", "")
-        if cls.accepts_checkpoint(rec["config"], job.config) and finished >= best_time:
-            best, best_time = folder, rec.get("finished", "")
+        if rec.get("seed") == job.seed and cls.accepts_checkpoint(rec["config"], job.config) \
+                and finished >= best_time:
+            best, best_time = folder, finished
     return best

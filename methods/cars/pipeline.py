@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from methods.grid_warp import warp_to_grid
 from methods.view_geometry import convergence_angles
 
 ENV_VAR = "HLCBENCH_CARS"
@@ -213,24 +214,14 @@ def read_cars_dsm(dsm_dir: Path) -> dict:
 def to_grid(src: dict, grid) -> tuple[np.ndarray, np.ndarray | None]:
     """CARS's DSM on ``grid`` (bilinear over valid cells, NaN where it has none) and the
     ``filled`` raster (1 filled, 0 matched, NaN no height; nearest, as the codes are classes)."""
-    from affine import Affine
-    from rasterio.crs import CRS
-    from rasterio.warp import Resampling, reproject
-
-    src_t, dst_t = Affine(*src["transform"]), Affine(*grid.transform)
     # CARS writes a compound CRS (UTM + ellipsoidal height): GDAL warps its horizontal part;
     # the heights stay as they are (ellipsoidal, output.geoid false, as the suite's)
-    horizontal = CRS.from_user_input(src["crs"])
-    elev = np.full(grid.shape, np.nan, dtype=np.float32)
-    reproject(np.asarray(src["dsm"], dtype=np.float32), elev, src_transform=src_t,
-              src_crs=horizontal, dst_transform=dst_t, dst_crs=grid.crs,
-              src_nodata=np.nan, dst_nodata=np.nan, resampling=Resampling.bilinear)
+    elev = warp_to_grid(np.asarray(src["dsm"], dtype=np.float32), src["transform"], src["crs"],
+                        grid)
     if src["filling"] is None:
         return elev, None
-    codes = np.zeros(grid.shape, dtype=np.uint8)
-    reproject(np.asarray(src["filling"], dtype=np.uint8), codes, src_transform=src_t,
-              src_crs=horizontal, dst_transform=dst_t, dst_crs=grid.crs,
-              src_nodata=FILL_NODATA, dst_nodata=FILL_NODATA, resampling=Resampling.nearest)
+    codes = warp_to_grid(np.asarray(src["filling"], dtype=np.uint8), src["transform"],
+                         src["crs"], grid, "nearest", FILL_NODATA)
     filled = np.where(codes > FILL_MATCHED, 1.0, 0.0).astype(np.float32)
     filled[(codes == FILL_NODATA) | ~np.isfinite(elev)] = np.nan
     return elev, filled
