@@ -162,7 +162,14 @@ def plan(args):
                            tilings={aoi: tiling for aoi in layouts})
     except JobError as exc:
         raise UsageError(str(exc)) from None
-    return expand_tiles(jobs, layouts)
+    jobs = expand_tiles(jobs, layouts)
+    from bench.stereo_prior import PriorError, check_sources
+
+    try:
+        check_sources(jobs, args.out)
+    except PriorError as exc:
+        raise UsageError(str(exc)) from None
+    return jobs
 
 
 def _check_grid_gsd(gsd, locations: dict) -> None:

@@ -17,7 +17,7 @@ scores the mosaic, and its record is committed here like any other.
 
 The parts: the record header (:mod:`bench.provenance`), the progress line
 (:mod:`bench.progress`), starting from another run's checkpoint instead of training
-(:mod:`bench.checkpoints`), the run folder's files (:mod:`bench.run_files`: rasters, error
+(:mod:`bench.checkpoints`), the DSM of a stereo start (:mod:`bench.stereo_prior`), the run folder's files (:mod:`bench.run_files`: rasters, error
 maps, checkpoint, digests) and the evaluation (:mod:`metrics.run_evaluation`).
 """
 from __future__ import annotations
@@ -36,6 +36,7 @@ from bench.progress import Progress
 from bench.provenance import record_header
 from bench.run_record import STATUS_FAILED, STATUS_OK, RunRecord, new_record
 from bench.job_scene import job_scene
+from bench.stereo_prior import job_prior, with_prior
 from bench.run_files import (evaluate_into, output_digests, raster_tags, save_checkpoint,
                              write_outputs)
 from methods.names import CHECKPOINT_FILE, OPACITY
@@ -178,6 +179,10 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     timer = PhaseTimer(cuda_sync=None)
     with timer("load"):
         scene = job_scene(job)
+        prior, start = job_prior(job, scene, out)  # a stereo start's DSM (docs/stereo.md)
+    if prior is not None:
+        scene = with_prior(scene, prior)
+        rec["stereo_start"] = start
     g = scene.grid
     rec["dsm_grid"] = {"crs": g.crs, "transform": list(g.transform), "shape": list(g.shape),
                        "gsd": g.gsd, "extent": scene.info.get("grid_extent")}

@@ -30,6 +30,7 @@ from bench.errors import JobError
 from bench.hashing import (canonical_json, config_hash, fingerprint, input_digests, sha256_text,
                            to_plain)
 from bench.overrides import close_keys, method_overrides, parse_sets
+from bench.prior_files import checked_file, is_file_source
 from bench.tiling import Tile, Tiling
 from methods.config_tree import hash_neutral_defaults
 
@@ -64,6 +65,10 @@ class Job:
     # also has that tile (bench/tile_jobs.py), the job without one merges the tiles' mosaic
     tiling: Tiling | None = None
     tile: Tile | None = None
+    # a stereo start from a DSM GeoTIFF (docs/stereo.md): its absolute path and sha256, which
+    # is in the run hash ("" for none, or for a start from another method's run)
+    prior_file: str = ""
+    prior_digest: str = ""
 
     @property
     def folder(self) -> str:
@@ -179,12 +184,17 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
     a resume point every that many steps (:mod:`bench.resume`); it enters no hash, since a
     resumed job computes what an uninterrupted one does. ``tilings``: AOI -> the
     :class:`~bench.tiling.Tiling` its jobs are tiled with (an AOI not in it runs whole); it
-    enters the run hash (:mod:`bench.tile_jobs` then adds the tiles' jobs)."""
+    enters the run hash (:mod:`bench.tile_jobs` then adds the tiles' jobs). A config asking for a
+    stereo start from a DSM GeoTIFF (:meth:`methods.base.Method.prior_source`) has the file
+    checked here (:func:`bench.prior_files.checked_file`) and its sha256 in the run hash."""
     if curve_every < 0:
         raise JobError(f"--curve-every {curve_every}: must be >= 0")
     if checkpoint_every < 0:
         raise JobError(f"--checkpoint-every {checkpoint_every}: must be >= 0")
     configs = method_configs(methods, preset, sets, device)
+    from methods.registry import get
+
+    priors = {id(cfg): get(m).prior_source(cfg) for m, cfg, _ in configs}
     jobs, seen = [], set()
     where = {aoi: (locations or {}).get(aoi, (data_root, aoi)) for aoi in aois}
     inputs = {aoi: input_digests(*where[aoi]) for aoi in aois}
@@ -203,6 +213,11 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
             tiling = (tilings or {}).get(aoi)
             if tiling is not None:
                 identity["tiling"] = tiling.identity()
+            source, prior_file, prior_digest = priors[id(cfg)], "", ""
+            if source and is_file_source(source):
+                prior_file, prior_digest = checked_file(source, inputs[aoi],
+                                                        f"method {m} on AOI {aoi}")
+                identity["prior"] = prior_digest
             rhash = sha256_text(canonical_json(identity))
             for seed in seeds:
                 job = Job(method=m, aoi=aoi, seed=int(seed), preset=preset, config=cfg,
@@ -212,14 +227,14 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                           grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every),
                           checkpoint_every=int(checkpoint_every),
                           data_aoi=None if where[aoi][1] == aoi else where[aoi][1],
-                          tiling=tiling)
+                          tiling=tiling, prior_file=prior_file, prior_digest=prior_digest)
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)
-    from methods.registry import get
-
-    # a method whose checkpoint another selected method reuses runs first on each AOI
+    # a method whose checkpoint (or, for a stereo start, DSM) another selected method reuses
+    # runs first on each AOI
     sources = {get(m).checkpoint_source for m in methods}
+    sources |= {p for p in priors.values() if p and not is_file_source(p)}
     order = {m: (m not in sources, i) for i, m in enumerate(methods)}
     jobs.sort(key=lambda j: (aois.index(j.aoi), order[j.method], j.seed))
     return jobs

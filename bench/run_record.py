@@ -108,6 +108,9 @@ class RunRecord(RequiredFields, total=False):
     dsm_grid: dict | None
     loss_history: list | None
     reused_checkpoint: dict | None
+    # a stereo start (docs/stereo.md): the DSM it started from, {"source", "path", "sha256",
+    # "hole_share"} and, from a method's run, "run"
+    stereo_start: dict | None
     steps: Count | None
     curve: list | None
     curve_every: int | None

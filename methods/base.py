@@ -19,6 +19,10 @@ baselines and readout variants): it names that method in :attr:`Method.checkpoin
 harness then looks for a finished run of it on the same inputs and seed whose config the method
 accepts (:meth:`Method.accepts_checkpoint`, by default every shared config field equal except
 :attr:`Method.checkpoint_ignores`), loads its checkpoint and skips training.
+
+A method may also start its training from a DSM (the stereo start, docs/stereo.md): its config
+names the source (:meth:`Method.prior_source`), the harness reads that DSM onto the grid and
+hands it in on the scene (:attr:`methods.scene.Scene.prior`), never the truth.
 """
 from __future__ import annotations
 
@@ -72,6 +76,15 @@ class Method(abc.ABC):
         from methods.config_tree import configs_agree
 
         return configs_agree(source_config, config, tuple(cls.checkpoint_ignores))
+
+    @classmethod
+    def prior_source(cls, config) -> str:
+        """Where the DSM of a stereo start that ``config`` asks for comes from
+        (docs/stereo.md): "" none (the default), a registered method's name (the harness hands
+        in the DSM of a finished run of it on the same AOI) or a DSM GeoTIFF's path (read onto
+        the grid by the harness). The harness puts it on the scene as
+        :attr:`methods.scene.Scene.prior`; the method reads no file."""
+        return ""
 
     @classmethod
     def validate_config(cls, config) -> None:

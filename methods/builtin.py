@@ -19,6 +19,10 @@ BUILTIN = {
     "hlcgs-replacement": "methods.hlcgs.method:HLCGSReplacement",
     "3dgs": "methods.gs3d.method:GS3DMethod",
     "2dgs": "methods.surfels.method:Surfel2DGSMethod",
+    # the stereo start (docs/stereo.md): each started from a finished `cars` run's DSM
+    "eogs-stereo": "methods.eogs.stereo_start:EOGSStereoMethod",
+    "hlcgs-stereo": "methods.hlcgs.method:HLCGSStereo",
+    "2dgs-stereo": "methods.surfels.method:Surfel2DGSStereo",
     # the classical stereo anchor; runs an external CARS (docs/classical.md)
     "cars": "methods.cars.method:CARSMethod",
 }

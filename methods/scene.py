@@ -122,11 +122,22 @@ class DSMGrid:
 
 
 @dataclass(frozen=True)
+class PriorDSM:
+    """A DSM on the scene's grid that the harness hands a method for a stereo start
+    (docs/stereo.md): a finished run's DSM (e.g. ``cars``) or a user's DSM GeoTIFF, reprojected
+    to the grid. Never the truth."""
+
+    elevation: np.ndarray  # (H, W) float32 on Scene.grid, metres; NaN = hole
+    source: str  # what it was read from, in words (a run folder or a file)
+
+
+@dataclass(frozen=True)
 class Scene:
     """One AOI: views, normalisation, altitude bounds and target DSM grid.
 
     ``truth`` (a :class:`metrics.truth.Truth`) is only for evaluation; methods get
-    :meth:`for_training`, which drops it.
+    :meth:`for_training`, which drops it. ``prior`` (a :class:`PriorDSM`) is for training: the
+    harness sets it for a job that asks for a stereo start.
     """
 
     name: str
@@ -138,6 +149,8 @@ class Scene:
     truth: Any = None
     source: str = ""  # where it was read from
     info: dict = field(default_factory=dict)
+    # a stereo start's DSM on ``grid`` (PriorDSM), when the job's config asks for one
+    prior: PriorDSM | None = None
 
     @property
     def train_views(self) -> tuple[View, ...]:

@@ -125,7 +125,13 @@ def test_a_field_added_later_keeps_the_earlier_hashes_at_its_default(tiny_root):
     assert by["sum"].config_hash != by["mean"].config_hash
     cfg = get("hlcgs").default_config("tiny")
     assert hash_neutral_defaults(cfg) == {"hlc.q_foot": "mean", "optim.frame_scale_m": 0.0,
-                                          "schedule.opacity_reset_every": 0}
+                                          "schedule.opacity_reset_every": 0,
+                                          # the stereo start (docs/stereo.md)
+                                          "init.stereo": "", "init.stereo_fog": 0.1,
+                                          "init.stereo_opacity": 0.5,
+                                          "init.stereo_scale_cells": 0.5,
+                                          "init.stereo_flatness": 0.1,
+                                          "init.stereo_stride": 1}
     # only the default is left out, and only where it is: nothing else changes the hash
     plain = to_plain(cfg)
     assert config_hash(plain, {"hlc.q_foot": "sum"}) == config_hash(plain)

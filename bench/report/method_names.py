@@ -11,13 +11,15 @@ from __future__ import annotations
 
 # Row order of the tables: the paper's (classical stereo, the other Gaussian methods, EOGS and
 # its variants, the HLC-GS family), then any other method alphabetically.
-METHOD_ORDER = ("cars", "3dgs", "2dgs", "sat2dgs", "eogs", "eogs-eq1", "eogs-replacement",
-                "dispersion-reg", "hlcgs-no-rm", "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs",
-                "hlcgs-eq1", "hlcgs-replacement")
+METHOD_ORDER = ("cars", "3dgs", "2dgs", "2dgs-stereo", "sat2dgs", "eogs", "eogs-eq1",
+                "eogs-replacement", "eogs-stereo", "dispersion-reg", "hlcgs-no-rm",
+                "hlcgs-no-drc", "hlcgs-no-sls", "hlcgs", "hlcgs-eq1", "hlcgs-replacement",
+                "hlcgs-stereo")
 
 # The paper's names (its tables 1-2 and the ablation, section 4-5) and, for the suite's own
 # variants, names in the same style: "w/o" for an ablation, "(eq. 1)" for the paper's eq. 1
-# readout, "+ Replacement" for the post-hoc dominant-height readout.
+# readout, "+ Replacement" for the post-hoc dominant-height readout, "(stereo start)" for a
+# model started from a `cars` DSM (docs/stereo.md).
 DISPLAY_NAMES = {
     "cars": "CARS",
     "3dgs": "3DGS",
@@ -33,6 +35,9 @@ DISPLAY_NAMES = {
     "hlcgs": "HLC-GS",
     "hlcgs-eq1": "HLC-GS (eq. 1)",
     "hlcgs-replacement": "HLC-GS + Replacement",
+    "eogs-stereo": "EOGS (stereo start)",
+    "hlcgs-stereo": "HLC-GS (stereo start)",
+    "2dgs-stereo": "2DGS (stereo start)",
 }
 
 

@@ -71,6 +71,36 @@ class InitConfig:
     opacity: float = 0.01
     knn: int = 3  # scale from the mean squared distance to the k nearest neighbours
     min_sq_dist: float = 1e-7  # normalised units squared (simple_knn's floor)
+    # The stereo start (methods/eogs/stereo_init.py, docs/stereo.md), a suite option, not EOGS's:
+    # "" (EOGS's fog in the box), or where the DSM to start from comes from: a registered
+    # method's name (a finished run of it on the same AOI, e.g. "cars") or the path of a DSM
+    # GeoTIFF (any CRS; holes allowed). The harness reads it onto the grid (bench/stereo_prior.py).
+    # Added after records existed: every stereo_* field stays out of the hash at its default.
+    stereo: str = field(default="", metadata={HASH_NEUTRAL: True})
+    # probability of keeping a fog point over a cell with a surface Gaussian (a thin fog)
+    stereo_fog: float = field(default=0.1, metadata={HASH_NEUTRAL: True})
+    stereo_opacity: float = field(default=0.5, metadata={HASH_NEUTRAL: True})
+    # horizontal standard deviation of a surface Gaussian, in cell spacings; vertical: x flatness
+    stereo_scale_cells: float = field(default=0.5, metadata={HASH_NEUTRAL: True})
+    stereo_flatness: float = field(default=0.1, metadata={HASH_NEUTRAL: True})
+    stereo_stride: int = field(default=1, metadata={HASH_NEUTRAL: True})  # every Nth cell
+
+    def validate(self) -> None:
+        """The stereo start's fields (every backbone config holds one InitConfig)."""
+        if not isinstance(self.stereo, str):
+            raise ValueError(f"stereo must be a method name or a GeoTIFF path, got "
+                             f"{self.stereo!r}")
+        if not 0.0 <= self.stereo_fog <= 1.0:
+            raise ValueError(f"stereo_fog must be in [0, 1], got {self.stereo_fog!r}")
+        if not 0.0 < self.stereo_opacity < 1.0:
+            raise ValueError(f"stereo_opacity must be in (0, 1), got {self.stereo_opacity!r}")
+        for name in ("stereo_scale_cells", "stereo_flatness"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if isinstance(self.stereo_stride, bool) or not isinstance(self.stereo_stride, int) \
+                or self.stereo_stride < 1:
+            raise ValueError(f"stereo_stride must be an integer >= 1, got "
+                             f"{self.stereo_stride!r}")
 
 
 @dataclass

@@ -48,6 +48,7 @@ from methods.eogs.model import (GaussianModel, initial_gaussians, init_box, rgb_
 from methods.eogs.radiometry import Radiometry
 from methods.eogs.rasterizer import project_gaussians, rasterize
 from methods.eogs.shadows import shadow_factor, sun_altitude
+from methods.eogs import stereo_init
 
 STATE_FORMAT = "eogs-state/1"
 
@@ -69,6 +70,11 @@ class EOGSMethod(Method):
     def default_config(cls, preset: str = "cpu"):
         """The config for preset ``spec``, ``paper``, ``cpu`` or ``tiny`` (see config.py)."""
         return apply_preset(cls.config_class(), preset)
+
+    @classmethod
+    def prior_source(cls, config) -> str:
+        """The config's ``init.stereo`` (the stereo start, :mod:`methods.eogs.stereo_init`)."""
+        return stereo_init.prior_source(config)
 
     # ------------------------------------------------------------------ setup
     def setup(self, scene, config, seed: int) -> None:
@@ -147,13 +153,30 @@ class EOGSMethod(Method):
 
     def _initial_params(self, ic, scale_factor: float) -> dict[str, torch.Tensor]:
         """Spec 4.1: random Gaussians in the initialisation box, drawn with the run's seed; the
-        box spans every view's footprint (EOGS: every image's corners)."""
+        box spans every view's footprint (EOGS: every image's corners). With ``ic.stereo`` set,
+        the stereo start instead (:mod:`methods.eogs.stereo_init`: surface Gaussians on the
+        scene's prior DSM first, then a fog), its summary in :attr:`stereo_start`."""
         scene = self.scene
         lo, hi = init_box(*scene_box([v.camera for v in scene.views], scene.min_alt,
                                      scene.max_alt), ic.box_margin, ic.box_about_centre)
+        rng = np.random.default_rng(self.seed)
+        self.stereo_start: dict | None = None
+        if ic.stereo:
+            if scene.prior is None:
+                raise ValueError(f"{self.name}: init.stereo={ic.stereo!r} asks for a stereo "
+                                 f"start, but scene {scene.name!r} carries no prior DSM (the "
+                                 "harness hands it in; docs/stereo.md)")
+            params, self.stereo_start = stereo_init.stereo_gaussians(
+                scene, scene.prior.elevation, lo, hi, ic, scale_factor, rng)
+            self.stereo_start["source"] = scene.prior.source
+            return params
         return initial_gaussians(lo, hi, scene.frame.scale, ic.density, ic.colour, ic.opacity,
-                                 ic.knn, ic.min_sq_dist, scale_factor,
-                                 np.random.default_rng(self.seed), ic.max_count)
+                                 ic.knn, ic.min_sq_dist, scale_factor, rng, ic.max_count)
+
+    def _init_info(self) -> dict:
+        """The initialisation's part of :meth:`info` (every Gaussian method's)."""
+        start = getattr(self, "stereo_start", None)
+        return {} if start is None else {"stereo_start": dict(start)}
 
     def _frame_factor(self, oc) -> float:
         """How many of the scene's normalised units one unit of ``oc.frame_scale_m``'s frame
@@ -437,4 +460,4 @@ class EOGSMethod(Method):
                 "parameters": n * 14 + sum(p.numel() for p in self.radiometry.parameters()),
                 "step": self.step, "spatial_lr_scale": self.spatial_lr_scale,
                 "position_step_m": self.model.lrs["means"] * float(self.scene.frame.scale),
-                "timings_s": dict(self.timings)}
+                "timings_s": dict(self.timings), **self._init_info()}

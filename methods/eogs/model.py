@@ -74,16 +74,33 @@ def initial_gaussians(lo: np.ndarray, hi: np.ndarray, scale_m: float, density: f
         n = min(n, int(max_count))
     if n < 1:
         raise ValueError(f"density {density}/m^3 over {volume_m3:.1f} m^3 gives no Gaussian")
-    pts = lo + (hi - lo) * rng.random((n, 3))
+    pts = uniform_points(lo, hi, n, rng)
     log_s = knn_log_scale(pts, knn, min_sq) + math.log(scale_factor)
+    return gaussian_rows(pts, np.full((n, 3), colour), opacity,
+                         np.repeat(log_s[:, None], 3, axis=1))
+
+
+def uniform_points(lo: np.ndarray, hi: np.ndarray, n: int, rng: np.random.Generator
+                   ) -> np.ndarray:
+    """``n`` points (n, 3) uniform in the box ``[lo, hi]``, drawn from ``rng``."""
+    return lo + (hi - lo) * rng.random((n, 3))
+
+
+def gaussian_rows(means: np.ndarray, colours: np.ndarray, opacity: float,
+                  log_scales: np.ndarray) -> dict[str, torch.Tensor]:
+    """Gaussians at ``means`` (n, 3) with RGB ``colours`` (n, 3), one ``opacity``, log-scales
+    (n, 3) and the identity rotation, as float32 tensors keyed by :data:`PARAM_NAMES`."""
+    n = len(means)
     f32 = torch.float32
     quats = torch.zeros(n, 4, dtype=f32)
     quats[:, 0] = 1.0
     return {
-        "means": torch.as_tensor(pts, dtype=f32),
-        "f_dc": torch.full((n, 3), rgb_to_sh(colour), dtype=f32),
+        "means": torch.as_tensor(np.asarray(means), dtype=f32).reshape(n, 3),
+        "f_dc": torch.as_tensor(rgb_to_sh(np.asarray(colours, np.float64)), dtype=f32
+                                ).reshape(n, 3),
         "opacity_logit": torch.full((n,), math.log(opacity / (1.0 - opacity)), dtype=f32),
-        "log_scales": torch.as_tensor(np.repeat(log_s[:, None], 3, axis=1), dtype=f32),
+        "log_scales": torch.as_tensor(np.ascontiguousarray(log_scales), dtype=f32
+                                      ).reshape(n, 3),
         "quats": quats,
     }
 

@@ -154,4 +154,4 @@ class GS3DMethod(EOGSMethod):
         return {"gaussians": n, "initial_gaussians": self.n_initial,
                 "parameters": n * per_gaussian, "step": self.step, "extent": self.extent,
                 "sh_degree": self.sh_degree(self.step), "densification": dict(self.densified),
-                "timings_s": dict(self.timings)}
+                "timings_s": dict(self.timings), **self._init_info()}

@@ -30,6 +30,7 @@ import torch
 from methods.scene import DSMGrid
 from methods.eogs.eq1_readout import Eq1Readout
 from methods.eogs.hooks import MainRender, NadirRender
+from methods.eogs.stereo_start import StereoStart
 from methods.eogs.model import PARAM_NAMES
 from methods.layers.backbone import LayerBackbone
 from methods.layers.diagnostics import contributor_statistics
@@ -200,3 +201,9 @@ class HLCGSReplacement(DominantReplacement, HLCGSMethod):
 
     name = "hlcgs-replacement"
     checkpoint_source = "hlcgs"
+
+
+class HLCGSStereo(StereoStart, HLCGSMethod):
+    """HLC-GS started from a finished ``cars`` run's DSM (the stereo start, docs/stereo.md)."""
+
+    name = "hlcgs-stereo"

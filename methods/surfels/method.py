@@ -33,6 +33,7 @@ from methods.eogs.density import DensityControl
 from methods.eogs.export import NadirView, back_project, nadir_camera
 from methods.eogs.method import EOGSMethod
 from methods.eogs.model import GaussianModel, spatial_lr_scale
+from methods.eogs.stereo_start import StereoStart
 
 from .config import SurfelConfig, apply_preset
 from .rasterizer import SurfelRaster, project_surfels, rasterize_surfels
@@ -94,8 +95,10 @@ class Surfel2DGSMethod(EOGSMethod):
         n = params["means"].shape[0]
         params["log_scales"] = params["log_scales"][:, :2].contiguous()
         self._generator = torch.Generator().manual_seed(self.seed)  # rotations, split samples
-        # 2DGS's create_from_pcd: torch.rand(N, 4) rotations (normalised when used)
-        params["quats"] = torch.rand(n, 4, generator=self._generator)
+        # 2DGS's create_from_pcd: torch.rand(N, 4) rotations (normalised when used); a stereo
+        # start's surface surfels (the first rows) keep the identity: flat, facing up
+        flat = (self.stereo_start or {}).get("surface", 0)
+        params["quats"][flat:] = torch.rand(n - flat, 4, generator=self._generator)
         self.extent = spatial_lr_scale(params["means"])  # 3DGS's cameras_extent role (EOGS's R)
         oc = config.optim
         lrs = {"means": self._position_rate(oc, oc.lr_xyz * self.extent), "f_dc": oc.lr_f_dc,
@@ -222,4 +225,12 @@ class Surfel2DGSMethod(EOGSMethod):
         n = len(self.model)
         return {"gaussians": n, "initial_gaussians": self.n_initial, "parameters": n * 13,
                 "step": self.step, "extent": self.extent,
-                "densifications": self.densify_log[-3:], "timings_s": dict(self.timings)}
+                "densifications": self.densify_log[-3:], "timings_s": dict(self.timings),
+                **self._init_info()}
+
+
+class Surfel2DGSStereo(StereoStart, Surfel2DGSMethod):
+    """2DGS started from a finished ``cars`` run's DSM (the stereo start, docs/stereo.md): its
+    surface surfels lie flat, facing up."""
+
+    name = "2dgs-stereo"
