@@ -94,13 +94,31 @@ def reuse_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     return out
 
 
+def stereo_dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
+    """id(job) -> the jobs of this batch whose DSM its stereo start may read (docs/stereo.md):
+    the whole-AOI runs (or tiled runs' mosaics) of the method its config names, on the same
+    AOI and inputs."""
+    from bench.prior_files import is_file_source
+    from bench.stereo_prior import job_prior_source
+
+    out: dict[int, list[Job]] = {}
+    for job in jobs:
+        source = "" if job.is_mosaic else job_prior_source(job)
+        if source and not is_file_source(source):
+            out[id(job)] = [j for j in jobs if j.method == source and j.aoi == job.aoi
+                            and j.inputs == job.inputs and j.tile is None]
+    return out
+
+
 def dependencies(jobs: list[Job]) -> dict[int, list[Job]]:
     """id(job) -> the jobs of this batch that must finish before it starts: the runs whose
-    checkpoint it reuses (:func:`reuse_dependencies`) and, for a tiled run's mosaic job, its
-    tiles' jobs."""
+    checkpoint it reuses (:func:`reuse_dependencies`) or whose DSM its stereo start reads
+    (:func:`stereo_dependencies`) and, for a tiled run's mosaic job, its tiles' jobs."""
     from bench.tile_jobs import tile_jobs_of
 
     out = reuse_dependencies(jobs)
+    for key, deps in stereo_dependencies(jobs).items():
+        out[key] = out.get(key, []) + deps
     for job in jobs:
         if job.is_mosaic:
             out[id(job)] = out.get(id(job), []) + tile_jobs_of(job, jobs)

@@ -341,3 +341,19 @@ def test_eogs_stereo_starts_from_the_cars_run_and_checks_its_sha256(scene, tiny_
                  if r.record["method"] == "eogs-stereo"]
     msg = failed.record["error"]["message"]
     assert "dsm.tif" in msg and "its record lists" in msg and "\n" not in msg
+
+
+def test_cars_jobs_come_first_and_are_the_stereo_jobs_dependencies(tiny_root):
+    from bench.executors import dependencies
+    from bench.jobs import expand_jobs
+
+    jobs = expand_jobs(["hlcgs-stereo", "eogs", "cars"], [AOI], [0, 1], "tiny", [], tiny_root)
+    assert [j.method for j in jobs] == ["cars", "cars", "hlcgs-stereo", "hlcgs-stereo",
+                                        "eogs", "eogs"]
+    deps = dependencies(jobs)
+    cars = [j for j in jobs if j.method == "cars"]
+    for j in jobs:
+        if j.method == "hlcgs-stereo":
+            assert deps[id(j)] == cars  # either seed's cars run may serve (CARS has no seed)
+        else:
+            assert id(j) not in deps
