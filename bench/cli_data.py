@@ -125,6 +125,8 @@ def cmd_verify(args) -> int:
             print(f"  - {prob}")
         for line in rep.notes:
             print(f"  note: {line}")
+        if rep.few_views:
+            print(f"  warning: {rep.few_views}")
         if rep.reference_share is not None and rep.reference_share < 1.0:
             print(f"  truth: {100 * rep.reference_share:.1f} % of the grid has a reference "
                   "height (the rest are holes, left out of every evaluation)")

@@ -78,6 +78,11 @@ def register(sub) -> None:
                         "(default: an eighth of --tile-size)")
     p.add_argument("--whole-aoi", action="store_true",
                    help="train every AOI whole, also where the preset would tile it")
+    p.add_argument("--views", type=int, default=0, metavar="N",
+                   help="the few-view protocol: train on N of each AOI's training views, "
+                        "chosen to spread their directions (the most nadir one, then "
+                        "farthest-point; the same N for every seed and method); in the run hash "
+                        "and the record (default: every training view)")
     p.add_argument("--force", action="store_true", help="redo finished jobs")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
     p.set_defaults(func=cmd_run)
@@ -159,15 +164,17 @@ def plan(args):
                            device, grid_gsd=args.grid_gsd, threads=args.threads,
                            curve_every=args.curve_every, locations=locations,
                            checkpoint_every=args.checkpoint_every,
-                           tilings={aoi: tiling for aoi in layouts})
+                           tilings={aoi: tiling for aoi in layouts}, views=args.views)
     except JobError as exc:
         raise UsageError(str(exc)) from None
     jobs = expand_tiles(jobs, layouts)
+    from bench.few_views import run_lines
     from bench.stereo_prior import PriorError, check_sources
 
     try:
         check_sources(jobs, args.out)
-    except PriorError as exc:
+        args.few_view_lines = run_lines(jobs)
+    except (PriorError, JobError, DatasetError) as exc:
         raise UsageError(str(exc)) from None
     return jobs
 
@@ -218,6 +225,8 @@ def cmd_run(args) -> int:
     from bench.run_summary import failure_lines, is_failure, job_state, summary_markdown
 
     jobs = plan(args)
+    for line in getattr(args, "few_view_lines", []):  # the few-view guard (docs/stereo.md)
+        log.warning(line)
     out = args.out
     finished = {id(j) for j in jobs
                 if records.is_finished(records.run_dir(out, j.aoi, j.method, j.dirname))}

@@ -422,6 +422,7 @@ class Verification:
     residuals_px: dict[str, float]
     reference_share: float | None = None  # share of the truth grid with a height; None: no truth
     notes: list[str] = field(default_factory=list)  # e.g. images checked from the header only
+    few_views: str | None = None  # the few-view guard's line (bench/few_views.py), None: enough
 
 
 def verify_aoi(data_root, aoi: str, masks_dir=None) -> Verification:
@@ -434,5 +435,10 @@ def verify_aoi(data_root, aoi: str, masks_dir=None) -> Verification:
         problems.add(str(w.message))
     residuals = {v.name: v.fit_residual_px for v in scene.views} if scene else {}
     share = scene.truth.reference_share if scene and scene.truth is not None else None
+    few = None
+    if scene is not None:
+        from bench.few_views import few_view_line
+
+        few = few_view_line(aoi, scene.train_views)
     return Verification(aoi=aoi, problems=problems.items, residuals_px=residuals,
-                        reference_share=share, notes=notes)
+                        reference_share=share, notes=notes, few_views=few)

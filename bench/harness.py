@@ -186,6 +186,8 @@ def execute(job: Job, folder: Path, out, stream=None) -> dict:
     g = scene.grid
     rec["dsm_grid"] = {"crs": g.crs, "transform": list(g.transform), "shape": list(g.shape),
                        "gsd": g.gsd, "extent": scene.info.get("grid_extent")}
+    if job.views:
+        rec["train_views"] = [v.name for v in scene.train_views]
     if job.tile is not None:
         from bench.tile_scene import tile_summary
 

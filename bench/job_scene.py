@@ -1,6 +1,7 @@
 """The Scene a job works on, read once per process: the AOI's (pixels and truth), its geometry
 alone (a tiled run's, whose tiles read only their windows), or one tile of it
-(:mod:`bench.tile_scene`)."""
+(:mod:`bench.tile_scene`); with ``--views N``, N of its training views
+(:mod:`bench.view_subset`)."""
 from __future__ import annotations
 
 import functools
@@ -23,9 +24,12 @@ def load_scene(data_root: str, aoi: str, inputs_fingerprint: str, grid_gsd: floa
 
 
 def aoi_scene(job: Job, pixels: bool = True):
-    """The Scene of the job's AOI (cached, :func:`load_scene`)."""
-    return load_scene(job.data_root, job.aoi, fingerprint(job.inputs), job.grid_gsd,
-                      job.folder, pixels)
+    """The Scene of the job's AOI (cached, :func:`load_scene`), with only ``job.views`` of its
+    training views when the job asks for fewer (:func:`bench.view_subset.subset_scene`)."""
+    from bench.view_subset import subset_scene
+
+    return subset_scene(load_scene(job.data_root, job.aoi, fingerprint(job.inputs),
+                                   job.grid_gsd, job.folder, pixels), job.views)
 
 
 def job_scene(job: Job):

@@ -32,6 +32,7 @@ from bench.hashing import (canonical_json, config_hash, fingerprint, input_diges
 from bench.overrides import close_keys, method_overrides, parse_sets
 from bench.prior_files import checked_file, is_file_source
 from bench.tiling import Tile, Tiling
+from bench.view_subset import check_views
 from methods.config_tree import hash_neutral_defaults
 
 TILES_SUFFIX = ".tiles"  # <run>.tiles/<tile>/: the run folders of a tiled run's tiles
@@ -69,6 +70,9 @@ class Job:
     # is in the run hash ("" for none, or for a start from another method's run)
     prior_file: str = ""
     prior_digest: str = ""
+    # the few-view protocol (bench/view_subset.py): train on this many of the AOI's training
+    # views, spread in direction (0: all); in the run hash when set
+    views: int = 0
 
     @property
     def folder(self) -> str:
@@ -168,7 +172,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 device: str = "cpu", protocol: str = "eogs",
                 grid_gsd: float | None = None, threads: int = 0,
                 curve_every: int = 0, locations: dict | None = None,
-                checkpoint_every: int = 0, tilings: dict | None = None) -> list[Job]:
+                checkpoint_every: int = 0, tilings: dict | None = None,
+                views: int = 0) -> list[Job]:
     """Every (method config, AOI, seed) job, AOI by AOI (so each AOI is read once), then in
     the order of ``methods`` (a method another one reuses the checkpoint of comes first), then
     by seed; duplicates removed.
@@ -186,11 +191,14 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
     :class:`~bench.tiling.Tiling` its jobs are tiled with (an AOI not in it runs whole); it
     enters the run hash (:mod:`bench.tile_jobs` then adds the tiles' jobs). A config asking for a
     stereo start from a DSM GeoTIFF (:meth:`methods.base.Method.prior_source`) has the file
-    checked here (:func:`bench.prior_files.checked_file`) and its sha256 in the run hash."""
+    checked here (:func:`bench.prior_files.checked_file`) and its sha256 in the run hash.
+    ``views`` > 0: every job trains on that many of the AOI's training views
+    (:mod:`bench.view_subset`); it enters the run hash."""
     if curve_every < 0:
         raise JobError(f"--curve-every {curve_every}: must be >= 0")
     if checkpoint_every < 0:
         raise JobError(f"--checkpoint-every {checkpoint_every}: must be >= 0")
+    views = check_views(views)
     configs = method_configs(methods, preset, sets, device)
     from methods.registry import get
 
@@ -210,6 +218,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                 identity["grid_gsd"] = grid_gsd
             if curve_every:
                 identity["curve_every"] = int(curve_every)
+            if views:
+                identity["views"] = int(views)
             tiling = (tilings or {}).get(aoi)
             if tiling is not None:
                 identity["tiling"] = tiling.identity()
@@ -227,7 +237,8 @@ def expand_jobs(methods: list[str], aois: list[str], seeds: list[int], preset: s
                           grid_gsd=grid_gsd, threads=threads, curve_every=int(curve_every),
                           checkpoint_every=int(checkpoint_every),
                           data_aoi=None if where[aoi][1] == aoi else where[aoi][1],
-                          tiling=tiling, prior_file=prior_file, prior_digest=prior_digest)
+                          tiling=tiling, prior_file=prior_file, prior_digest=prior_digest,
+                          views=int(views))
                 if (job.key, rhash) not in seen:
                     seen.add((job.key, rhash))
                     jobs.append(job)

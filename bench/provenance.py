@@ -121,4 +121,5 @@ def record_header(job: Job) -> RunRecord:
             "python": platform.python_version(), "environment": environment(),
             "data": {"root": job.data_root, "synthetic_preset": job.data_preset,
                      "grid_gsd": job.grid_gsd},
+            **({"views": job.views} if job.views else {}),
             "inputs": {"fingerprint": fingerprint(job.inputs), "files": job.inputs}}

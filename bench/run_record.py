@@ -102,6 +102,9 @@ class RunRecord(RequiredFields, total=False):
     environment: dict | None
     data: dict | None
     inputs: dict | None  # {"fingerprint": str, "files": {path: sha256}}
+    # the few-view protocol (bench run --views N): N, and the training views it chose
+    views: Count | None
+    train_views: list | None
     started: str | None
     finished: str | None
     # body
@@ -287,13 +290,16 @@ def tiling_text(rec: dict) -> str | None:
 
 
 def run_diff(rec: dict) -> dict:
-    """What sets a run apart from its method's preset defaults: its ``config_diff`` and, for a
-    tiled run, ``tiling`` (:func:`tiling_text`). The reports' variants and ``bench.results``'s
-    ``variant`` are this, so tiled and whole runs of one config never mix as seeds."""
+    """What sets a run apart from its method's preset defaults: its ``config_diff``, for a
+    tiled run ``tiling`` (:func:`tiling_text`) and for a few-view run ``views`` (N). The
+    reports' variants and ``bench.results``'s ``variant`` are this, so tiled and whole runs
+    (or runs on N and on all views) of one config never mix as seeds."""
     out = dict(rec.get("config_diff") or {})
     text = tiling_text(rec)
     if text is not None:
         out["tiling"] = text
+    if rec.get("views"):
+        out["views"] = rec["views"]
     return out
 
 

@@ -60,6 +60,10 @@ class Method(abc.ABC):
     # and resume it from a state dict bit for bit (bench/resume.py); False: an interrupted job
     # starts again from step 1.
     resumable: ClassVar[bool] = False
+    # True for a method whose heights come from fitting the views' pixels (every Gaussian
+    # method): the few-view guard of `bench run` speaks for it (docs/stereo.md); False for
+    # classical stereo (`cars`), which needs a pair, not many views.
+    photometric: ClassVar[bool] = True
 
     @classmethod
     def default_config(cls, preset: str = "cpu") -> Any:

@@ -24,6 +24,7 @@ from methods.scene import DSMGrid, Scene
 class CARSMethod(Method):
     name = "cars"
     config_class = CARSConfig
+    photometric = False  # stereo: the few-view guard does not speak for it
 
     @classmethod
     def default_config(cls, preset: str = "cpu") -> CARSConfig:

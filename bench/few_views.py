@@ -1,0 +1,58 @@
+"""The few-view guard (docs/stereo.md, "When the views are too few"): one line when an AOI's
+training views are fewer, or converge less widely, than the photometric methods need, naming
+what to use instead (the stereo start, ``cars``). ``bench data verify`` prints it for each AOI,
+``bench run`` once per AOI before any work when a photometric method would train there from
+EOGS's fog (a method with :attr:`methods.base.Method.photometric` and no stereo start).
+
+The thresholds are what the few-view protocol measured on the built-in synthetic scenes
+(docs/stereo.md, "Measured"): below them the backbone's DSM error grew several times over.
+"""
+from __future__ import annotations
+
+# fewer training views than this: the photometric methods' heights are poorly constrained
+MIN_TRAIN_VIEWS = 5
+# a widest convergence angle (of any two training views) below this, degrees: likewise
+MIN_WIDEST_DEG = 15.0
+ADVICE = ("start them from stereo (eogs-stereo, hlcgs-stereo, or --set stereo=DSM.tif) or "
+          "use cars; docs/stereo.md")
+
+
+def few_view_line(aoi: str, train_views) -> str | None:
+    """The guard's one line for an AOI with these training views, None when they suffice."""
+    from methods.view_geometry import widest_convergence_deg
+
+    n = len(train_views)
+    widest = widest_convergence_deg(train_views)
+    short = []
+    if n < MIN_TRAIN_VIEWS:
+        short.append(f"{n} training view(s), fewer than {MIN_TRAIN_VIEWS}")
+    if widest < MIN_WIDEST_DEG:
+        short.append(f"widest convergence {widest:.1f} deg, under {MIN_WIDEST_DEG:g}")
+    if not short:
+        return None
+    return (f"{aoi}: few views for the photometric methods ({'; '.join(short)}): "
+            f"{ADVICE}")
+
+
+def run_lines(jobs) -> list[str]:
+    """The guard's lines of a run: one per AOI (and ``--views`` count) where a job of a
+    photometric method without a stereo start would train; reads each such AOI's geometry
+    (no pixels). A ``--views`` count over an AOI's training views is a
+    :class:`~bench.errors.JobError` (one line)."""
+    from bench.job_scene import aoi_scene
+    from bench.stereo_prior import job_prior_source
+    from methods.registry import get
+
+    def where(job):
+        return (job.data_root, job.folder, job.aoi, job.grid_gsd, job.views)
+
+    whole = [j for j in jobs if not j.is_mosaic]
+    for job in {where(j): j for j in whole if j.views}.values():
+        aoi_scene(job, pixels=False)  # JobError when --views is over its training views
+    lines = []
+    for job in {where(j): j for j in whole
+                if get(j.method).photometric and not job_prior_source(j)}.values():
+        line = few_view_line(job.aoi, aoi_scene(job, pixels=False).train_views)
+        if line is not None:
+            lines.append(line)
+    return lines
