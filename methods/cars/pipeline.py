@@ -4,7 +4,6 @@ scene's DSM grid. Plain functions of plain inputs, so each is tested alone (test
 """
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import shutil
@@ -12,6 +11,9 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from methods.grid_warp import warp_to_grid
+from methods.view_geometry import convergence_angles
 
 ENV_VAR = "HLCBENCH_CARS"
 CARS_VERSION = "1.3.0"  # the version the method was written and measured with
@@ -53,25 +55,6 @@ def find_cars() -> str:
 
 
 # ---------------------------------------------------------------------------------- pairs
-def view_direction(camera) -> np.ndarray:
-    """Unit direction of a view's rays in world axes (E, N, Up), pointing up: the direction
-    along which the affine camera's (u, v) stay constant."""
-    A = np.asarray(camera.A, dtype=np.float64)
-    d = np.cross(A[0], A[1])
-    d = d / np.linalg.norm(d)
-    return -d if d[2] < 0 else d
-
-
-def convergence_angles(views) -> dict[tuple[str, str], float]:
-    """The angle between the rays of every two views, degrees."""
-    dirs = {v.name: view_direction(v.camera) for v in views}
-    out = {}
-    for a, b in itertools.combinations(sorted(dirs), 2):
-        cos = float(np.clip(abs(dirs[a] @ dirs[b]), -1.0, 1.0))
-        out[(a, b)] = float(np.degrees(np.arccos(cos)))
-    return out
-
-
 def choose_pairs(views, config) -> list[tuple[str, str, float]]:
     """Up to ``max_pairs`` pairs (left, right, angle) of the views whose convergence angle is in
     [min_angle_deg, max_angle_deg], nearest ``target_angle_deg`` first (ties by name)."""
@@ -231,24 +214,14 @@ def read_cars_dsm(dsm_dir: Path) -> dict:
 def to_grid(src: dict, grid) -> tuple[np.ndarray, np.ndarray | None]:
     """CARS's DSM on ``grid`` (bilinear over valid cells, NaN where it has none) and the
     ``filled`` raster (1 filled, 0 matched, NaN no height; nearest, as the codes are classes)."""
-    from affine import Affine
-    from rasterio.crs import CRS
-    from rasterio.warp import Resampling, reproject
-
-    src_t, dst_t = Affine(*src["transform"]), Affine(*grid.transform)
     # CARS writes a compound CRS (UTM + ellipsoidal height): GDAL warps its horizontal part;
     # the heights stay as they are (ellipsoidal, output.geoid false, as the suite's)
-    horizontal = CRS.from_user_input(src["crs"])
-    elev = np.full(grid.shape, np.nan, dtype=np.float32)
-    reproject(np.asarray(src["dsm"], dtype=np.float32), elev, src_transform=src_t,
-              src_crs=horizontal, dst_transform=dst_t, dst_crs=grid.crs,
-              src_nodata=np.nan, dst_nodata=np.nan, resampling=Resampling.bilinear)
+    elev = warp_to_grid(np.asarray(src["dsm"], dtype=np.float32), src["transform"], src["crs"],
+                        grid)
     if src["filling"] is None:
         return elev, None
-    codes = np.zeros(grid.shape, dtype=np.uint8)
-    reproject(np.asarray(src["filling"], dtype=np.uint8), codes, src_transform=src_t,
-              src_crs=horizontal, dst_transform=dst_t, dst_crs=grid.crs,
-              src_nodata=FILL_NODATA, dst_nodata=FILL_NODATA, resampling=Resampling.nearest)
+    codes = warp_to_grid(np.asarray(src["filling"], dtype=np.uint8), src["transform"],
+                         src["crs"], grid, "nearest", FILL_NODATA)
     filled = np.where(codes > FILL_MATCHED, 1.0, 0.0).astype(np.float32)
     filled[(codes == FILL_NODATA) | ~np.isfinite(elev)] = np.nan
     return elev, filled
