@@ -168,12 +168,11 @@ def plan(args):
     except JobError as exc:
         raise UsageError(str(exc)) from None
     jobs = expand_tiles(jobs, layouts)
-    from bench.few_views import run_lines
     from bench.stereo_prior import PriorError, check_sources
 
     try:
         check_sources(jobs, args.out)
-        args.few_view_lines = run_lines(jobs)
+        args.few_view_lines = _few_view_lines(jobs)
     except (PriorError, JobError, DatasetError) as exc:
         raise UsageError(str(exc)) from None
     return jobs
@@ -276,3 +275,28 @@ def cmd_run(args) -> int:
         log.warning(failure_lines(failed, out))
         return 1
     return 0
+
+
+def _few_view_lines(jobs) -> list[str]:
+    """The few-view guard's lines of a run (:func:`bench.few_views.few_view_line`): one per AOI
+    (and ``--views`` count) where a job of a photometric method without a stereo start would
+    train; reads each such AOI's geometry (no pixels). A ``--views`` count over an AOI's training views is a
+    :class:`~bench.errors.JobError` (one line)."""
+    from bench.few_views import few_view_line
+    from bench.job_scene import aoi_scene
+    from bench.stereo_prior import job_prior_source
+    from methods.registry import get
+
+    def where(job):
+        return (job.data_root, job.folder, job.aoi, job.grid_gsd, job.views)
+
+    whole = [j for j in jobs if not j.is_mosaic]
+    for job in {where(j): j for j in whole if j.views}.values():
+        aoi_scene(job, pixels=False)  # JobError when --views is over its training views
+    lines = []
+    for job in {where(j): j for j in whole
+                if get(j.method).photometric and not job_prior_source(j)}.values():
+        line = few_view_line(job.aoi, aoi_scene(job, pixels=False).train_views)
+        if line is not None:
+            lines.append(line)
+    return lines

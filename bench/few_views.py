@@ -1,7 +1,7 @@
 """The few-view guard (docs/stereo.md, "When the views are too few"): one line when an AOI's
 training views are fewer, or converge less widely, than the photometric methods need, naming
 what to use instead (the stereo start, ``cars``). ``bench data verify`` prints it for each AOI,
-``bench run`` once per AOI before any work when a photometric method would train there from
+``bench run`` once per AOI before any work (``bench/cli_run.py``) when a photometric method would train there from
 EOGS's fog (a method with :attr:`methods.base.Method.photometric` and no stereo start).
 
 The thresholds are what the few-view protocol measured on the built-in synthetic scenes
@@ -32,27 +32,3 @@ def few_view_line(aoi: str, train_views) -> str | None:
         return None
     return (f"{aoi}: few views for the photometric methods ({'; '.join(short)}): "
             f"{ADVICE}")
-
-
-def run_lines(jobs) -> list[str]:
-    """The guard's lines of a run: one per AOI (and ``--views`` count) where a job of a
-    photometric method without a stereo start would train; reads each such AOI's geometry
-    (no pixels). A ``--views`` count over an AOI's training views is a
-    :class:`~bench.errors.JobError` (one line)."""
-    from bench.job_scene import aoi_scene
-    from bench.stereo_prior import job_prior_source
-    from methods.registry import get
-
-    def where(job):
-        return (job.data_root, job.folder, job.aoi, job.grid_gsd, job.views)
-
-    whole = [j for j in jobs if not j.is_mosaic]
-    for job in {where(j): j for j in whole if j.views}.values():
-        aoi_scene(job, pixels=False)  # JobError when --views is over its training views
-    lines = []
-    for job in {where(j): j for j in whole
-                if get(j.method).photometric and not job_prior_source(j)}.values():
-        line = few_view_line(job.aoi, aoi_scene(job, pixels=False).train_views)
-        if line is not None:
-            lines.append(line)
-    return lines
