@@ -4,8 +4,9 @@ what to use instead (the stereo start, ``cars``). ``bench data verify`` prints i
 ``bench run`` once per AOI before any work (``bench/cli_run.py``) when a photometric method would train there from
 EOGS's fog (a method with :attr:`methods.base.Method.photometric` and no stereo start).
 
-The thresholds are what the few-view protocol measured on the built-in synthetic scenes
-(docs/stereo.md, "Measured"): below them the backbone's DSM error grew several times over.
+The view count is what the few-view protocol measured on synthetic development scenes
+(docs/stereo.md, "Measured": 3 views 4x the error of 10, 5 views 1.5x); the angle is set from
+the real Pléiades triplet, not yet measured.
 """
 from __future__ import annotations
 
