@@ -1,25 +1,20 @@
-"""Rasterizer targets, forward + backward, 3-channel features, radii 2-4 px, 2 threads:
+"""Rasterizer targets (issue 3), forward + backward, 3-channel features, radii 2-4 px, 2 threads:
 
-* cpu backend (issue 3): 128 x 128 / 10k <= 8 ms, 256 x 256 / 40k <= 35 ms, 512 x 512 / 150k
-  <= 120 ms (median); stretch: half the prototype's 6.6 / 30 / 113 ms;
+* cpu backend: 128 x 128 / 10k <= 8 ms, 256 x 256 / 40k <= 35 ms, 512 x 512 / 150k <= 120 ms
+  (median); stretch: half the prototype's 6.6 / 30 / 113 ms;
 * >= 10x faster than the torch backend on the same inputs, measured in one run;
-* peak memory at 512 x 512 / 150k within 100 MB of the process baseline;
-* issue 37: at least 1.6x the row kernels before it (``benchmarks.raster_baseline``, built from
-  git and timed interleaved in the same process), 512 x 512 / 150k <= 25 ms on 2 threads
-  (``test_cpu_against_row_kernels``; figures to benchmarks/results/raster_kernels.json).
+* peak memory at 512 x 512 / 150k within 100 MB of the process baseline.
 
     python -m pytest benchmarks/bench_raster.py --benchmark-only -s
 
-Each benchmark's extra_info holds the contributing (Gaussian, pixel) pairs, pairs per second, the
-native phase split (binning / forward tiles / backward, ms, last round) and the tile kernels'
-counters (pieces, rows, candidate pixels, vector lanes, pairs; ``hlc_raster.counters``). With
+Each benchmark's extra_info holds the contributing (Gaussian, pixel) pairs, pairs per second and
+the native phase split (binning / forward tiles / backward, ms, last round). With
 HLCBENCH_RASTER_PROTOTYPE pointing at the measured prototype (default: shared/prototypes/rasterizer
 in the repository, where a checkout has one; skipped when absent) it is timed on the same inputs
 too, so the ratio holds on a loaded machine.
 """
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import subprocess
@@ -62,15 +57,6 @@ def _step(ins, alt, gf, go, size, backend):
     return r
 
 
-COUNTERS = ("fwd_pieces", "fwd_rows", "fwd_candidates", "fwd_lanes", "fwd_pairs", "bwd_pieces",
-            "bwd_rows", "bwd_pairs", "bwd_lanes")
-
-
-def _counters() -> dict:
-    """The tile kernels' counters of the last forward and backward (csrc/raster_cpu_ops.cpp)."""
-    return dict(zip(COUNTERS, torch.ops.hlc_raster.counters().tolist()))
-
-
 def _median_ms(fn, rounds):
     fn()
     ts = []
@@ -94,7 +80,7 @@ def test_cpu_forward_backward(benchmark, size, n, target_ms):
         "pairs": pairs, "pairs_per_s": pairs / med, "median_ms": 1e3 * med,
         "target_ms": target_ms, "prototype_ms": PROTOTYPE_MS[size],
         "bin_ms": phases[0], "forward_tiles_ms": phases[1], "backward_ms": phases[2],
-        "counters": _counters(), "threads": torch.get_num_threads()})
+        "threads": torch.get_num_threads()})
     print(f"\ncpu {size}x{size}/{n}: median {1e3 * med:.2f} ms (target {target_ms}), "
           f"{pairs / med / 1e6:.1f} M pairs/s, bin/fwd/bwd {phases[0]:.2f}/{phases[1]:.2f}/"
           f"{phases[2]:.2f} ms")
@@ -229,73 +215,3 @@ def test_prototype_same_inputs(benchmark, prototype, size, n, target_ms):
           f"{med['proto']:.2f} ms ({med['proto'] / med['ours']:.2f}x); min {min(wall['ours']):.2f}"
           f" / {min(wall['proto']):.2f} ms; 1-thread CPU {cpu1['ours']:.2f} / "
           f"{cpu1['proto']:.2f} ms ({cpu1['proto'] / cpu1['ours']:.2f}x)")
-
-
-RESULTS = Path(__file__).resolve().parent / "results" / "raster_kernels.json"
-BASELINE_TARGET_RATIO = 1.6  # issue 37: at least 1.6x the row kernels, 512 x 512 / 150k
-TARGET_MS_512 = 25.0         # issue 37, 2 threads, quiet machine
-
-
-@pytest.fixture(scope="module")
-def row_kernels():
-    from benchmarks import raster_baseline
-
-    try:
-        return raster_baseline, raster_baseline.load()
-    except FileNotFoundError as exc:
-        pytest.skip(str(exc))
-
-
-@pytest.mark.parametrize("threads", [1, 2])
-def test_cpu_against_row_kernels(benchmark, row_kernels, threads):
-    """Today's kernels against the 16-lane row kernels before issue 37, forward + backward on the
-    same inputs, alternating call by call in this process (a loaded machine then slows both
-    alike): medians, their ratio, each one's phase split and today's counters, at the three
-    sizes; appended to benchmarks/results/raster_kernels.json with the load average."""
-    baseline, sha = row_kernels
-    n0 = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    rows = []
-    try:
-        for size, n, _ in SIZES:
-            ins, alt, gf, go = _scene(size, n)
-            m, c, o, f = (t.detach() for t in ins)
-            bg = torch.zeros(3)
-            new_ms, old_ms, new_ph, old_ph = [], [], [], []
-            for i in range(max(8, 200_000 // n) + 2):
-                t0 = time.perf_counter()
-                _step(ins, alt, gf, go, size, "cpu")
-                t1 = time.perf_counter()
-                baseline.render_step(m, c, o, f, alt, size, size, bg, gf, go)
-                t2 = time.perf_counter()
-                if i >= 2:
-                    new_ms.append(1e3 * (t1 - t0))
-                    old_ms.append(1e3 * (t2 - t1))
-                    new_ph.append(torch.ops.hlc_raster.phase_ms().tolist())
-                    old_ph.append(torch.ops.hlc_raster_base.phase_ms().tolist())
-            med = statistics.median
-            row = {"size": size, "gaussians": n, "threads": threads,
-                   "ms": med(new_ms), "row_kernels_ms": med(old_ms),
-                   "ratio": med(old_ms) / med(new_ms),
-                   "phases_ms": [med(p[j] for p in new_ph) for j in range(3)],
-                   "row_kernels_phases_ms": [med(p[j] for p in old_ph) for j in range(3)],
-                   "counters": _counters()}
-            rows.append(row)
-            print(f"\n{threads} thread(s) {size}x{size}/{n}: {row['ms']:.2f} ms, row kernels "
-                  f"{row['row_kernels_ms']:.2f} ms: {row['ratio']:.2f}x; bin/fwd/bwd "
-                  f"{'/'.join(f'{x:.2f}' for x in row['phases_ms'])} against "
-                  f"{'/'.join(f'{x:.2f}' for x in row['row_kernels_phases_ms'])}")
-    finally:
-        torch.set_num_threads(n0)
-    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
-    benchmark.extra_info["rows"] = rows
-    from metrics.raster_io import atomic_write_text
-
-    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    data[f"threads_{threads}"] = {"row_kernels_commit": sha, "load_average": os.getloadavg(),
-                                  "sizes": rows}
-    atomic_write_text(RESULTS, json.dumps(data, indent=1, sort_keys=True) + "\n")
-    big = rows[-1]
-    assert big["ratio"] >= BASELINE_TARGET_RATIO
-    if threads == 2:
-        assert big["ms"] <= TARGET_MS_512

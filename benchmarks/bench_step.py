@@ -12,10 +12,6 @@ busy process under two OpenMP wait policies.
   triplet of docs/data.md), else the built-in `full` SYN_DOWNTOWN (256 m, generated on first use,
   several minutes). Results are float-tolerance equal, not bit-identical (the native projection
   rounds differently; tests/test_raster_cpu.py compares the two).
-* ``test_step_against_row_kernels_small`` (issue 37): seconds per step with today's tile kernels
-  and with the 16-lane row kernels before them (``benchmarks.raster_baseline``, built from git),
-  two models from the same initial state trained step by step in alternation, every stage on;
-  the target of the real-size step is <= 0.5 s on 2 threads (``_real_size``, same comparison).
 * ``test_slowdown_beside_a_busy_process``: a child process times steps alone, then beside a
   one-thread busy loop it starts itself, then alone again; with libgomp's own spin count
   (300,000) and with the project's (methods/machine.py, 1,000), the busy loop at normal priority
@@ -125,63 +121,6 @@ def _compare(which: str) -> dict:
           + ", ".join(f"{t:.3f}" for t in times["cpu"]) + " s/step; torch projection "
           + ", ".join(f"{t:.3f}" for t in times["torch"]) + f" s/step: {out['speedup']:.2f}x")
     return out
-
-
-def _against_row_kernels(which: str, threads: int) -> dict:
-    from benchmarks import raster_baseline
-
-    try:
-        sha = raster_baseline.load()
-    except FileNotFoundError as exc:
-        import pytest
-
-        pytest.skip(str(exc))
-    torch.set_num_threads(threads)
-    scene = _scene(which)
-    cls = get("eogs")
-    cfg = _all_stages(cls.default_config("cpu"))
-    models = {}
-    for kernels in ("tile", "row"):
-        m = cls()
-        m.setup(scene.for_training(), cfg, seed=0)
-        models[kernels] = m
-    times = {"tile": [], "row": []}
-    for step in range(1, 3 + _rounds() * _steps()):  # alternating step by step
-        for kernels, m in models.items():
-            t0 = time.perf_counter()
-            if kernels == "row":
-                with raster_baseline.use_row_kernels():
-                    m.train_step(step)
-            else:
-                m.train_step(step)
-            if step > 2:  # (first calls: builds, scratch)
-                times[kernels].append(time.perf_counter() - t0)
-    med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
-    out = {"scene": scene.name, "gaussians": models["tile"].n_initial, "threads": threads,
-           "views": [(c.width, c.height) for c in models["tile"].cameras],
-           "tile_kernels_s_per_step": med["tile"], "row_kernels_s_per_step": med["row"],
-           "ratio": med["row"] / med["tile"], "steps": len(times["tile"]),
-           "row_kernels_commit": sha, "load_average": os.getloadavg()}
-    print(f"\n{which} ({scene.name}, {out['gaussians']} Gaussians, {threads} threads): tile "
-          f"kernels {med['tile']:.3f} s/step, row kernels {med['row']:.3f} s/step: "
-          f"{out['ratio']:.2f}x (median of {out['steps']} steps; load {out['load_average'][0]:.1f})")
-    return out
-
-
-def test_step_against_row_kernels_small(benchmark):
-    out = {}
-    benchmark.pedantic(lambda: out.update(_against_row_kernels("small", 2)), rounds=1,
-                       iterations=1)
-    _record("row_kernels_small", out)
-    assert out["ratio"] > 0
-
-
-def test_step_against_row_kernels_real_size(benchmark):
-    out = {}
-    benchmark.pedantic(lambda: out.update(_against_row_kernels("real", 2)), rounds=1,
-                       iterations=1)
-    _record("row_kernels_real_size", out)
-    assert out["tile_kernels_s_per_step"] <= 0.5  # issue 37, 2 threads
 
 
 def test_step_native_vs_torch_projection_small(benchmark):

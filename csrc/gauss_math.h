@@ -321,61 +321,16 @@ HD inline void project_one_vjp(const float* A, const float* M, int W, int H, con
 // sqrt(2 P) sqrt(Sigma_xx), sqrt(2 P) sqrt(Sigma_yy) with Sigma = conic^-1. Double precision,
 // inflated by a small margin: the box only selects candidate pixels, the per-pixel test decides.
 // Returns false when nothing can contribute (invalid conic, or o < ALPHA_MIN).
-// min(POWER_MAX, ln(o / ALPHA_MIN)): a pair of opacity o contributes only where power <= it.
-HD inline double power_bound(double o) {
-  const double lo = o / (double)ALPHA_MIN;  // ln(lo) >= 4.5 <=> lo >= e^4.5: skip the log
-  return lo >= 90.01713130052181 ? (double)POWER_MAX : log(lo);
-}
-
 HD inline bool support_extent(double a, double b, double c, double o, double* rx, double* ry) {
   const double det = a * c - b * b;
   if (!(a > 0.0) || !(c > 0.0) || !(det > 0.0) || !(o >= (double)ALPHA_MIN)) return false;
-  double P = power_bound(o);
+  const double lo = o / (double)ALPHA_MIN;  // ln(lo) >= 4.5 <=> lo >= e^4.5: skip the log
+  double P = lo >= 90.01713130052181 ? (double)POWER_MAX : log(lo);
   P = (P < (double)POWER_MAX ? P : (double)POWER_MAX) * 1.0001 + 1e-4;
   const double k = sqrt(2.0 * P / det);
   *rx = k * sqrt(c) + 1e-3;
   *ry = k * sqrt(a) + 1e-3;
   return true;
-}
-
-// ---- exact row spans (the CPU tile kernels' candidate pixels, raster_cpu_forward.cpp) ----
-// On the pixel row at offset dy from the mean, power(dx, dy) <= P is the interval
-//   dx in [(-b dy - sqrt(D)) / a, (-b dy + sqrt(D)) / a],  D = 2 a P - det dy^2,  det = ac - b^2.
-// span_data gives (sq = 2 a P, det, inv_a = 1 / a) for a P for which that interval holds every
-// pixel the float32 per-pair test (contributes) can keep: the bound P0 of support_extent,
-// power_bound(o), plus margins for the float32 evaluation of power (relative error <= ~8 eps of
-// the sum of its terms' magnitudes, which is <= 2 power / (1 - |rho|) <= 4 power / (1 - rho^2),
-// rho^2 = b^2 / (ac)), for the rounding of the offsets dx, dy (<= coord_err pixels each, moving
-// power by <= |grad power| coord_err with |grad power| <= sqrt(2 P lambda_max) on the ellipse,
-// lambda_max <= a + c) and for row_disc's own float32 rounding of D (<= 6 eps 2 a P). Returns
-// false when the conic is too close to degenerate (rho^2 > 0.998) for these margins to mean
-// anything: the caller then takes every pixel of the support box's rows, the per-pair test
-// deciding as before.
-HD inline bool span_data(float a, float b, float c, double P0, float coord_err, float* sq,
-                         float* det, float* inv_a) {
-  const double d = (double)a * c - (double)b * b;  // (double: cancels for elongated conics)
-  const float one_m_rho2 = (float)(d / ((double)a * c));
-  if (!(one_m_rho2 >= 0.002f)) return false;
-  const float P1 = (float)P0 * (1.0001f + 1.6e-5f / one_m_rho2) + 1e-4f;
-  const float P = P1 + 2.0f * sqrtf(2.0f * P1 * (a + c)) * coord_err;
-  *sq = 2.0f * a * P;
-  *det = (float)d;
-  *inv_a = 1.0f / a;
-  return *sq < 1e37f && *det < 1e37f;
-}
-
-// The interval [row_lo, row_hi] of dx (pixel centre minus mean) on the row at offset dy (the
-// per-pair test's own float32 dy) where power <= P, from D = row_disc(sq = 2 a P, det = ac - b^2,
-// dy), b and inv_a = 1 / a; empty (row_lo > row_hi) when the row misses the ellipse. Float32:
-// the margins of span_data cover D's rounding; the caller widens the pixel range for the rest.
-// (Separate scalar functions: g++ vectorises loops over them, not over a struct or pointer
-// outputs.)
-HD inline float row_disc(float sq, float det, float dy) { return sq - det * dy * dy; }
-HD inline float row_lo(float D, float b, float inv_a, float dy) {
-  return D >= 0.0f ? (-b * dy - sqrtf(fmax_(D, 0.0f))) * inv_a : 1.0f;
-}
-HD inline float row_hi(float D, float b, float inv_a, float dy) {
-  return D >= 0.0f ? (-b * dy + sqrtf(fmax_(D, 0.0f))) * inv_a : -1.0f;
 }
 
 // Inclusive pixel range [lo, hi] (clipped to [0, n-1]) of the pixels whose centre k + 0.5 lies in

@@ -1,10 +1,7 @@
 // CPU rasterizer, binning: every Gaussian's record, support box and altitude key; the Gaussians
 // that touch a pixel sorted front to back (decreasing altitude, stable) by an LSD radix sort;
 // records and features gathered into rank order; each 16 x 16 tile's list of ranks, in rank
-// order (a parallel stable counting sort), and each entry's slot in Gaussian-id order (where the
-// backward writes its per-entry gradient record, so that a Gaussian's records are contiguous and
-// the gradients are summed and written in id order). The glue (raster_cpu_ops.cpp) runs the four
-// steps.
+// order (a parallel stable counting sort). The glue (raster_cpu_ops.cpp) runs the four steps.
 #include <omp.h>
 
 #include <cmath>
@@ -18,8 +15,7 @@ namespace {
 // Stable LSD radix sort of (key, value) by ascending key, 11-bit digits (3 passes at most, the
 // 2048-bucket histograms stay in L1), digits equal over all keys skipped. Serial on purpose: it
 // costs ~1 ms for 150k keys, less than the fork/join of a parallel version on a loaded machine.
-void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val, std::vector<uint32_t>& key2,
-                std::vector<int32_t>& val2) {
+void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val) {
   const int64_t n = static_cast<int64_t>(key.size());
   if (n < 2) return;
   constexpr int BITS = 11, NB = 1 << BITS;
@@ -29,8 +25,8 @@ void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val, std::vect
     all_and &= key[i];
   }
   const uint32_t varying = any_or ^ all_and;
-  key2.resize(n);
-  val2.resize(n);
+  std::vector<uint32_t> key2(n);
+  std::vector<int32_t> val2(n);
   std::vector<int64_t> pos(NB);
   for (int shift = 0; shift < 32; shift += BITS) {
     if (((varying >> shift) & (NB - 1)) == 0) continue;
@@ -54,11 +50,6 @@ void radix_sort(std::vector<uint32_t>& key, std::vector<int32_t>& val, std::vect
 
 }  // namespace
 
-Ranking& ranking_scratch() {
-  thread_local Ranking rk;
-  return rk;
-}
-
 int gaussian_records(const GaussianInputs& in, int W, int H, int nth, Ranking& rk) {
   const int64_t N = in.N;
   const int C = in.C;
@@ -70,12 +61,10 @@ int gaussian_records(const GaussianInputs& in, int W, int H, int nth, Ranking& r
 
   // 1. Per Gaussian, in id order (streaming reads): input check, support box, sort key, and
   //    the packed record that the rank-order pass below gathers in one access.
-  rk.rec_by_id.reserve(N > 0 ? N : 1);
+  rk.rec_by_id.reset(new Rec[N > 0 ? N : 1]);
   rk.valid.assign(N, 0);
   rk.key_all.assign(N, 0);
-  rk.tiles_by_id.assign(N, 0);
-  int32_t* tiles_by_id = rk.tiles_by_id.data();
-  Rec* rec_by_id = rk.rec_by_id.data();
+  Rec* rec_by_id = rk.rec_by_id.get();
   uint8_t* valid = rk.valid.data();
   uint32_t* key_all = rk.key_all.data();
   int bad = 0;
@@ -98,16 +87,7 @@ int gaussian_records(const GaussianInputs& in, int W, int H, int nth, Ranking& r
       gm::pixel_range(my, ry, H, &y0, &y1);
     }
     valid[g] = x0 <= x1 && y0 <= y1;
-    tiles_by_id[g] = valid[g] ? (y1 / TILE - y0 / TILE + 1) * (x1 / TILE - x0 / TILE + 1) : 0;
-    Rec R{mx, my, a, b, c, o, x0, x1, y0, y1, 1e30f, 0.0f, 1.0f, {0, 0, 0}};
-    if (valid[g]) {
-      // The float32 offsets dx = (x + 0.5) - mx round to half an ulp of at most |x| + |mx|.
-      const float coord_err = 6e-8f * (std::fabs(mx) + std::fabs(my) + W + H + 1.0f);
-      float sq, det, inv_a;
-      if (gm::span_data(a, b, c, gm::power_bound(o), coord_err, &sq, &det, &inv_a))
-        R.sq = sq, R.det = det, R.inv_a = inv_a;
-    }
-    rec_by_id[g] = R;
+    rec_by_id[g] = Rec{mx, my, a, b, c, o, x0, x1, y0, y1};
     key_all[g] = gm::altitude_key(al[g]);
   }
   return bad;
@@ -128,13 +108,13 @@ int64_t sort_front_to_back(Ranking& rk) {
       order.push_back(static_cast<int32_t>(g));
       key.push_back(rk.key_all[g]);
     }
-  radix_sort(key, order, rk.key2, rk.val2);
+  radix_sort(key, order);
   rk.M = static_cast<int64_t>(order.size());
   return rk.M;
 }
 
 int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& rk, Rec* recs,
-                      int32_t* ord, float* fs, int32_t* off, int64_t* gauss_off) {
+                      int32_t* ord, float* fs, int32_t* off) {
   // 3. Gather records and features into rank order (prefetched: random reads) while counting
   //    (tile, rank) pairs per chunk of ranks; a prefix over (tile, chunk) gives each chunk its
   //    slots, so the scatter below keeps every tile list in rank order (a parallel stable
@@ -148,13 +128,7 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
   rk.hist.assign(static_cast<size_t>(chunks) * nt, 0);
   std::vector<int64_t>& hist = rk.hist;
   const std::vector<int32_t>& order = rk.order;
-  const Rec* rec_by_id = rk.rec_by_id.data();
-  // each Gaussian's first entry slot, in id order (a sequential prefix over the tile counts)
-  const int64_t N = static_cast<int64_t>(rk.valid.size());
-  gauss_off[0] = 0;
-  for (int64_t g = 0; g < N; ++g) gauss_off[g + 1] = gauss_off[g] + rk.tiles_by_id[g];
-  rk.rank_base.resize(M);
-  int64_t* rank_base = rk.rank_base.data();
+  const Rec* rec_by_id = rk.rec_by_id.get();
   constexpr int64_t kAhead = 16;
 #pragma omp parallel for num_threads(chunks) schedule(static, 1)
   for (int c = 0; c < chunks; ++c) {
@@ -165,13 +139,11 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
         const int64_t ga = order[r + kAhead];
         __builtin_prefetch(&rec_by_id[ga]);
         __builtin_prefetch(f + ga * C);
-        __builtin_prefetch(gauss_off + ga);
       }
       const int64_t g = order[r];
       const Rec& R = rec_by_id[g];
       for (int ty = R.y0 / TILE; ty <= R.y1 / TILE; ++ty)
         for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx) ++h[ty * tw + tx];
-      rank_base[r] = gauss_off[g];
       recs[r] = R;
       ord[r] = static_cast<int32_t>(g);
       std::memcpy(fs + r * C, f + g * C, sizeof(float) * C);
@@ -189,8 +161,7 @@ int64_t gather_ranked(const GaussianInputs& in, int W, int H, int nth, Ranking& 
   return run;
 }
 
-void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, int32_t* ids,
-                        int32_t* entry_slot) {
+void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, int32_t* ids) {
   const int64_t M = rk.M;
   const int chunks = rk.chunks;
   const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
@@ -200,13 +171,9 @@ void scatter_tile_lists(Ranking& rk, int W, int H, const Rec* recs, int32_t* ids
     int64_t* h = hist.data() + static_cast<int64_t>(nt) * c;
     for (int64_t r = chunk_begin(M, chunks, c); r < chunk_begin(M, chunks, c + 1); ++r) {
       const Rec& R = recs[r];
-      int32_t e = static_cast<int32_t>(rk.rank_base[r]);
       for (int ty = R.y0 / TILE; ty <= R.y1 / TILE; ++ty)
-        for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx) {
-          const int64_t at = h[ty * tw + tx]++;
-          ids[at] = static_cast<int32_t>(r);
-          entry_slot[at] = e++;
-        }
+        for (int tx = R.x0 / TILE; tx <= R.x1 / TILE; ++tx)
+          ids[h[ty * tw + tx]++] = static_cast<int32_t>(r);
     }
   }
 }

@@ -1,8 +1,7 @@
 // CPU (OpenMP) backend of the differentiable Gaussian rasterizer (docs/eogs.md section 3.2, the
 // 3DGS tile rasterizer): parallel binning into 16 x 16 tiles (front to back by decreasing
-// altitude), forward front to back over exact row spans with a per-pixel stop at the
-// transmittance floor, per-pixel contributor lists, and the 3DGS backward back to front over the
-// pairs the forward kept. This file is the ATen glue: input checks, output tensors, phase
+// altitude), forward front to back with early termination, per-pixel contributor lists, and the
+// 3DGS backward back to front. This file is the ATen glue: input checks, output tensors, phase
 // timing and the op registration; the torch-free kernels are raster_cpu_*.cpp behind
 // raster_cpu.h.
 //
@@ -11,8 +10,8 @@
 //           grad_means2d, grad_conics, grad_altitude): the affine projection and its VJP
 //   forward(means2d, conics, opacities, features, altitude, background, width, height, K,
 //           contributor_ids)
-//   backward(<saved forward state: binning, kept pairs, T_final>, grad_features, grad_opacity,
-//            background, grad_listed_omega, grad_listed_h, N)
+//   backward(<saved forward state>, grad_features, grad_opacity, background, ntaken,
+//            grad_listed_omega, grad_listed_h, N)
 //   contrib_weights_forward / contrib_weights_backward: per-contributor alpha, T, omega, h
 //     (HLC-GS section 3.2) from the contributor lists, and their gradients
 // Inputs are float32, contiguous, on the CPU; the Python glue checks shapes for the user.
@@ -33,11 +32,9 @@ using namespace hlc_raster_cpu;
 
 int threads() { return std::max(1, at::get_num_threads()); }
 
-// Wall-clock milliseconds of the last call's phases: binning, forward tiles, backward, and the
-// tile kernels' counters (Counters: the last forward's, then the last backward's) (for
+// Wall-clock milliseconds of the last call's phases: binning, forward tiles, backward (for
 // benchmarks; not synchronised across concurrent calls).
 double g_phase_ms[3] = {0.0, 0.0, 0.0};
-Counters g_counters;
 double now_ms() {
   return std::chrono::duration<double, std::milli>(
              std::chrono::steady_clock::now().time_since_epoch())
@@ -45,13 +42,11 @@ double now_ms() {
 }
 
 struct Binning {
-  at::Tensor recs;     // [M, REC_INTS] int32 holding Rec, by rank (front to back)
+  at::Tensor recs;     // [M, 10] int32 holding Rec, by rank (front to back)
   at::Tensor order;    // [M] int32, rank -> Gaussian id
   at::Tensor feats;    // [M, C] float32, features by rank
   at::Tensor offsets;  // [num_tiles + 1] int32
   at::Tensor ids;      // [P] int32 ranks; tile t's list is ids[offsets[t] : offsets[t + 1]]
-  at::Tensor gauss_off;   // [N + 1] int64: Gaussian g's entry slots are gauss_off[g] ...
-  at::Tensor entry_slot;  // [P] int32: each entry's slot
 };
 
 const char* kInputNames[] = {"means2d", "conics", "opacities", "features", "altitude"};
@@ -63,28 +58,24 @@ Binning bin(const at::Tensor& means, const at::Tensor& conics, const at::Tensor&
                           alt.data_ptr<float>(),   means.size(0),
                           static_cast<int>(feats.size(1))};
   const int tw = (W + TILE - 1) / TILE, th = (H + TILE - 1) / TILE, nt = tw * th;
-  Ranking& rk = ranking_scratch();
+  Ranking rk;
   const int bad = gaussian_records(in, W, H, nth, rk);
   for (int i = 0; i < 5; ++i)
     TORCH_CHECK(!(bad & (1 << i)), "rasterize: ", kInputNames[i], " has non-finite values");
   const int64_t M = sort_front_to_back(rk);
   Binning out;
-  out.recs = at::empty({M, REC_INTS}, at::kInt);
+  out.recs = at::empty({M, 10}, at::kInt);
   out.order = at::empty({M}, at::kInt);
   out.feats = at::empty({M, in.C}, at::kFloat);
   out.offsets = at::empty({nt + 1}, at::kInt);
-  out.gauss_off = at::empty({in.N + 1}, at::kLong);
   Rec* recs = reinterpret_cast<Rec*>(out.recs.data_ptr<int32_t>());
   int32_t* off = out.offsets.data_ptr<int32_t>();
-  int64_t* gauss_off = out.gauss_off.data_ptr<int64_t>();
   const int64_t run = gather_ranked(in, W, H, nth, rk, recs, out.order.data_ptr<int32_t>(),
-                                    out.feats.data_ptr<float>(), off, gauss_off);
+                                    out.feats.data_ptr<float>(), off);
   TORCH_CHECK(run < INT32_MAX, "rasterize: more than 2^31 (Gaussian, tile) pairs");
   off[nt] = static_cast<int32_t>(run);
   out.ids = at::empty({run}, at::kInt);
-  out.entry_slot = at::empty({run}, at::kInt);
-  scatter_tile_lists(rk, W, H, recs, out.ids.data_ptr<int32_t>(),
-                     out.entry_slot.data_ptr<int32_t>());
+  scatter_tile_lists(rk, W, H, recs, out.ids.data_ptr<int32_t>());
   return out;
 }
 
@@ -95,15 +86,14 @@ void check_input(const at::Tensor& x, const char* name, int64_t dim) {
   TORCH_CHECK(x.dim() == dim, "rasterize(cpu): ", name, " must have ", dim, " dimensions");
 }
 
-// Returns [features [H,W,C], opacity [H,W], T_final [H,W], contributors [H,W,K] int64 (empty
-// when K = 0 or without contributor_ids), num_contributors [H,W] int32 (empty when K = 0), the
-// listed contributors' alpha, omega and altitude [tiles,K,TP] (tile-major: tiles row-major over
-// the image, each tile's K entry rows of TP lanes, row-major in the tile; 0 past a lane's count
-// and outside the image) with the lanes' list lengths [tiles,TP] int64 (all four empty when
-// K = 0), stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then what the backward takes
-// back: the binning (recs, sorted features, offsets, ids, gauss_off, entry_slot) and the
-// kept pairs (Replay: kept [P], rows [P], mask_off [tiles+1] int64, masks [rows] (uint16 bits),
-// pair_off [tiles+1] int64, slots [pairs] (empty when K = 0), all int16 but the offsets)].
+// Returns [features [H,W,C], opacity [H,W], T_final [H,W], last [H,W] int32, contributors
+// [H,W,K] int64 (empty when K = 0 or without contributor_ids), num_contributors [H,W] int32
+// (empty when K = 0), the listed contributors' alpha, omega and altitude [tiles,K,TP] (tile-major:
+// tiles row-major over the image, each tile's K entry rows of TP lanes, row-major in the tile;
+// 0 past a lane's count and outside the image) with the lanes' list lengths [tiles,TP] int64,
+// the pairs taken per pixel [H,W] int32 (for the backward) (all four empty when K = 0),
+// stats [2] int64 (pairs taken, (Gaussian, tile) pairs), then the binning the backward takes
+// back: recs, order, sorted features, offsets, ids].
 std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conics,
                                 const at::Tensor& opac, const at::Tensor& feats,
                                 const at::Tensor& alt, const at::Tensor& bg, int64_t width,
@@ -117,7 +107,6 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   const int W = static_cast<int>(width), H = static_cast<int>(height);
   const int C = static_cast<int>(feats.size(1)), K = static_cast<int>(num_contrib);
   TORCH_CHECK(W > 0 && H > 0 && K >= 0, "rasterize(cpu): bad width/height/num_contributors");
-  TORCH_CHECK(K < kSlotNone, "rasterize(cpu): num_contributors must be below ", kSlotNone);
   TORCH_CHECK(bg.size(0) == C, "rasterize(cpu): background must have C entries");
   const int nth = threads();
   double t0 = now_ms();
@@ -129,6 +118,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto out = at::empty({H, W, C}, at::kFloat);
   auto opacity = at::empty({H, W}, at::kFloat);
   auto Tf = at::empty({H, W}, at::kFloat);
+  auto last = at::empty({H, W}, at::kInt);
   const bool with_ids = K > 0 && contributor_ids;
   auto contrib = with_ids ? at::empty({H, W, K}, at::kLong) : at::empty({0}, at::kLong);
   auto ncontrib = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
@@ -137,8 +127,7 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   auto comega = at::empty(listed_shape, at::kFloat);
   auto ch = at::empty(listed_shape, at::kFloat);
   auto lcount = K > 0 ? at::empty({nt, TP}, at::kLong) : at::empty({0}, at::kLong);
-  auto kept = at::empty({bn.ids.size(0)}, at::kShort);
-  auto rows = at::empty({bn.ids.size(0)}, at::kShort);
+  auto ntaken = K > 0 ? at::empty({H, W}, at::kInt) : at::empty({0}, at::kInt);
   ForwardArgs a;
   a.W = W, a.H = H, a.C = C, a.K = K, a.nth = nth;
   a.recs = reinterpret_cast<const Rec*>(bn.recs.data_ptr<int32_t>());
@@ -151,50 +140,32 @@ std::vector<at::Tensor> forward(const at::Tensor& means, const at::Tensor& conic
   a.out = out.data_ptr<float>();
   a.opacity = opacity.data_ptr<float>();
   a.T_final = Tf.data_ptr<float>();
+  a.last = last.data_ptr<int32_t>();
   a.contrib = with_ids ? contrib.data_ptr<int64_t>() : nullptr;
   a.ncontrib = K > 0 ? ncontrib.data_ptr<int32_t>() : nullptr;
+  a.ntaken = K > 0 ? ntaken.data_ptr<int32_t>() : nullptr;
   a.l_alpha = K > 0 ? calpha.data_ptr<float>() : nullptr;
   a.l_omega = K > 0 ? comega.data_ptr<float>() : nullptr;
   a.l_h = K > 0 ? ch.data_ptr<float>() : nullptr;
   a.l_count = K > 0 ? lcount.data_ptr<int64_t>() : nullptr;
-  a.kept = kept.data_ptr<int16_t>();
-  a.rows = rows.data_ptr<int16_t>();
-  ForwardPairs& pairs = forward_scratch();
-  forward_tiles(a, pairs);
-  auto mask_off = at::empty({nt + 1}, at::kLong), pair_off = at::empty({nt + 1}, at::kLong);
-  Replay rp;
-  rp.mask_off = mask_off.data_ptr<int64_t>();
-  rp.pair_off = pair_off.data_ptr<int64_t>();
-  const auto totals = replay_offsets(pairs, rp);
-  auto masks = at::empty({totals.first}, at::kShort);
-  auto slots = at::empty({K > 0 ? totals.second : 0}, at::kShort);
-  rp.masks = reinterpret_cast<uint16_t*>(masks.data_ptr<int16_t>());
-  rp.slots = K > 0 ? slots.data_ptr<int16_t>() : nullptr;
-  replay_copy(pairs, rp, nth);
+  const int64_t taken = forward_tiles(a);
   g_phase_ms[1] = now_ms() - t0;
-  const Counters& c = pairs.counters;
-  g_counters.fwd_pieces = c.fwd_pieces, g_counters.fwd_rows = c.fwd_rows;
-  g_counters.fwd_candidates = c.fwd_candidates, g_counters.fwd_lanes = c.fwd_lanes;
-  g_counters.fwd_kept = c.fwd_kept;
   auto stats = at::empty({2}, at::kLong);
-  stats.data_ptr<int64_t>()[0] = c.fwd_kept;
+  stats.data_ptr<int64_t>()[0] = taken;
   stats.data_ptr<int64_t>()[1] = static_cast<int64_t>(bn.ids.size(0));
-  return {out,    opacity,  Tf,       contrib,    ncontrib,    calpha,        comega,
-          ch,     lcount,   stats,    bn.recs,    bn.feats,    bn.offsets,
-          bn.ids, bn.gauss_off, bn.entry_slot, kept, rows, mask_off, masks, pair_off, slots};
+  return {out, opacity, Tf, last, contrib, ncontrib, calpha, comega, ch, lcount, ntaken, stats,
+          bn.recs, bn.order, bn.feats, bn.offsets, bn.ids};
 }
 
 // Returns [grad_means2d [N,2], grad_conics [N,3], grad_opacities [N], grad_features [N,C],
 // grad_altitude [N]]; grad_omega / grad_h [tiles,K,TP] of the listed contributors may be empty
 // (none).
-std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& feats_t, const at::Tensor& offsets_t,
-                                 const at::Tensor& ids_t, const at::Tensor& gauss_off_t,
-                                 const at::Tensor& entry_slot_t, const at::Tensor& kept_t,
-                                 const at::Tensor& rows_t, const at::Tensor& mask_off_t,
-                                 const at::Tensor& masks_t, const at::Tensor& pair_off_t,
-                                 const at::Tensor& slots_t, const at::Tensor& Tf_t,
-                                 const at::Tensor& gout_t, const at::Tensor& gop_t,
-                                 const at::Tensor& bg_t, const at::Tensor& gw_t,
+std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& order_t,
+                                 const at::Tensor& feats_t, const at::Tensor& offsets_t,
+                                 const at::Tensor& ids_t, const at::Tensor& Tf_t,
+                                 const at::Tensor& last_t, const at::Tensor& gout_t,
+                                 const at::Tensor& gop_t, const at::Tensor& bg_t,
+                                 const at::Tensor& ntaken_t, const at::Tensor& gw_t,
                                  const at::Tensor& gh_t, int64_t n) {
   check_input(gout_t, "grad_features", 3);
   check_input(gop_t, "grad_opacity", 2);
@@ -206,38 +177,34 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& fea
     check_input(gw_t, "grad_omega", 3);
     check_input(gh_t, "grad_h", 3);
     TORCH_CHECK(gw_t.size(0) == nt && gw_t.size(2) == TP && gh_t.sizes() == gw_t.sizes() &&
-                    pair_off_t.numel() == nt + 1 &&
-                    slots_t.numel() == pair_off_t.data_ptr<int64_t>()[nt],
+                    ntaken_t.numel() == static_cast<int64_t>(H) * W,
                 "rasterize(cpu): listed gradients must be [tiles, K, ", TP,
                 "] of a render with K > 0");
   }
   const int K = listed ? static_cast<int>(gw_t.size(1)) : 0;
   static const float kZero = 0.0f;
-  auto gm_ = at::empty({n, 2}, at::kFloat);  // (backward_tiles writes every entry)
-  auto gc_ = at::empty({n, 3}, at::kFloat);
-  auto go_ = at::empty({n}, at::kFloat);
-  auto gf_ = at::empty({n, C}, at::kFloat);
-  auto ga_ = at::empty({n}, at::kFloat);
+  static const int32_t kNone = 0;
+  const int64_t M = recs_t.size(0);
+  auto gm_ = at::zeros({n, 2}, at::kFloat);
+  auto gc_ = at::zeros({n, 3}, at::kFloat);
+  auto go_ = at::zeros({n}, at::kFloat);
+  auto gf_ = at::zeros({n, C}, at::kFloat);
+  auto ga_ = at::zeros({n}, at::kFloat);
+  if (M == 0) return {gm_, gc_, go_, gf_, ga_};
   const double t0 = now_ms();
   BackwardArgs a;
-  TORCH_CHECK(gauss_off_t.numel() == n + 1, "rasterize(cpu): backward of another render");
-  a.W = W, a.H = H, a.C = C, a.K = K, a.nth = threads(), a.N = n;
+  a.W = W, a.H = H, a.C = C, a.K = K, a.nth = threads(), a.M = M;
   a.recs = reinterpret_cast<const Rec*>(recs_t.data_ptr<int32_t>());
+  a.order = order_t.data_ptr<int32_t>();
   a.off = offsets_t.data_ptr<int32_t>();
   a.ids = ids_t.data_ptr<int32_t>();
-  a.gauss_off = gauss_off_t.data_ptr<int64_t>();
-  a.entry_slot = entry_slot_t.data_ptr<int32_t>();
   a.feats = feats_t.data_ptr<float>();
   a.T_final = Tf_t.data_ptr<float>();
-  a.rp.kept = kept_t.data_ptr<int16_t>();
-  a.rp.rows = rows_t.data_ptr<int16_t>();
-  a.rp.mask_off = mask_off_t.data_ptr<int64_t>();
-  a.rp.masks = reinterpret_cast<uint16_t*>(masks_t.data_ptr<int16_t>());
-  a.rp.pair_off = pair_off_t.data_ptr<int64_t>();
-  a.rp.slots = listed ? slots_t.data_ptr<int16_t>() : nullptr;
+  a.last = last_t.data_ptr<int32_t>();
   a.g_out = gout_t.data_ptr<float>();
   a.g_opacity = gop_t.data_ptr<float>();
   a.bg = bg_t.data_ptr<float>();
+  a.ntaken = listed ? ntaken_t.data_ptr<int32_t>() : &kNone;
   a.g_omega = listed ? gw_t.data_ptr<float>() : &kZero;
   a.g_h = listed ? gh_t.data_ptr<float>() : &kZero;
   a.g_means = gm_.data_ptr<float>();
@@ -245,9 +212,7 @@ std::vector<at::Tensor> backward(const at::Tensor& recs_t, const at::Tensor& fea
   a.g_opacities = go_.data_ptr<float>();
   a.g_features = gf_.data_ptr<float>();
   a.g_altitude = ga_.data_ptr<float>();
-  const Counters c = backward_tiles(a);
-  g_counters.bwd_pieces = c.bwd_pieces, g_counters.bwd_rows = c.bwd_rows;
-  g_counters.bwd_pairs = c.bwd_pairs, g_counters.bwd_lanes = c.bwd_lanes;
+  backward_tiles(a);
   g_phase_ms[2] = now_ms() - t0;
   return {gm_, gc_, go_, gf_, ga_};
 }
@@ -389,17 +354,6 @@ at::Tensor phase_ms() {
   return t;
 }
 
-// [forward pieces, rows, candidate pixels, vector lanes, pairs kept, backward pieces, rows,
-// pairs replayed, vector lanes] of the last calls.
-at::Tensor counters() {
-  const Counters& c = g_counters;
-  const int64_t v[9] = {c.fwd_pieces, c.fwd_rows,   c.fwd_candidates, c.fwd_lanes, c.fwd_kept,
-                        c.bwd_pieces, c.bwd_rows,   c.bwd_pairs,      c.bwd_lanes};
-  auto t = at::empty({9}, at::kLong);
-  std::copy(v, v + 9, t.data_ptr<int64_t>());
-  return t;
-}
-
 }  // namespace
 
 TORCH_LIBRARY(hlc_raster, m) {
@@ -409,14 +363,11 @@ TORCH_LIBRARY(hlc_raster, m) {
       "-> Tensor[]",
       &forward);
   m.def(
-      "backward(Tensor recs, Tensor features_sorted, Tensor offsets, Tensor ids, "
-      "Tensor gauss_off, Tensor entry_slot, Tensor kept, Tensor rows, Tensor mask_off, "
-      "Tensor masks, Tensor pair_off, Tensor slots, Tensor T_final, Tensor grad_features, "
-      "Tensor grad_opacity, "
-      "Tensor background, Tensor grad_omega, Tensor grad_h, int n) -> Tensor[]",
+      "backward(Tensor recs, Tensor order, Tensor features_sorted, Tensor offsets, Tensor ids, "
+      "Tensor T_final, Tensor last, Tensor grad_features, Tensor grad_opacity, Tensor background, "
+      "Tensor ntaken, Tensor grad_omega, Tensor grad_h, int n) -> Tensor[]",
       &backward);
   m.def("phase_ms() -> Tensor", &phase_ms);
-  m.def("counters() -> Tensor", &counters);
   m.def(
       "project(Tensor means, Tensor log_scales, Tensor quats, Tensor A, Tensor b, int width, "
       "int height) -> Tensor[]",

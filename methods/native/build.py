@@ -57,7 +57,7 @@ _CPU = _Extension("hlc_raster_cpu", ("raster_cpu_ops.cpp", "raster_cpu_binning.c
                                      "raster_cpu_forward.cpp", "raster_cpu_backward.cpp",
                                      "raster_cpu_weights.cpp", "raster_cpu_project.cpp",
                                      "layers_cpu.cpp", "surfel_cpu.cpp", "raster_cpu.h",
-                                     "raster_cpu_lanes.h", "gauss_math.h", "surfel_math.h"), 8,
+                                     "gauss_math.h", "surfel_math.h"), 8,
                   ["-O3", "-march=native", "-fno-trapping-math", "-fno-math-errno", "-fopenmp"],
                   ["-fopenmp"])
 _CUDA = _Extension("hlc_raster_cuda", ("raster_cuda_glue.cpp", "raster_cuda.cu", "raster_cuda.h",

@@ -23,17 +23,17 @@ class _RasterizeCPU(torch.autograd.Function):
     contributors' (alpha, omega, h) [tiles, K, 256] as composited (tile-major, see
     ``rasterizer.RasterResult.listed``) and their counts [tiles, 256]; omega and h are
     differentiable (their gradients enter the same backward pass, as per-pair weight and altitude
-    gradients), alpha is not. The backward replays the pairs the forward kept (saved here with
-    the binning)."""
+    gradients), alpha is not."""
 
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, background, altitude, width, height,
                 num_contributors, contributor_ids):
-        (out, opacity, T_final, contrib, ncontrib, l_alpha, l_omega, l_h, l_count, stats,
-         *saved) = torch.ops.hlc_raster.forward(
+        (out, opacity, T_final, last, contrib, ncontrib, l_alpha, l_omega, l_h, l_count, ntaken,
+         stats, recs, order, feats_sorted, offsets, ids) = torch.ops.hlc_raster.forward(
             means2d, conics, opacities, features, altitude, background, width, height,
             num_contributors, contributor_ids)
-        ctx.save_for_backward(*saved, T_final, background)
+        ctx.save_for_backward(recs, order, feats_sorted, offsets, ids, T_final, last, background,
+                              ntaken)
         ctx.num_gaussians = means2d.shape[0]
         ctx.shapes = (out.shape, l_omega.shape)
         ctx.mark_non_differentiable(contrib, ncontrib, l_alpha, l_count, stats)
@@ -45,7 +45,8 @@ class _RasterizeCPU(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_out, g_opacity, _c, _n, _p, _a, g_omega, g_h, _lc):
-        *saved, T_final, background = ctx.saved_tensors
+        recs, order, feats_sorted, offsets, ids, T_final, last, background, ntaken = \
+            ctx.saved_tensors
         out_shape, listed_shape = ctx.shapes
 
         g_out = _grad_or_zeros(g_out, out_shape)
@@ -57,8 +58,8 @@ class _RasterizeCPU(torch.autograd.Function):
         grads = [None] * 5
         if any(ctx.needs_input_grad[:4]) or (listed and ctx.needs_input_grad[5]):
             grads = list(torch.ops.hlc_raster.backward(
-                *saved, T_final, g_out, g_opacity, background, g_omega, g_h,
-                ctx.num_gaussians))
+                recs, order, feats_sorted, offsets, ids, T_final, last, g_out, g_opacity,
+                background, ntaken, g_omega, g_h, ctx.num_gaussians))
             grads = [g if need else None
                      for g, need in zip(grads, ctx.needs_input_grad[:4] + ctx.needs_input_grad[5:6])]
             if not listed:
