@@ -120,7 +120,7 @@ def test_cpu_preset_over_seeds(benchmark):
 
 
 def test_paper_preset_convergence(benchmark):
-    _study(benchmark, "paper", 250, "0", "convergence_paper", targets=False)
+    _study(benchmark, "paper", 250, "0", "convergence_paper_builtin", targets=False)
 
 
 def test_cpu_preset_full_data(benchmark):
