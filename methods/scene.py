@@ -120,6 +120,14 @@ class DSMGrid:
         a, _, c, _, e, f = self.transform
         return (c + a * (np.arange(self.width) + 0.5), f + e * (np.arange(self.height) + 0.5))
 
+    def cell_index(self, easting, northing) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col), int64, of the cell under each (E, N); not clipped: outside the grid they
+        are < 0 or >= the grid's size."""
+        a, _, c, _, e, f = self.transform
+        col = np.floor((np.asarray(easting, np.float64) - c) / a).astype(np.int64)
+        row = np.floor((np.asarray(northing, np.float64) - f) / e).astype(np.int64)
+        return row, col
+
 
 @dataclass(frozen=True)
 class PriorDSM:

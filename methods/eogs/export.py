@@ -64,15 +64,14 @@ def splat_points(easting: np.ndarray, northing: np.ndarray, values: np.ndarray, 
                  radius: int = 1) -> np.ndarray:
     """Mean of ``values`` over each cell's ``(2 radius + 1)^2`` block of point cells, float32
     [grid.height, grid.width]; NaN where nothing landed. Non-finite values are skipped."""
-    a, c, e, f = _check_north_up(grid)
+    _check_north_up(grid)
     east = np.asarray(easting, np.float64).ravel()
     north = np.asarray(northing, np.float64).ravel()
     val = np.asarray(values, np.float64).ravel()
     if not east.shape == north.shape == val.shape:
         raise ValueError(f"splat: {east.size} eastings, {north.size} northings, {val.size} values")
     ok = np.isfinite(val) & np.isfinite(east) & np.isfinite(north)
-    col = np.floor((east[ok] - c) / a).astype(np.int64)
-    row = np.floor((north[ok] - f) / e).astype(np.int64)
+    row, col = grid.cell_index(east[ok], north[ok])
     val = val[ok]
     h, w = grid.height, grid.width
     total = np.zeros(h * w)

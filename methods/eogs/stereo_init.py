@@ -110,9 +110,7 @@ def view_colours(points_world: np.ndarray, views, fallback: float) -> np.ndarray
 
 def cells_of(grid, easting: np.ndarray, northing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(row, col) of the grid cell under each (E, N), -1 where outside the grid."""
-    a, _, c, _, e, f = grid.transform
-    col = np.floor((np.asarray(easting) - c) / a).astype(np.int64)
-    row = np.floor((np.asarray(northing) - f) / e).astype(np.int64)
+    row, col = grid.cell_index(easting, northing)
     out = (row < 0) | (row >= grid.height) | (col < 0) | (col >= grid.width)
     return np.where(out, -1, row), np.where(out, -1, col)
 
