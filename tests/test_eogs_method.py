@@ -190,12 +190,12 @@ def test_opacity_reset_every_n_steps(scene):
     for step in range(1, 9):
         plain.train_step(step)
         m.train_step(step)
-        logits = m.model.opacity_logit
+        logits = m.model.opacity_logit.detach()
         if step < 3:
             assert torch.equal(logits, plain.model.opacity_logit)
         if step in (3, 6):
             assert float(logits.max()) <= limit + 1e-6
-            assert float(plain.model.opacity_logit.max()) > limit  # something had grown
+            assert float(plain.model.opacity_logit.detach().max()) > limit  # something had grown
             moments = m.model.optimizer.state[m.model.params["opacity_logit"]]
             assert float(moments["exp_avg"].abs().max()) == 0.0
             assert float(moments["exp_avg_sq"].abs().max()) == 0.0
